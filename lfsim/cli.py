@@ -1,0 +1,151 @@
+"""The ``lfsim`` command: one entry point, one subcommand per stage of the pipeline.
+
+Bad input ends in a one-line ``lfsim: error: ...`` on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .errors import LfsimError
+
+
+def _triple(kind):
+    def parse(text: str):
+        parts = text.replace("x", ",").split(",")
+        try:
+            values = tuple(kind(p) for p in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not three comma-separated numbers") from None
+        if len(values) != 3:
+            raise argparse.ArgumentTypeError(f"{text!r} must have three values")
+        return values
+    return parse
+
+
+# -- preprocess ----------------------------------------------------------------------------------
+def _add_preprocess(sub) -> None:
+    p = sub.add_parser("preprocess", help="build a bricked multiresolution store from a volume",
+                       description="Stream a volume (raw, .npy, NRRD, NIfTI, TIFF, VTK, SLC, Zarr) "
+                       "into an octree of bricks in a Zarr v3 / OME-Zarr store.")
+    p.add_argument("source", help="volume file or Zarr array/group")
+    p.add_argument("-o", "--output", required=True, help="store directory to create")
+    g = p.add_argument_group("raw input")
+    g.add_argument("--shape", type=_triple(int), help="Z,Y,X voxels of a raw file")
+    g.add_argument("--dtype", help="voxel type of a raw file (uint8, int16, uint16, float32, ...)")
+    g.add_argument("--byte-order", choices=("little", "big"), help="byte order of multi-byte raw data")
+    g.add_argument("--spacing", type=_triple(float), help="X,Y,Z voxel spacing (overrides the header)")
+    g.add_argument("--nonfinite", choices=("reject", "zero", "clamp"), default="reject",
+                   help="what to do with NaN/Inf voxels (default: reject)")
+    g = p.add_argument_group("procedural zoom")
+    g.add_argument("--zoom", type=int, default=1, help="upsample k times (tricubic + detail)")
+    g.add_argument("--detail", type=float, default=None, help="amplitude of the procedural detail")
+    g.add_argument("--seed", type=int, default=0, help="seed of the procedural detail")
+    g = p.add_argument_group("bricks")
+    g.add_argument("--brick", type=int, default=32, help="brick edge in voxels (power of two)")
+    g.add_argument("--apron", type=int, default=2, help="overlap voxels on each side")
+    g.add_argument("--empty-below", type=float, default=None,
+                   help="bricks entirely below this value are empty and not stored")
+    g.add_argument("--no-level0", action="store_true",
+                   help="don't keep the full-resolution lossless level (huge procedural sources)")
+    g.add_argument("--workers", type=int, default=0, help="threads (default: one per core)")
+    g = p.add_argument_group("output")
+    g.add_argument("--resume", action="store_true", help="finish an interrupted build")
+    g.add_argument("--force", action="store_true", help="replace an existing store")
+    g.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(run=_run_preprocess)
+
+
+def open_source(args):
+    """The volume source described by the command line (shared with the demo and benchmarks)."""
+    from .volume.open import open_volume
+
+    src = open_volume(args.source, shape=args.shape, dtype=args.dtype, byte_order=args.byte_order,
+                      spacing=args.spacing, nonfinite=args.nonfinite)
+    if args.zoom != 1:
+        from .volume.zoom import ZoomedSource
+
+        if args.zoom < 1:
+            raise LfsimError(f"--zoom {args.zoom} must be a positive integer")
+        kw = {} if args.detail is None else {"detail": args.detail}
+        src = ZoomedSource(src, args.zoom, seed=args.seed, **kw)
+    return src
+
+
+def _run_preprocess(args) -> None:
+    from .store.build import BuildParams, preprocess
+    from .store.info import format_summary, store_summary
+
+    params = BuildParams(brick=args.brick, apron=args.apron, empty_below=args.empty_below,
+                         keep_level0=not args.no_level0, workers=args.workers)
+    src = open_source(args)
+    preprocess(src, args.output, params, resume=args.resume, force=args.force)
+    summary = store_summary(args.output)
+    print(json.dumps(summary, indent=1) if args.json else format_summary(summary))
+
+
+# -- info / verify -------------------------------------------------------------------------------
+def _add_info(sub) -> None:
+    p = sub.add_parser("info", help="summarise a store")
+    p.add_argument("store")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(run=_run_info)
+    p = sub.add_parser("verify", help="read every chunk of a store and check its checksums")
+    p.add_argument("store")
+    p.set_defaults(run=_run_verify)
+
+
+def _run_info(args) -> None:
+    from .store.info import format_summary, store_summary
+
+    s = store_summary(args.store)
+    print(json.dumps(s, indent=1) if args.json else format_summary(s))
+
+
+def _run_verify(args) -> None:
+    from .store.reader import BrickStore
+
+    store = BrickStore(args.store)
+    store.verify()
+    ok = store.content_digest() == store.manifest["content_digest"]
+    if not ok:
+        raise LfsimError(f"{args.store}: content digest differs from the manifest's; rebuild the store")
+    print(f"{args.store}: all chunks intact, content digest {store.manifest['content_digest'][:16]}…")
+
+
+# -- entry point ----------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="lfsim", description=__doc__.splitlines()[0])
+    parser.add_argument("--backend", choices=("auto", "llvm", "cuda"), default=None,
+                        help="Dr.Jit backend (default: $LFSIM_BACKEND or auto: CUDA if usable)")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_preprocess(sub)
+    _add_info(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.backend:
+            from . import backend
+
+            backend.select(args.backend)
+        args.run(args)
+    except LfsimError as e:
+        print(f"lfsim: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # unreadable input, full disk: say it in one line
+        print(f"lfsim: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lfsim: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,20 @@
+"""The light-field display: screen, projectors, Eq. 1 rays, s(z), model placement (SPEC §1, §2).
+
+Data flow: a :class:`Display` (configuration) gives its :class:`Projector` row; :func:`generate_rays`
+turns projectors into a :class:`RayBatch` for the ray caster; :class:`Placement` puts the volume in
+display metres; :func:`spatial_resolution` and :func:`level_of_detail` tell the loader how fine to
+sample.
+"""
+
+from .display import Display, available_presets
+from .placement import Placement, index_to_model, transform_points
+from .projectors import Projector, pixel_to_screen
+from .rays import (RayBatch, eq1_origin, eq1_ray, generate_rays, reference_rays,
+                   screen_point_h1)
+from .resolution import level_of_detail, spatial_resolution
+
+__all__ = [
+    "Display", "available_presets", "Placement", "index_to_model", "transform_points",
+    "Projector", "pixel_to_screen", "RayBatch", "eq1_origin", "eq1_ray", "generate_rays",
+    "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution",
+]
