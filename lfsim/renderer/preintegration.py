@@ -19,7 +19,8 @@ otherwise the two differ only inside the ``1/(N−1)``-wide cells holding a kink
 ``h/4`` × the slope change), and ``k̃ = τ c``, a product of two piecewise-linear functions, is
 tabulated at the nodes and interpolated linearly. ``F`` is kept as a float64 node value plus a
 float32 in-cell part, so a short segment's difference does not drown in float32 rounding of a
-large ``F`` (that cost up to 6e-4 relative at ``|Δu| ≈ ε`` with float32 nodes). Beyond ``[0, 1]``
+large ``F`` (float32 nodes cost up to 6e-4 relative at ``|Δu| ≈ ε``; float64 nodes cost 5 %
+speed on coherent segments, 38 % on random ones, LLVM, 1 thread). Beyond ``[0, 1]``
 every attribute keeps its end value and ``F`` continues linearly, so segments that leave the
 value range are still exact averages.
 

@@ -24,6 +24,7 @@ import gzip
 import lzma
 import mmap
 import re
+import threading
 import zlib
 from pathlib import Path
 
@@ -125,12 +126,12 @@ class CompressedNrrdSource(FileSource):
     def __init__(self, path, data, start, skip, enc, shape, stored, spacing):
         self._data, self._start, self._skip = Path(data), start, skip
         self._opener = gzip.GzipFile if enc.startswith("g") else bz2.BZ2File
-        self._fh = None
+        self._fh, self._lock = None, threading.Lock()  # one stream, one reader at a time
         _setup(self, path, "nrrd", shape, stored, spacing, None)
 
     def _read(self, z, y, x):
         plane = self.shape[1] * self.shape[2] * self.stored_dtype.itemsize
-        with file_errors(self.path, "NRRD"):
+        with file_errors(self.path, "NRRD"), self._lock:
             if self._fh is not None and self._fh.tell() > self._skip + z.start * plane:
                 self._fh.close()  # going back: a gzip stream rewinds to the file's start
                 self._fh = None
@@ -190,7 +191,7 @@ class TiffSource(FileSource):
                                  "single-channel 2D slices (one page per z)")
             stored = first.dtype.newbyteorder(tif.byteorder)
             series, self._pages = tif.series[0], pages
-            self._mm = None
+            self._mm, self._lock = None, threading.Lock()  # tifffile's handle seeks
             if len(tif.series) == 1 and series.dataoffset is not None and series.size == \
                     len(pages) * first.size:
                 self._mm = np.memmap(path, stored, "r", series.dataoffset,
@@ -201,7 +202,9 @@ class TiffSource(FileSource):
         with file_errors(self.path, "TIFF"):
             if self._mm is not None:
                 return self._mm[z, y, x]
-            return np.stack([self._pages[k].asarray()[y, x] for k in range(z.start, z.stop)])
+            with self._lock:
+                pages = [self._pages[k].asarray() for k in range(z.start, z.stop)]
+            return np.stack([p[y, x] for p in pages])
 
 
 # -- legacy VTK ------------------------------------------------------------------------------

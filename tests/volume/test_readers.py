@@ -4,6 +4,7 @@ equal slices of the full array, spacing comes from the header, and bad input fai
 from __future__ import annotations
 
 import base64
+import json
 import shutil
 import zlib
 
@@ -67,6 +68,7 @@ def test_real_file_matches_npy(orig, real_volume, name, file, fmt, spacing):
     np.testing.assert_allclose(src.spacing, spacing, rtol=1e-6)
     d = src.describe()
     assert d["format"] == fmt and d["path"].endswith(file) and d["shape_zyx"] == list(src.shape)
+    json.dumps(d)
 
 
 def test_headsq_concatenated_raw(orig, real_volume, tmp_path):
@@ -128,17 +130,23 @@ def test_zarr_array(real_volume, tmp_path, zarr_format):
     assert src.describe()["chunks_zyx"] == [16, 32, 32]
 
 
-def test_ome_zarr_picks_full_resolution(real_volume, tmp_path):
+@pytest.mark.parametrize("version", ["0.4", "0.5"])
+def test_ome_zarr_picks_full_resolution(real_volume, tmp_path, version):
     import zarr
     ref = np.asarray(real_volume("neghip"))
-    g = zarr.open_group(str(tmp_path / "img.ome.zarr"), mode="w", zarr_format=2)
+    g = zarr.open_group(str(tmp_path / "img.ome.zarr"), mode="w",
+                        zarr_format=2 if version == "0.4" else 3)
     g.create_array("1", data=ref[None, ::2, ::2, ::2], chunks=(1, 16, 16, 16))  # listed first
     g.create_array("0", data=ref[None], chunks=(1, 16, 16, 16))
     axes = [{"name": "c", "type": "channel"}] + \
         [{"name": n, "type": "space", "unit": "micrometer"} for n in "zyx"]
-    g.attrs["multiscales"] = [{"version": "0.4", "axes": axes, "datasets": [
+    ms = [{"axes": axes, "datasets": [
         {"path": "1", "coordinateTransformations": [{"type": "scale", "scale": [1, 6, 4, 2]}]},
         {"path": "0", "coordinateTransformations": [{"type": "scale", "scale": [1, 3, 2, 1]}]}]}]
+    if version == "0.4":  # attributes of the group; 0.5 nests them under "ome"
+        g.attrs["multiscales"] = [{"version": "0.4", **ms[0]}]
+    else:
+        g.attrs["ome"] = {"version": "0.5", "multiscales": ms}
     src = open_volume(tmp_path / "img.ome.zarr")
     assert_reads(src, ref)
     assert src.spacing == (1.0, 2.0, 3.0) and src.describe()["dataset"] == "0"
