@@ -60,10 +60,16 @@ def read_padded(read, level_shape, start, size) -> np.ndarray:
 
 
 def _window_reduce(a: np.ndarray, ufunc, size: int, step: int) -> np.ndarray:
-    """Reduce overlapping windows (``size`` long, every ``step``) along all three axes, separably."""
-    for axis in (2, 1, 0):
-        a = ufunc.reduce(sliding_window_view(a, size, axis=axis)[
-            (slice(None),) * axis + (slice(None, None, step),)], axis=-1)
+    """Reduce overlapping windows (``size`` long, every ``step``) along all three axes, separably.
+
+    Outer axis first: each window then reduces whole planes elementwise, which NumPy does far
+    faster than a strided sliding-window view, and the data shrinks by ``step`` at every axis.
+    """
+    for axis in (0, 1, 2):
+        n = (a.shape[axis] - size) // step + 1
+        parts = [ufunc.reduce(a[(slice(None),) * axis + (slice(i * step, i * step + size),)],
+                              axis=axis, keepdims=True) for i in range(n)]
+        a = np.concatenate(parts, axis=axis)
     return a
 
 
@@ -105,39 +111,65 @@ def encode_unit(region: np.ndarray, layout: OctreeLayout, valid: tuple[int, int,
     ones = np.uint64(0xFFFFFFFFFFFFFFFF)
     occupancy = ((ones >> np.uint64(63) - (hi - lo).astype(np.uint64)) << lo.astype(np.uint64))
 
+    lut = _bin_table(region.dtype, g0, to_bin)
     q = np.zeros((nb[0] * P, nb[1] * P, nb[2] * P), np.uint8)
     sq, count, emax = 0.0, 0, 0.0
     inner = (slice(a, a + B),) * 3
     for z, y, x in zip(*np.nonzero(flags != EMPTY)):
-        w = region[z * B:z * B + P, y * B:y * B + P, x * B:x * B + P].astype(np.float32)
-        bins = np.clip((w - np.float32(g0)) * np.float32(to_bin), 0, OCCUPANCY_BINS - 1)
-        hist = np.bincount(bins.astype(np.uint8).ravel(), minlength=OCCUPANCY_BINS)
+        window = (slice(z * B, z * B + P), slice(y * B, y * B + P), slice(x * B, x * B + P))
+        hist = np.bincount(_bins(region[window], lut, g0, to_bin).ravel(), minlength=OCCUPANCY_BINS)
         occupancy[z, y, x] = np.bitwise_or.reduce(np.left_shift(
             np.uint64(1), np.flatnonzero(hist).astype(np.uint64)))
-        if flags[z, y, x] == STORED:
-            codes = np.rint((w - vmin[z, y, x]) * (1 / scale[z, y, x]))
-            np.clip(codes, 0, 255, out=codes)
-            q[z * P:(z + 1) * P, y * P:(y + 1) * P, x * P:(x + 1) * P] = codes
-            err = (codes[inner] * scale[z, y, x] + vmin[z, y, x]) - w[inner]
-        else:
-            err = np.zeros((B, B, B), np.float32)
+        if flags[z, y, x] != STORED:
+            continue                                      # constant: decodes from offset exactly
+        out = q[z * P:(z + 1) * P, y * P:(y + 1) * P, x * P:(x + 1) * P]
+        if integer and scale[z, y, x] == 1:               # lossless: codes are value - min
+            np.subtract(region[window], region.dtype.type(vmin[z, y, x]), out=out, casting="unsafe")
+            continue
+        w = region[window].astype(np.float32)
+        codes = np.rint((w - vmin[z, y, x]) * (1 / scale[z, y, x]))
+        np.clip(codes, 0, 255, out=codes)
+        out[...] = codes
+        err = (codes[inner] * scale[z, y, x] + vmin[z, y, x]) - w[inner]
         vz, vy, vx = (min(B, v - i * B) for v, i in zip(valid, (z, y, x)))
         err = err[:vz, :vy, :vx].ravel()
         sq += float(np.dot(err, err))
-        count += err.size
         emax = max(emax, float(np.abs(err).max()))
+    count = int(sum(np.prod([min(B, v - i * B) for v, i in zip(valid, idx)])
+                    for idx in zip(*np.nonzero(flags != EMPTY))))
     return UnitBricks(offset=vmin, scale=scale, vmin=vmin, vmax=vmax, flags=flags,
                       occupancy=occupancy, q=q, err_sq_sum=sq, err_count=count, err_max=emax)
 
 
+def _bin_table(dtype: np.dtype, g0: float, to_bin: float) -> np.ndarray | None:
+    """Occupancy bin of every value of an 8/16-bit integer dtype (``None`` for other dtypes)."""
+    if dtype.itemsize > 2 or dtype.kind not in "iu":
+        return None
+    info = np.iinfo(dtype)
+    values = np.arange(info.min, info.max + 1, dtype=np.float64)
+    return np.clip((values - g0) * to_bin, 0, OCCUPANCY_BINS - 1).astype(np.uint8)
+
+
+def _bins(block: np.ndarray, lut: np.ndarray | None, g0: float, to_bin: float) -> np.ndarray:
+    """Occupancy bin (uint8) of every voxel of ``block``."""
+    if lut is not None:
+        lo = np.iinfo(block.dtype).min
+        return lut[block.astype(np.int32) - lo] if lo else lut[block]
+    b = (block.astype(np.float32) - np.float32(g0)) * np.float32(to_bin)
+    return np.clip(b, 0, OCCUPANCY_BINS - 1).astype(np.uint8)
+
+
 def downsample2(data: np.ndarray) -> np.ndarray:
-    """2× box-filtered down-sampling; an odd last voxel is replicated (clamp to edge)."""
+    """2× box-filtered down-sampling to float32; an odd last voxel is replicated (clamp to edge).
+
+    8/16-bit integers are summed exactly in a wider integer type before the one division.
+    """
     pad = [(0, n % 2) for n in data.shape]
     if any(p[1] for p in pad):
         data = np.pad(data, pad, mode="edge")
-    d = data.astype(np.float32, copy=False)
-    out = d[0::2] + d[1::2]
-    out = out[:, 0::2] + out[:, 1::2]
-    out = out[:, :, 0::2] + out[:, :, 1::2]
-    out *= np.float32(0.125)
-    return out
+    acc = {1: np.uint16 if data.dtype.kind == "u" else np.int16, 2: np.int32}.get(data.dtype.itemsize)
+    acc = acc if data.dtype.kind in "iu" and acc else np.float32
+    out = np.add(data[0::2], data[1::2], dtype=acc)
+    out = np.add(out[:, 0::2], out[:, 1::2], dtype=acc)
+    out = np.add(out[:, :, 0::2], out[:, :, 1::2], dtype=acc)
+    return np.multiply(out, np.float32(0.125), dtype=np.float32)

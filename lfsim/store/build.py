@@ -48,7 +48,7 @@ class BuildParams:
     apron: int = 2
     empty_below: float | None = None
     keep_level0: bool = True
-    zstd_level: int = 3
+    zstd_level: int = 1
     workers: int = 0
 
     def __post_init__(self):
@@ -237,8 +237,9 @@ class _Builder:
         fields = enc.fields()
         h = hashlib.sha256()
         for name in fmt.LEVEL_FIELDS:
-            h.update(np.ascontiguousarray(fields[name]).tobytes())
-        h.update(enc.q.tobytes())
+            h.update(np.ascontiguousarray(fields[name]))
+        if (enc.flags == STORED).any():  # otherwise q is all zeros, implied by the flags
+            h.update(enc.q)
         buf = io.BytesIO()
         np.savez(buf, **fields, err=np.array([enc.err_sq_sum, enc.err_count, enc.err_max]),
                  digest=np.frombuffer(h.digest(), np.uint8))

@@ -135,12 +135,13 @@ class BrickStore:
                 sl = lay.unit_bricks(level, unit)
                 h = hashlib.sha256()
                 for name in fmt.LEVEL_FIELDS:
-                    h.update(np.ascontiguousarray(getattr(lv, name)[sl]).tobytes())
+                    h.update(np.ascontiguousarray(getattr(lv, name)[sl]))
                 P = lay.padded
                 region = tuple(slice(s.start * P, s.stop * P) for s in sl)
                 q = self._guard(lambda: self._brick_array(level)[region].read().result(),
                                 f"level {level} unit {unit}")
-                h.update(q.tobytes())
+                if (lv.flags[sl] == STORED).any():
+                    h.update(q)
                 level_hash.update(h.digest())
             total.update(level_hash.digest())
         return total.hexdigest()

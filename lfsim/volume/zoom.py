@@ -107,7 +107,11 @@ class ZoomedSource(VolumeSource):
         starts = [s.start // k - 2 for s in region]
         stops = [(s.stop - 1) // k + 3 for s in region]
         inner = [slice(max(a, 0), min(b, n)) for a, b, n in zip(starts, stops, self.base.shape)]
-        block = self.base.read(*inner).astype(np.float32)
+        block = self.base.read(*inner)
+        if final and dtype.kind in "iu" and block.size and block.min() == block.max() == lo:
+            out[...] = lo  # empty space: cubic weights sum to 1 and detail scales (v - lo)
+            return out
+        block = block.astype(np.float32)
         block = block[np.ix_(*(np.clip(np.arange(a, b), s.start, s.stop - 1) - s.start
                                for a, b, s in zip(starts, stops, inner)))]
 
