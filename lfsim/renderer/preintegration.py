@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LfsimError
+from ._device import aligned
 from .transfer_function import TransferFunction, validate_value_range
 
 DEFAULT_RESOLUTION = 4096
@@ -201,9 +202,9 @@ class PreintegratedTF:
         Float64 = sys.modules[Float.__module__].Float64
         self.tf, self.value_range = tf, (lo, hi)
         for field in ("kt", "importance", "refraction"):
-            setattr(self, field, Float(_aligned(getattr(tables, field), np.float32)))
+            setattr(self, field, Float(aligned(getattr(tables, field), np.float32)))
             # float64 so that F(u1) − F(u0) of a short segment does not cancel to float32 noise
-            setattr(self, field + "_integral", Float64(_aligned(getattr(tables, field + "_integral"),
+            setattr(self, field + "_integral", Float64(aligned(getattr(tables, field + "_integral"),
                                                                 np.float64)))
         self.scale = dr.opaque(Float, 1.0 / (hi - lo))
         self.offset = dr.opaque(Float, -lo / (hi - lo))
@@ -294,16 +295,3 @@ def _difference(Fa, Fb, ca, cb, fa, fb, out_a, dout):
     return type(fb)(Fb - Fa) + (cb - ca) + fb * dout + (fb - fa) * out_a
 
 
-def _aligned(a: np.ndarray, dtype) -> np.ndarray:
-    """Flat private copy of ``a`` on a 64-byte boundary.
-
-    Dr.Jit's LLVM backend maps a NumPy array of matching dtype without copying and writes the
-    pointer's alignment (64 or 1) into the kernel, so tables at arbitrary NumPy addresses would
-    make every :meth:`PreintegratedTF.update` a different kernel (measured: a recompile).
-    """
-    a = np.ravel(a).astype(dtype)
-    buf = np.empty(a.size * a.itemsize + 64, np.uint8)
-    start = -buf.ctypes.data % 64
-    out = buf[start:start + a.size * a.itemsize].view(dtype)
-    out[:] = a
-    return out

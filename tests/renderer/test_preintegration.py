@@ -224,10 +224,10 @@ def test_bind_rejects_bad_input(m):
 def test_tables_are_uploaded_from_64_byte_aligned_memory():
     """Dr.Jit (LLVM) writes a mapped NumPy buffer's alignment into the kernel, so an update from an
     unaligned buffer would be a new kernel; the upload helper must always align."""
-    from lfsim.renderer.preintegration import _aligned
+    from lfsim.renderer._device import aligned
     for n in (1, 3, 17, 4096, 16384):
         for dtype in (np.float32, np.float64):
             src = np.arange(n, dtype=np.float64)[1:] if n > 1 else np.ones(1)
-            out = _aligned(src, dtype)
+            out = aligned(src, dtype)
             assert out.ctypes.data % 64 == 0 and out.dtype == dtype
             np.testing.assert_array_equal(out, src.astype(dtype))
