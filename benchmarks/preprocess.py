@@ -8,7 +8,8 @@ Each case runs ``lfsim preprocess`` in its own process, so that its peak RSS can
 - with ``--case``, one case of your own.
 
 MVoxel/s per core is the level-0 voxel count over (wall time × cores). It includes the source's
-statistics pass, the zoom, the pyramid, the bricks and the writes.
+statistics pass, the zoom, the pyramid, the bricks and the writes. ``build_*`` excludes the
+interpreter's start-up, which dominates the small case.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def run_case(name: str, args: list[str], workdir: Path) -> dict:
         "wall_s": round(wall, 2), "cpu_s": round(cpu, 2), "cores": cores,
         "mvoxel_per_s_per_core": round(voxels / wall / cores / 1e6, 2),
         "mvoxel_per_cpu_s": round(voxels / cpu / 1e6, 2),
+        "build_s": round(s["build_seconds"], 2),      # in-process, without interpreter start-up
+        "build_mvoxel_per_s_per_core": round(voxels / s["build_seconds"] / cores / 1e6, 2),
         "peak_rss_mb": round(after.ru_maxrss / 1024, 1),   # max over the children so far
         "store_mb": round(s["bytes_on_disk"] / 2**20, 1),
         "source_mb": round(s["source_bytes"] / 2**20, 1),

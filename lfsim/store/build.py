@@ -72,6 +72,7 @@ def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *
     """Build the store for ``source`` at ``out`` and return its manifest (see :mod:`.format`)."""
     out = Path(out)
     layout = OctreeLayout(tuple(source.shape), params.brick, params.apron)
+    t0 = time.perf_counter()
     created = _check_output(out, resume, force)
     stats = source.stats()
     if stats.nonfinite_count:
@@ -88,7 +89,6 @@ def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *
             _create_arrays(out, layout, source, params, build)
         else:
             _check_resumable(out, build)
-        t0 = time.perf_counter()
         builder = _Builder(out, layout, source, params, (stats.vmin, stats.vmax))
         builder.run(progress)
         return _finish(out, layout, source, params, build, builder, time.perf_counter() - t0)

@@ -1,0 +1,214 @@
+"""The light field as one multi-part OpenEXR file: one part per projector image, with its pose.
+
+Part ``k`` is named ``proj_NN`` after its projector index (``views[k]``, zero-padded to two digits,
+more if the display has more than 100 projectors) and holds that projector's image as the
+channels ``R, G, B, A`` (premultiplied, linear, rows top first: pixel ``(i, j)`` is
+``image[j, i]``, as :class:`.rays.RayBatch` orders lanes). Every part header carries:
+
+==================================  =====================================================
+``view``                            the part name (EXR's standard multi-view attribute)
+``lfsim.projector.index``           int, projector index
+``lfsim.projector.position``        V3d, centre of projection ``E`` (m; virtual if mirrored)
+``lfsim.projector.physical``        V3d, where the hardware sits (m)
+``lfsim.projector.orientation``     M33d, projector -> display rotation (columns right, up,
+                                    forward)
+``lfsim.projector.frustum_x``       V2d, off-axis frustum ``(left, right)`` tangents
+``lfsim.projector.frustum_y``       V2d, ``(bottom, top)`` tangents
+``lfsim.projector.lens_fov_deg``    V2d, horizontal and vertical lens field of view (deg)
+``lfsim.projector.resolution``      V2i, ``(n_x, n_y)`` of the image (the file's, which may
+                                    be a preview resolution, not the display's)
+``lfsim.projector.mirrored``        int, 1 if the light reaches the screen via a side mirror
+``lfsim.display``                   string, the whole :class:`.Display` as JSON
+                                    (:meth:`Display.to_dict`); the authoritative copy
+``lfsim.display.observer``          V3d, the virtual observer ``V`` (m)
+``lfsim.display.h``                 float, Eq. 1's ``h`` (EXR floats are 32-bit: the exact
+                                    value is in the JSON)
+``lfsim.extra``                     string, JSON of the caller's ``extra`` dict, if any
+==================================  =====================================================
+
+Pixels are stored as float32 (``dtype='float32'``, the default: bit-exact round trip) or half
+(``dtype='float16'``: half the size, 11-bit mantissa, values above 65504 are refused). Files are
+written to a temporary name in the target folder and renamed, so a failed write leaves nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..errors import LfsimError
+from .display import Display
+
+_DTYPES = {"float32": np.float32, "float16": np.float16}
+_HALF_MAX = float(np.finfo(np.float16).max)
+
+
+def part_name(index: int, count: int) -> str:
+    """``proj_07``: the part name of projector ``index`` of a ``count``-projector display."""
+    return f"proj_{index:0{max(2, len(str(count - 1)))}d}"
+
+
+def write_lightfield(path: str | Path, images, display: Display, views: Sequence[int] | None = None,
+                     *, extra: dict[str, Any] | None = None, dtype: str = "float32") -> Path:
+    """Write projector images as a multi-part EXR, atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file (conventionally ``*.exr``); replaced if it exists.
+    images : array_like, shape (n_views, H, W, 4)
+        Premultiplied linear RGBA of each view, rows top first. Must be finite.
+    display : Display
+        The display the images were rendered for.
+    views : sequence of int, optional
+        Projector index of each image (default ``0 .. n_views-1``, which must then equal the
+        display's projector count).
+    extra : dict, optional
+        JSON-serialisable metadata (renderer settings, volume name) stored in every part.
+    dtype : {'float32', 'float16'}
+        Pixel type in the file.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    import OpenEXR
+
+    images, views = _check_images(images, display, views, dtype)
+    extra_json = _extra_json(extra)
+    display_json = json.dumps(display.to_dict(), sort_keys=True)
+    parts = []
+    for k, view in enumerate(views):
+        header = _part_header(display, view, images.shape[2], images.shape[1], display_json)
+        header.update(compression=OpenEXR.ZIP_COMPRESSION, type=OpenEXR.scanlineimage)
+        if extra_json is not None:
+            header["lfsim.extra"] = extra_json
+        name = part_name(view, display.projector_count)
+        parts.append(OpenEXR.Part(header, {"RGBA": np.ascontiguousarray(images[k])}, name=name))
+    path = Path(path)
+    _atomic_write(path, lambda tmp: OpenEXR.File(parts).write(str(tmp)))
+    return path
+
+
+def read_lightfield(path: str | Path) -> tuple[np.ndarray, Display, list[int], list[dict]]:
+    """Read a file written by :func:`write_lightfield`.
+
+    Returns
+    -------
+    images : ndarray, shape (n_views, H, W, 4)
+        RGBA in the file's pixel type (float32 or float16).
+    display : Display
+        Rebuilt from the ``lfsim.display`` JSON of the first part.
+    views : list of int
+        Projector index of each image.
+    headers : list of dict
+        The raw header of each part (OpenEXR's attribute values).
+    """
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise LfsimError(f"light-field file {path} not found")
+    try:
+        f = OpenEXR.File(str(path))
+    except Exception as e:  # OpenEXR raises plain RuntimeError on corrupt files
+        raise LfsimError(f"{path}: not a readable OpenEXR file ({e})") from None
+    headers = [dict(p.header) for p in f.parts]
+    if not headers or any("lfsim.display" not in h for h in headers):
+        raise LfsimError(f"{path}: not an lfsim light field (a part lacks 'lfsim.display'); "
+                         "write it with lfsim.display_model.exr.write_lightfield")
+    display = Display.from_dict(json.loads(headers[0]["lfsim.display"]), source=str(path))
+    views = [int(h["lfsim.projector.index"]) for h in headers]
+    images = np.stack([_rgba(p, path) for p in f.parts])
+    return images, display, views, headers
+
+
+# -- helpers ---------------------------------------------------------------------------------
+def _check_images(images, display: Display, views, dtype: str) -> tuple[np.ndarray, list[int]]:
+    """Validate shape, view list and values; return the images in the file's dtype."""
+    if dtype not in _DTYPES:
+        raise LfsimError(f"dtype must be one of {', '.join(_DTYPES)} (got {dtype!r})")
+    a = np.asarray(images)
+    if a.ndim != 4 or a.shape[-1] != 4 or min(a.shape) < 1:
+        raise LfsimError(f"images must have shape (n_views, H, W, 4) RGBA (got {a.shape})")
+    n = display.projector_count
+    if views is None and a.shape[0] != n:
+        raise LfsimError(f"got {a.shape[0]} images for a display of {n} projectors; pass one "
+                         "image per projector or the views they show")
+    views = list(range(n)) if views is None else [int(v) for v in views]
+    if len(views) != a.shape[0]:
+        raise LfsimError(f"got {a.shape[0]} images for {len(views)} views; pass one image per view")
+    if any(v < 0 or v >= n for v in views) or len(set(views)) != len(views):
+        raise LfsimError(f"views must be distinct projector indices in [0, {n - 1}] (got {views})")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        k = int(np.argwhere(bad)[0, 0])
+        raise LfsimError(f"images contain {int(bad.sum())} NaN/inf values (first in view "
+                         f"{views[k]}); fix the renderer output before writing")
+    if dtype == "float16" and np.abs(a).max() > _HALF_MAX:
+        raise LfsimError(f"values up to {np.abs(a).max():.3g} exceed the half-float range "
+                         f"({_HALF_MAX:g}); write with dtype='float32'")
+    return a.astype(_DTYPES[dtype], copy=False), views
+
+
+def _part_header(display: Display, view: int, width: int, height: int, display_json: str) -> dict:
+    p = display.projectors[view]
+    l, r, b, t = p.frustum
+    return {
+        "view": part_name(view, display.projector_count),
+        "lfsim.projector.index": int(view),
+        "lfsim.projector.position": np.array(p.position, dtype=np.float64),
+        "lfsim.projector.physical": np.array(p.physical_position, dtype=np.float64),
+        "lfsim.projector.orientation": np.asarray(p.orientation, dtype=np.float64),
+        "lfsim.projector.frustum_x": np.array([l, r], dtype=np.float64),
+        "lfsim.projector.frustum_y": np.array([b, t], dtype=np.float64),
+        "lfsim.projector.lens_fov_deg": np.array(p.lens_fov_deg, dtype=np.float64),
+        "lfsim.projector.resolution": np.array([width, height], dtype=np.int32),
+        "lfsim.projector.mirrored": int(p.mirrored),
+        "lfsim.display": display_json,
+        "lfsim.display.observer": np.asarray(display.observer, dtype=np.float64),
+        "lfsim.display.h": float(display.h),
+    }
+
+
+def _extra_json(extra) -> str | None:
+    if extra is None:
+        return None
+    if not isinstance(extra, dict):
+        raise LfsimError(f"extra must be a dict of JSON-serialisable values "
+                         f"(got {type(extra).__name__})")
+    try:
+        return json.dumps(extra, sort_keys=True)
+    except (TypeError, ValueError) as e:
+        raise LfsimError(f"extra must be JSON-serialisable ({e}); "
+                         "convert arrays with .tolist()") from None
+
+
+def _rgba(part, path: Path) -> np.ndarray:
+    ch = part.channels
+    if "RGBA" in ch:
+        return ch["RGBA"].pixels
+    missing = [c for c in "RGBA" if c not in ch]
+    if missing:
+        raise LfsimError(f"{path}: part {part.name()!r} lacks channel(s) {', '.join(missing)}")
+    return np.stack([ch[c].pixels for c in "RGBA"], axis=-1)
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Run ``write(tmp)`` on a temporary file beside ``path``, then rename it onto ``path``."""
+    if not path.parent.is_dir():
+        raise LfsimError(f"folder {path.parent} does not exist; create it first")
+    # a fresh name (not mkstemp) so the file gets the usual permissions
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

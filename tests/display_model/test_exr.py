@@ -1,0 +1,140 @@
+"""Multi-part EXR light fields: round trip of names, poses, display and pixels; atomic writes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from lfsim.display_model import Display
+from lfsim.display_model import exr
+from lfsim.errors import LfsimError
+
+
+@pytest.fixture(scope="module")
+def small():
+    return Display.preset("small")
+
+
+def _images(n, h=6, w=8, seed=0):
+    rng = np.random.default_rng(seed)
+    a = rng.random((n, h, w, 4), dtype=np.float32) * 3.0
+    a[..., 3] = np.clip(a[..., 3], 0, 1)
+    return a
+
+
+def test_round_trip_float32_is_bit_exact(tmp_path, small):
+    images = _images(small.projector_count)
+    path = exr.write_lightfield(tmp_path / "lf.exr", images, small, extra={"volume": "neghip"})
+    got, display, views, headers = exr.read_lightfield(path)
+    assert got.dtype == np.float32 and got.shape == images.shape
+    assert np.array_equal(got.view(np.uint32), images.view(np.uint32))
+    assert display == small and display.to_dict() == small.to_dict()
+    assert views == list(range(small.projector_count))
+    assert [h["name"] for h in headers] == [f"proj_{k:02d}" for k in range(8)]
+    assert [h["view"] for h in headers] == [h["name"] for h in headers]
+    assert json.loads(headers[0]["lfsim.extra"]) == {"volume": "neghip"}
+
+
+def test_part_headers_carry_projector_pose(tmp_path, small):
+    views = [6, 1, 3]
+    exr.write_lightfield(tmp_path / "lf.exr", _images(3), small, views)
+    _, _, got_views, headers = exr.read_lightfield(tmp_path / "lf.exr")
+    assert got_views == views
+    for view, h in zip(views, headers):
+        p = small.projectors[view]
+        assert h["name"] == f"proj_{view:02d}"
+        assert h["lfsim.projector.index"] == view
+        np.testing.assert_array_equal(h["lfsim.projector.position"], p.position)   # doubles: exact
+        np.testing.assert_array_equal(h["lfsim.projector.physical"], p.physical_position)
+        np.testing.assert_array_equal(h["lfsim.projector.orientation"], p.orientation)
+        np.testing.assert_array_equal(h["lfsim.projector.frustum_x"], p.frustum[:2])
+        np.testing.assert_array_equal(h["lfsim.projector.frustum_y"], p.frustum[2:])
+        np.testing.assert_array_equal(h["lfsim.projector.lens_fov_deg"], p.lens_fov_deg)
+        np.testing.assert_array_equal(h["lfsim.projector.resolution"], (8, 6))
+        assert h["lfsim.projector.mirrored"] == int(p.mirrored)
+        np.testing.assert_array_equal(h["lfsim.display.observer"], small.observer)
+        assert h["lfsim.display.h"] == pytest.approx(small.h, rel=1e-7)
+
+
+def test_mirrored_display_and_wide_part_names(tmp_path):
+    d = Display.from_dict({**Display.preset("small").to_dict(), "name": "m"} | {
+        "projectors": {**Display.preset("small").to_dict()["projectors"], "count": 120,
+                       "mirrors": True, "resolution": [4, 3]}})
+    assert any(p.mirrored for p in d.projectors)
+    views = [0, 7, 119]
+    exr.write_lightfield(tmp_path / "m.exr", _images(3, 3, 4), d, views)
+    _, display, _, headers = exr.read_lightfield(tmp_path / "m.exr")
+    assert display == d
+    assert [h["name"] for h in headers] == ["proj_000", "proj_007", "proj_119"]
+    assert [h["lfsim.projector.mirrored"] for h in headers] == [int(d.projectors[v].mirrored)
+                                                                for v in views]
+
+
+def test_half_round_trip_and_size(tmp_path, small):
+    images = _images(small.projector_count, 48, 64)
+    exr.write_lightfield(tmp_path / "f.exr", images, small)
+    exr.write_lightfield(tmp_path / "h.exr", images, small, dtype="float16")
+    got, *_ = exr.read_lightfield(tmp_path / "h.exr")
+    assert got.dtype == np.float16
+    assert np.array_equal(got, images.astype(np.float16))          # exact after the one rounding
+    assert (tmp_path / "h.exr").stat().st_size < 0.75 * (tmp_path / "f.exr").stat().st_size
+    with pytest.raises(LfsimError, match="half-float range"):
+        exr.write_lightfield(tmp_path / "x.exr", images * 1e5, small, dtype="float16")
+
+
+@pytest.mark.parametrize("bad, views, match", [
+    (np.zeros((7, 4, 4, 4), np.float32), None, "7 images for a display of 8"),
+    (np.zeros((2, 4, 4, 4), np.float32), [0, 1, 2], "2 images for 3 views"),
+    (np.zeros((2, 4, 4, 3), np.float32), [0, 1], r"shape \(n_views, H, W, 4\)"),
+    (np.zeros((4, 4, 4), np.float32), None, "shape"),
+    (np.zeros((2, 4, 4, 4), np.float32), [0, 8], "distinct projector indices"),
+    (np.zeros((2, 4, 4, 4), np.float32), [3, 3], "distinct projector indices"),
+])
+def test_bad_input(tmp_path, small, bad, views, match):
+    with pytest.raises(LfsimError, match=match):
+        exr.write_lightfield(tmp_path / "x.exr", bad, small, views)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_nan_images_are_refused(tmp_path, small):
+    images = _images(2)
+    images[1, 2, 3, 0] = np.nan
+    with pytest.raises(LfsimError, match="1 NaN/inf values \\(first in view 5\\)"):
+        exr.write_lightfield(tmp_path / "x.exr", images, small, [4, 5])
+    with pytest.raises(LfsimError, match="JSON"):
+        exr.write_lightfield(tmp_path / "x.exr", _images(2), small, [4, 5],
+                             extra={"a": np.zeros(2)})
+
+
+def test_failed_write_leaves_nothing_and_keeps_old_file(tmp_path, small, monkeypatch):
+    import OpenEXR
+    path = tmp_path / "lf.exr"
+    exr.write_lightfield(path, _images(1), small, [0])
+    before = path.read_bytes()
+
+    class Broken(OpenEXR.File):
+        def write(self, filename):
+            with open(filename, "wb") as f:                         # half-written output
+                f.write(b"v/1\x01partial")
+            raise RuntimeError("disk full")
+
+    monkeypatch.setattr(OpenEXR, "File", Broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        exr.write_lightfield(path, _images(1, seed=1), small, [0])
+    assert [p.name for p in tmp_path.iterdir()] == ["lf.exr"]
+    assert path.read_bytes() == before
+
+
+def test_read_errors(tmp_path):
+    with pytest.raises(LfsimError, match="not found"):
+        exr.read_lightfield(tmp_path / "missing.exr")
+    (tmp_path / "junk.exr").write_bytes(b"not an exr")
+    with pytest.raises(LfsimError, match="not a readable OpenEXR"):
+        exr.read_lightfield(tmp_path / "junk.exr")
+    import OpenEXR
+    OpenEXR.File({"type": OpenEXR.scanlineimage},
+                 {"RGBA": np.zeros((2, 2, 4), np.float32)}).write(str(tmp_path / "plain.exr"))
+    with pytest.raises(LfsimError, match="not an lfsim light field"):
+        exr.read_lightfield(tmp_path / "plain.exr")
