@@ -1,0 +1,116 @@
+"""Observer prediction time per eye view: Mitsuba + all_projectors integrator vs the analytic
+predictor, on the default display (holovizio72: 72 projectors, 800x600 synthetic images).
+
+Measures, on this machine's CPU (LLVM backend, all cores), the best of ``--repeats`` runs after
+one warm-up (which also compiles the kernels; scene loading and the analytic predictor's
+one-off image upload are reported apart) at the eye resolution ``--width`` x ``--height``
+(default 1920x1080), plus the analytic predictor with ``--batch`` eyes in one kernel, and the
+agreement of the two (PSNR, SSIM). Writes JSON to ``--out`` (default stdout)::
+
+    .venv/bin/python benchmarks/observer.py --out benchmarks/observer.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+
+def _images(display) -> np.ndarray:
+    nx, ny = display.projector_resolution
+    jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
+    out = np.empty((display.projector_count, ny, nx, 3), np.float32)
+    for k in range(display.projector_count):
+        out[k, ..., 0] = (ii + 0.5) / nx
+        out[k, ..., 1] = (jj + 0.5) / ny
+        out[k, ..., 2] = 0.5 + 0.5 * np.sin(k / 5.0)
+    return out
+
+
+def _best(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--width", type=int, default=1920)
+    ap.add_argument("--height", type=int, default=1080)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+
+    from lfsim import backend
+    backend.select("llvm")
+    import drjit as dr
+    import mitsuba as mi
+    mi.set_variant(backend.mitsuba_variant())
+
+    from lfsim.display_model import Display
+    from lfsim.observer import EyeCamera, predict_views, prepare_images, psnr, ssim
+    from lfsim.observer.scene import build_scene, render_eye_view
+
+    display = Display.preset("holovizio72")
+    images = _images(display)
+    res = (args.width, args.height)
+    cam = EyeCamera((0.1, 0.05, 2.0), resolution=res)
+
+    t = time.perf_counter()
+    scene = build_scene(display, images, cam)
+    load_s = time.perf_counter() - t
+    mitsuba_img = {}
+
+    def run_mitsuba():
+        mitsuba_img["v"] = render_eye_view(scene)
+
+    mitsuba_s = _best(run_mitsuba, args.repeats)
+    t = time.perf_counter()
+    uploaded = prepare_images(images, display)
+    dr.eval(uploaded.texels)
+    upload_s = time.perf_counter() - t
+    analytic_img = {}
+
+    def run_analytic():
+        analytic_img["v"] = predict_views(display, uploaded, [cam])[0]
+
+    analytic_s = _best(run_analytic, args.repeats)
+    eyes = [EyeCamera((x, 0.05, 2.0), resolution=res)
+            for x in np.linspace(-0.6, 0.6, args.batch)]
+    batch_s = _best(lambda: predict_views(display, uploaded, eyes), max(1, args.repeats - 1))
+
+    a, m = analytic_img["v"], mitsuba_img["v"]
+    report = {
+        "benchmark": "observer eye view",
+        "display": "holovizio72 (72 x 800x600 projectors)",
+        "eye_resolution": list(res),
+        "machine": {"cpu": platform.processor() or platform.machine(),
+                    "cores": len(os.sched_getaffinity(0)), "drjit_threads": dr.thread_count(),
+                    "backend": "llvm"},
+        "scene_load_s": round(load_s, 3),
+        "mitsuba_all_projectors_1spp_s": round(mitsuba_s, 3),
+        "analytic_image_upload_s": round(upload_s, 3),
+        "analytic_s": round(analytic_s, 3),
+        "analytic_batched_s_per_view": round(batch_s / args.batch, 3),
+        "analytic_batch": args.batch,
+        "agreement": {"psnr_db": round(psnr(a, m), 2), "ssim": round(ssim(a, m), 5)},
+    }
+    text = json.dumps(report, indent=2)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

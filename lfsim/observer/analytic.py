@@ -1,0 +1,223 @@
+"""The analytic observer: the Mitsuba model evaluated directly in plain Dr.Jit (no Mitsuba).
+
+For every eye pixel: the pixel's ray meets the screen at ``X``; every projector ``E`` whose beam
+through ``X`` can reach the eye contributes
+
+    L += img_E(i, j) * lobe(X - E, eye - X)          (lobe: :func:`.diffuser.lobe`)
+
+where ``(i, j)`` are the continuous pixel coordinates of ``X`` (:meth:`Projector.screen_to_pixel`,
+the same for all projectors, whose images all cover the screen) and ``img_E`` is read with
+bilinear filtering, edges clamped, as Mitsuba's ``bitmap`` texture does. Because the horizontal
+lobe is narrow, only a few projectors contribute: the beam slope ``a_E = (X_x - E_x) / (X_z - E_z)``
+falls monotonically along the row, so a binary search finds the first projector within
+``Diffuser.horizontal_reach`` of the eye's slope ``a_eye = (eye_x - X_x) / (eye_z - X_z)``, and the
+loop stops at the last one (exact for a box profile, < 1e-9 of the peak for a Gaussian). Rays
+missing the screen see the ambient radiance; screen points add ``ambient_reflectance * ambient``.
+
+All eyes of a batch are evaluated in one kernel (lanes: eye, then row, then column).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import LfsimError
+from ._images import as_image_stack
+from .diffuser import Diffuser, lobe
+from .eye import EyeCamera
+
+
+@dataclass(frozen=True)
+class ProjectorImages:
+    """Projector images uploaded once for repeated predictions (see :func:`prepare_images`).
+
+    Attributes: ``texels`` (flat Dr.Jit Float, ``(N, n_y, n_x, 3)`` order) and ``shape``.
+    """
+
+    texels: object
+    shape: tuple[int, int, int, int]
+
+    def __repr__(self) -> str:
+        n, ny, nx, _ = self.shape
+        return f"ProjectorImages({n} x {nx}x{ny} RGB)"
+
+
+def prepare_images(images, display, module=None) -> ProjectorImages:
+    """Validate and upload ``images`` (N, n_y, n_x[, C]) once; pass the result to
+    :func:`predict_views` instead of the array to skip the upload (~0.4 s for 72 x 800x600)."""
+    if module is None:
+        from .. import backend
+        module = backend.array_module()
+    stack = as_image_stack(images, display.projector_count)
+    return ProjectorImages(texels=module.Float(stack.ravel()), shape=stack.shape)
+
+
+def predict_views(display, images, cameras: Sequence[EyeCamera], *,
+                  diffuser: Diffuser | None = None, ambient: float = 0.0,
+                  ambient_reflectance: float = 0.0, module=None) -> np.ndarray:
+    """What each pinhole eye in ``cameras`` sees, ``(K, H, W, 3)`` float32 linear radiance.
+
+    Parameters
+    ----------
+    display : Display
+        Screen and projector row.
+    images : array, (N, n_y, n_x[, C]), or ProjectorImages
+        One linear image per projector (irradiance on the screen), or :func:`prepare_images`.
+    cameras : sequence of EyeCamera
+        Pinhole eyes, all of the same resolution.
+    diffuser : Diffuser, optional
+        Default :meth:`Diffuser.for_display`.
+    ambient, ambient_reflectance : float
+        Room light radiance and the screen's diffuse reflectance (as in :func:`.scene.build_scene`).
+    module : module, optional
+        Dr.Jit array namespace; default :func:`lfsim.backend.array_module`.
+    """
+    import drjit as dr
+
+    if module is None:
+        from .. import backend
+        module = backend.array_module()
+    m = module
+    cams = list(cameras)
+    if not cams:
+        raise LfsimError("predict_views needs at least one EyeCamera")
+    if len({c.resolution for c in cams}) != 1:
+        raise LfsimError("all eye cameras of one batch must share a resolution; split the batch")
+    if any(c.pupil_diameter > 0 for c in cams):
+        raise LfsimError("the analytic predictor models a pinhole eye; set pupil_diameter = 0 "
+                         "or render with Mitsuba (render_eye_view)")
+    diffuser = diffuser or Diffuser.for_display(display)
+    if not isinstance(images, ProjectorImages):
+        images = prepare_images(images, display, m)
+    elif images.shape[0] != display.projector_count:
+        raise LfsimError(f"prepared images are for {images.shape[0]} projectors, the display has "
+                         f"{display.projector_count}")
+    n_proj, ny, nx, _ = images.shape
+    (W, H), (sw, sh) = cams[0].resolution, display.screen_size
+
+    # ---- per-eye constants: position, frame, tangent of half the fov ------------------------
+    per_eye = np.array([[*c.position, *np.concatenate(c.frame()),
+                         math.tan(math.radians(c.fov_for(display.screen_size)) / 2)]
+                        for c in cams], dtype=np.float32)                       # (K, 13)
+    eyes = m.Float(per_eye.ravel())
+    pos = display.projector_positions.astype(np.float32)
+    ex, ez = m.Float(pos[:, 0]), m.Float(pos[:, 2])
+    ey = m.Float(pos[:, 1])
+    tex = images.texels
+    a_row = (0.0 - pos[:, 0]) / (0.0 - pos[:, 2])
+    monotone = bool(np.all(np.diff(a_row) < 0)) if n_proj > 1 else True
+
+    # ---- lane -> (eye, pixel) -> ray -> screen point X ------------------------------------
+    lane = dr.arange(m.UInt32, len(cams) * W * H)
+    k_eye = lane // (W * H)
+    rest = lane - k_eye * (W * H)
+    py = rest // W
+    px = rest - py * W
+    g = [dr.gather(m.Float, eyes, k_eye * 13 + c) for c in range(13)]
+    o = m.Array3f(g[0], g[1], g[2])
+    left, up, fwd = m.Array3f(g[3], g[4], g[5]), m.Array3f(g[6], g[7], g[8]), m.Array3f(g[9], g[10], g[11])
+    tx = g[12]
+    u = (m.Float(px) + 0.5) * (1.0 / W)
+    v = (m.Float(py) + 0.5) * (1.0 / H)
+    d = left * ((1.0 - 2.0 * u) * tx) + up * ((1.0 - 2.0 * v) * (tx * (H / W))) + fwd
+    t = -o.z / d.z
+    x = o + d * t
+    on = (d.z < 0) & (dr.abs(x.x) <= sw / 2) & (dr.abs(x.y) <= sh / 2)
+    to_eye = o - x
+
+    # ---- bilinear footprint of X in every image (the same pixel grid for all projectors) ---
+    fi = dr.clip((x.x + sw / 2) * (nx / sw) - 0.5, -0.5, nx - 0.5)
+    fj = dr.clip((sh / 2 - x.y) * (ny / sh) - 0.5, -0.5, ny - 0.5)
+    i0f, j0f = dr.floor(fi), dr.floor(fj)
+    wi, wj = fi - i0f, fj - j0f
+    i0 = m.UInt32(dr.maximum(i0f, 0.0))
+    j0 = m.UInt32(dr.maximum(j0f, 0.0))
+    i1 = m.UInt32(dr.minimum(i0f + 1.0, nx - 1.0))
+    j1 = m.UInt32(dr.minimum(j0f + 1.0, ny - 1.0))
+
+    # ---- the contributing projectors: binary search on the beam slope --------------------
+    reach = float(diffuser.horizontal_reach)
+    a_eye = to_eye.x / to_eye.z
+
+    def slope(k):
+        return (x.x - dr.gather(m.Float, ex, k)) / (x.z - dr.gather(m.Float, ez, k))
+
+    lo = dr.zeros(m.UInt32, dr.width(lane))
+    if monotone and n_proj > 1:
+        hi = dr.full(m.UInt32, n_proj, dr.width(lane))
+
+        def search(lo, hi):
+            mid = (lo + hi) // 2
+            right = slope(dr.minimum(mid, n_proj - 1)) <= a_eye + reach
+            return dr.select(right, lo, mid + 1), dr.select(right, mid, hi)
+
+        lo, hi = dr.while_loop((lo, hi), lambda lo, hi: lo < hi, search, label="find_projector")
+
+    # ---- sum over projectors ------------------------------------------------------------
+    def texel(k, i, j):
+        return dr.gather(m.Array3f, tex, (k * ny + j) * nx + i)
+
+    def body(k, L):
+        e = m.Array3f(dr.gather(m.Float, ex, k), dr.gather(m.Float, ey, k), dr.gather(m.Float, ez, k))
+        c = dr.lerp(dr.lerp(texel(k, i0, j0), texel(k, i1, j0), wi),
+                    dr.lerp(texel(k, i0, j1), texel(k, i1, j1), wi), wj)
+        return k + 1, L + c * lobe(diffuser, x - e, to_eye)
+
+    def more(k, L):
+        inside = on & (k < n_proj)
+        if monotone:
+            inside &= slope(dr.minimum(k, n_proj - 1)) >= a_eye - reach
+        return inside
+
+    _, L = dr.while_loop((lo, m.Array3f(0.0)), more, body, label="sum_projectors")
+
+    # ---- room light ---------------------------------------------------------------------
+    if ambient > 0:
+        L = dr.select(on, L + ambient_reflectance * ambient, m.Array3f(ambient))
+    dr.eval(L)
+    out = np.stack([np.asarray(L.x), np.asarray(L.y), np.asarray(L.z)], axis=-1)
+    return out.reshape(len(cams), H, W, 3).astype(np.float32)
+
+
+def predict_view(display, images, camera: EyeCamera, **kwargs) -> np.ndarray:
+    """One eye: :func:`predict_views` for ``[camera]``, ``(H, W, 3)``."""
+    return predict_views(display, images, [camera], **kwargs)[0]
+
+
+def reference_pixel(display, images, eye, screen_point, diffuser: Diffuser | None = None):
+    """Slow NumPy reference of one screen point seen from ``eye`` (both (3,) m): RGB (3,).
+
+    Sums over all projectors with nearest-free bilinear lookups written out by hand.
+    """
+    diffuser = diffuser or Diffuser.for_display(display)
+    stack = as_image_stack(images, display.projector_count).astype(np.float64)
+    eye, xp = np.asarray(eye, float), np.asarray(screen_point, float)
+    w_h, w_v = diffuser.widths
+    out = np.zeros(3)
+    for p, img in zip(display.projectors, stack):
+        ny, nx = img.shape[:2]
+        fi = np.clip((xp[0] + display.screen_width / 2) * nx / display.screen_width - 0.5, -0.5, nx - 0.5)
+        fj = np.clip((display.screen_height / 2 - xp[1]) * ny / display.screen_height - 0.5, -0.5, ny - 0.5)
+        i0, j0 = int(np.floor(fi)), int(np.floor(fj))
+        a, b = fi - i0, fj - j0
+        c = lambda i, j: img[min(max(j, 0), ny - 1), min(max(i, 0), nx - 1)]  # noqa: E731
+        col = ((1 - a) * (1 - b) * c(i0, j0) + a * (1 - b) * c(i0 + 1, j0)
+               + (1 - a) * b * c(i0, j0 + 1) + a * b * c(i0 + 1, j0 + 1))
+        d_in, d_out = xp - np.asarray(p.position), eye - xp
+        da = d_out[0] / d_out[2] - d_in[0] / d_in[2]
+        db = d_out[1] / d_out[2] - d_in[1] / d_in[2]
+        prof = _profile_np(da, w_h, diffuser.profile) * _profile_np(db, w_v, diffuser.profile)
+        sec2 = 1 + (d_out[0] ** 2 + d_out[1] ** 2) / d_out[2] ** 2
+        out += col * diffuser.transmittance * prof * sec2 ** 2
+    return out
+
+
+def _profile_np(delta, width, profile):
+    if profile == "box":
+        return (abs(delta) <= width / 2) / width
+    sigma = width / (2 * math.sqrt(2 * math.log(2)))
+    return math.exp(-0.5 * (delta / sigma) ** 2) / (math.sqrt(2 * math.pi) * sigma)

@@ -1,0 +1,67 @@
+"""Image-comparison metrics for predicted eye views: PSNR, SSIM, FLIP.
+
+All take ``(H, W)`` or ``(H, W, C)`` arrays, the test image first and the reference second, and a
+``data_range`` (default: the reference's peak, so linear radiance images need no scaling). SSIM is
+scikit-image's (``channel_axis`` for colour, Gaussian-weighted as in Wang et al. 2004); FLIP is
+NVIDIA's ``flip-evaluator`` (HDR mode on linear images), imported lazily.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import LfsimError
+
+
+def _pair(test, reference) -> tuple[np.ndarray, np.ndarray]:
+    t, r = np.asarray(test, dtype=np.float64), np.asarray(reference, dtype=np.float64)
+    if t.shape != r.shape:
+        raise LfsimError(f"images to compare differ in shape: {t.shape} vs {r.shape}")
+    if t.ndim not in (2, 3) or t.size == 0:
+        raise LfsimError(f"images must be (H, W) or (H, W, C) (got shape {t.shape})")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(r))):
+        raise LfsimError("images to compare contain NaN or infinite values")
+    return t, r
+
+
+def _range(r: np.ndarray, data_range: float | None) -> float:
+    peak = float(np.abs(r).max()) if data_range is None else float(data_range)
+    if not peak > 0:
+        raise LfsimError("data_range must be > 0 (the reference image is all zero; give one)")
+    return peak
+
+
+def psnr(test, reference, data_range: float | None = None) -> float:
+    """Peak signal-to-noise ratio in dB, ``10 log10(range^2 / MSE)``; ``inf`` if identical."""
+    t, r = _pair(test, reference)
+    mse = float(np.mean((t - r) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(_range(r, data_range) ** 2 / mse)
+
+
+def ssim(test, reference, data_range: float | None = None) -> float:
+    """Mean structural similarity (scikit-image, Gaussian window sigma 1.5), in [-1, 1]."""
+    from skimage.metrics import structural_similarity
+
+    t, r = _pair(test, reference)
+    kw = {"channel_axis": -1} if t.ndim == 3 else {}
+    return float(structural_similarity(t, r, data_range=_range(r, data_range),
+                                       gaussian_weights=True, sigma=1.5,
+                                       use_sample_covariance=False, **kw))
+
+
+def flip(test, reference, data_range: float | None = None, ppd: float = 67.0) -> float:
+    """Mean HDR-FLIP error (0 identical, larger worse) of linear RGB ``(H, W, 3)`` images,
+    both divided by ``data_range`` first; ``ppd`` is pixels per degree of visual angle."""
+    try:
+        import flip_evaluator
+    except ImportError:
+        raise LfsimError("FLIP needs the flip-evaluator package: pip install flip-evaluator") from None
+    t, r = _pair(test, reference)
+    if t.ndim != 3 or t.shape[-1] != 3:
+        raise LfsimError(f"FLIP compares RGB images (H, W, 3) (got shape {t.shape})")
+    s = _range(r, data_range)
+    _, mean, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),
+                                         np.clip(t / s, 0, None).astype(np.float32), "HDR",
+                                         inputsRGB=False, applyMagma=False,
+                                         parameters={"ppd": float(ppd)})
+    return float(mean)
