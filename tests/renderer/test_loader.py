@@ -1,0 +1,139 @@
+"""The asynchronous brick loader: exact bricks, coalescing, priorities, cancellation, shutdown."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from lfsim.errors import LfsimError
+from lfsim.renderer.loader import BrickLoader
+from lfsim.renderer.spatial_index import pack_keys, unpack_keys
+
+from ._stores import neghip_store  # noqa: F401  (fixture)
+
+
+class GatedStore:
+    """A store whose reads wait for ``gate`` and are logged (to control the thread's timing)."""
+
+    def __init__(self, store, fail: bool = False):
+        self.store, self.layout, self.path = store, store.layout, store.path
+        self.gate, self.reads, self.fail = threading.Event(), [], fail
+        self.started = threading.Event()
+
+    def read_bricks(self, level, indices):
+        self.started.set()
+        self.gate.wait(10)
+        if self.fail:
+            raise LfsimError("corrupt chunk (test)")
+        idx = np.asarray(indices).reshape(-1, 3)
+        self.reads.append([int(pack_keys(level, *i)) for i in idx])
+        return self.store.read_bricks(level, idx)
+
+
+def some_keys(store, n_per_level=6):
+    keys = []
+    for level in range(store.layout.levels):
+        grid = store.layout.grid(level)
+        idx = np.argwhere(np.ones(grid, bool))[:n_per_level]
+        keys.append(pack_keys(level, idx[:, 0], idx[:, 1], idx[:, 2]))
+    return np.concatenate(keys)
+
+
+def take_all(loader, n, timeout=10.0):
+    keys, bricks = [], []
+    deadline = time.monotonic() + timeout
+    while sum(map(len, keys)) < n and time.monotonic() < deadline:
+        loader.wait(1.0)
+        k, b = loader.take(1000)
+        keys.append(k)
+        bricks.append(b)
+    return np.concatenate(keys), np.concatenate(bricks)
+
+
+def test_returns_exactly_the_requested_bricks(neghip_store):
+    keys = some_keys(neghip_store)
+    with BrickLoader(neghip_store, batch=4) as loader:
+        loader.request(keys, 1.0)
+        loader.request(keys[:5], 2.0)                 # duplicates coalesce
+        got, bricks = take_all(loader, len(keys))
+        assert sorted(got.tolist()) == sorted(keys.tolist())
+        assert loader.stats.requested == len(keys) and loader.stats.loaded == len(keys)
+        for k, b in zip(got, bricks):
+            level, z, y, x = (int(v) for v in unpack_keys(k))
+            np.testing.assert_array_equal(b, neghip_store.read_bricks(level, [[z, y, x]])[0])
+        assert loader.take(10)[0].size == 0
+
+
+def test_priorities_honoured(neghip_store):
+    gated = GatedStore(neghip_store)
+    keys = some_keys(neghip_store, 3)
+    with BrickLoader(gated, batch=1) as loader:
+        loader.request(keys[:1], 0.0)                 # occupies the thread at the gate
+        assert gated.started.wait(5)
+        rest = keys[1:]
+        prio = np.random.default_rng(0).permutation(len(rest)).astype(float)
+        loader.request(rest, prio)
+        gated.gate.set()
+        got, _ = take_all(loader, len(keys))
+        read_order = [r[0] for r in gated.reads[1:]]
+        assert read_order == rest[np.argsort(-prio)].tolist()
+        assert sorted(got.tolist()) == sorted(keys.tolist())
+
+
+def test_take_returns_most_urgent_first_without_waiting(neghip_store):
+    gated = GatedStore(neghip_store)
+    keys = some_keys(neghip_store, 2)
+    with BrickLoader(gated, batch=len(keys)) as loader:
+        t = time.perf_counter()
+        k, b = loader.take(5)                         # nothing ready, a read about to block
+        assert len(k) == 0 and b.shape[1:] == (neghip_store.layout.padded,) * 3
+        loader.request(keys, np.arange(len(keys), dtype=float))
+        assert gated.started.wait(5)
+        assert len(loader.take(5)[0]) == 0            # the read is stuck: take does not wait
+        assert time.perf_counter() - t < 1.0
+        gated.gate.set()
+        assert loader.wait(5, ready=len(keys))
+        k, _ = loader.take(3)
+        assert k.tolist() == keys[::-1][:3].tolist()
+
+
+def test_cancellation(neghip_store):
+    gated = GatedStore(neghip_store)
+    keys = some_keys(neghip_store, 2)
+    with BrickLoader(gated, batch=1) as loader:
+        loader.request(keys[:1], 5.0)                 # in flight at the gate
+        assert gated.started.wait(5)
+        loader.request(keys[1:], 1.0)
+        loader.cancel(keys[:3])                       # one in flight, two pending
+        loader.want(keys[3:6], 1.0)                   # drops everything else
+        gated.gate.set()
+        got, _ = take_all(loader, 3)
+        assert sorted(got.tolist()) == sorted(keys[3:6].tolist())
+        assert loader.wait(5) and loader.counts == {"pending": 0, "in_flight": 0, "ready": 0}
+        assert keys[0] not in [r[0] for r in gated.reads[1:]]   # the cancelled ones never re-read
+        assert loader.stats.cancelled == len(keys) - 3
+
+
+def test_shutdown_and_errors(neghip_store):
+    gated = GatedStore(neghip_store)
+    loader = BrickLoader(gated, batch=2)
+    loader.request(some_keys(neghip_store, 3), 1.0)
+    assert gated.started.wait(5)
+    gated.gate.set()
+    loader.close()                                    # with pending work
+    assert not loader._thread.is_alive() and loader.closed
+    with pytest.raises(LfsimError, match="closed"):
+        loader.request([0], 1.0)
+
+    failing = GatedStore(neghip_store, fail=True)
+    failing.gate.set()
+    with BrickLoader(failing) as loader:
+        loader.request(some_keys(neghip_store, 1), 1.0)
+        deadline = time.monotonic() + 5
+        with pytest.raises(LfsimError, match="brick loader failed: corrupt chunk"):
+            while time.monotonic() < deadline:
+                loader.take(1)
+                time.sleep(0.01)
