@@ -2,7 +2,7 @@
 
 Each case runs ``lfsim preprocess`` in its own process, so that its peak RSS can be read. Cases:
 
-- a real 256³ volume (the embryo scan, ``.npy``);
+- a real 256³ volume (the embryo scan, ``.npy``) and a 16-bit CT (the stent, 256×128×128);
 - its 4× procedural zoom (1024³ = 1 GVoxel);
 - with ``--long``, its 16× zoom (4096³ = 64 GVoxel), which is a long run;
 - with ``--case``, one case of your own.
@@ -26,7 +26,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-EMBRYO = REPO.parent / "shared" / "data" / "volumes" / "embryo" / "embryo.npy"
+VOLUMES = REPO.parent / "shared" / "data" / "volumes"
+EMBRYO = VOLUMES / "embryo" / "embryo.npy"
+STENT = VOLUMES / "stent_ct" / "stent_ct.npy"     # 16-bit CT: the 8-bit encoding is lossy here
 
 
 def run_case(name: str, args: list[str], workdir: Path) -> dict:
@@ -74,6 +76,7 @@ def main() -> None:
     args = ap.parse_args()
     common = [args.volume, "--empty-below", args.empty_below]
     cases = {"real_256": common,
+             "real_ct16": [str(STENT), "--empty-below", "1"],
              "zoom4_1024": common + ["--zoom", "4"]}
     if args.long:
         cases["zoom16_4096"] = common + ["--zoom", "16", "--no-level0"]

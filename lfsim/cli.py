@@ -115,6 +115,98 @@ def _run_verify(args) -> None:
     print(f"{args.store}: all chunks intact, content digest {store.manifest['content_digest'][:16]}…")
 
 
+# -- render ----------------------------------------------------------------------------------------
+def _add_render(sub) -> None:
+    p = sub.add_parser("render", help="render a store from a pinhole camera (desktop mode)",
+                       description="Ray-cast an out-of-core store: the working set refines frame "
+                       "by frame until it converges (or for --frames frames).")
+    p.add_argument("store")
+    p.add_argument("-o", "--output", required=True, help="image to write (.png or .exr)")
+    p.add_argument("--size", type=_size, default=(1024, 576), help="WIDTHxHEIGHT (default 1024x576)")
+    p.add_argument("--tf", default="moderately_opaque",
+                   help="transfer function: a preset name or a TOML file")
+    g = p.add_argument_group("camera (world metres; the model is centred at the origin)")
+    g.add_argument("--eye", type=_triple(float), default=(0.0, 0.0, 2.2), help="X,Y,Z")
+    g.add_argument("--target", type=_triple(float), default=(0.0, 0.0, 0.0), help="X,Y,Z")
+    g.add_argument("--up", type=_triple(float), default=(0.0, 1.0, 0.0), help="X,Y,Z")
+    g.add_argument("--fov", type=float, default=30.0, help="vertical field of view, degrees")
+    g.add_argument("--model-size", type=float, default=1.0,
+                   help="longest edge of the volume in metres")
+    g = p.add_argument_group("renderer")
+    g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
+    g.add_argument("--voxels-per-pixel", type=float, default=1.0, help="level-of-detail target")
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
+    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
+    g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
+    g.add_argument("--step", type=float, default=0.5, help="sample step in voxels of the level")
+    g.add_argument("--stats", help="write per-frame stats to this JSON file")
+    p.set_defaults(run=_run_render)
+
+
+def _size(text: str):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT") from None
+    return w, h
+
+
+def load_tf(spec: str):
+    """A transfer function from a preset name or a TOML file path."""
+    from pathlib import Path
+
+    from .renderer.transfer_function import TransferFunction
+
+    if spec.endswith(".toml") or Path(spec).is_file():
+        return TransferFunction.from_toml(spec)
+    return TransferFunction.preset(spec)
+
+
+def _run_render(args) -> None:
+    from . import backend
+    from .imageio import save_image
+    from .renderer.camera import PinholeCamera
+    from .renderer.cut import View
+    from .renderer.raycaster import RenderSettings
+    from .renderer.rays import VolumeGeometry
+    from .renderer.renderer import VolumeRenderer
+    from .renderer.working_set import WorkingSetSettings
+    from .store.reader import BrickStore
+
+    if args.frames < 0 or not args.model_size > 0 or not args.cache_mb > 0:
+        raise LfsimError("--frames must be >= 0, --model-size and --cache-mb > 0")
+    camera = PinholeCamera(position=args.eye, target=args.target, up=args.up, fov_deg=args.fov,
+                           width=args.size[0], height=args.size[1])
+    tf = load_tf(args.tf)
+    store = BrickStore(args.store)
+    geometry = VolumeGeometry.centred(store.layout.shape, store.manifest["source"]["spacing_xyz"],
+                                      args.model_size)
+    settings = RenderSettings(step=args.step, traversal=args.traversal)
+    ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
+                            voxels_per_pixel=args.voxels_per_pixel)
+    m = backend.array_module()
+    with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
+                        culling=not args.no_culling, module=m) as renderer:
+        rays, views = camera.rays(m), [View.of_camera(camera)]
+        if args.frames:
+            frames = [renderer.frame(rays, views) for _ in range(args.frames)]
+        else:
+            frames = renderer.converge(rays, views)
+        save_image(args.output, frames[-1].output.image(camera.width, camera.height))
+    last = frames[-1].summary()
+    print(f"{args.output}: {len(frames)} frames, {last['working_set_bricks']} bricks in the working "
+          f"set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "
+          f"on {backend.current()}")
+    if args.stats:
+        from pathlib import Path
+
+        from .store.format import write_json_atomic
+
+        write_json_atomic(Path(args.stats), {"backend": backend.current(), "camera": repr(camera),
+                                             "renderer": repr(renderer),
+                                             "frames": [f.summary() for f in frames]})
+
+
 # -- entry point ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lfsim", description=__doc__.splitlines()[0])
@@ -123,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_preprocess(sub)
     _add_info(sub)
+    _add_render(sub)
     return parser
 
 

@@ -92,7 +92,7 @@ def write_lightfield(path: str | Path, images, display: Display, views: Sequence
         name = part_name(view, display.projector_count)
         parts.append(OpenEXR.Part(header, {"RGBA": np.ascontiguousarray(images[k])}, name=name))
     path = Path(path)
-    _atomic_write(path, lambda tmp: OpenEXR.File(parts).write(str(tmp)))
+    atomic_write(path, lambda tmp: OpenEXR.File(parts).write(str(tmp)))
     return path
 
 
@@ -200,7 +200,7 @@ def _rgba(part, path: Path) -> np.ndarray:
     return np.stack([ch[c].pixels for c in "RGBA"], axis=-1)
 
 
-def _atomic_write(path: Path, write) -> None:
+def atomic_write(path: Path, write) -> None:
     """Run ``write(tmp)`` on a temporary file beside ``path``, then rename it onto ``path``."""
     if not path.parent.is_dir():
         raise LfsimError(f"folder {path.parent} does not exist; create it first")

@@ -1,0 +1,383 @@
+"""The octree ray caster: one fused Dr.Jit kernel per configuration (SPEC §3, §5).
+
+Per frame::
+
+    rays (world) ──► voxel rays, clipped ──► OctreeWalker (traversal.py) visits the leaves
+        per step in a leaf:  sample s, ∇s (sampling.py, multilevel)
+                             ──► pre-integrated segment (preintegration.py, Eq. 2)
+                             ──► SampleRecord ──► enhancer chain (empty by default)
+                             ──► Blinn–Phong (shading.py) ──► compositor (compositing.py)
+                             ──► visibility feedback (one scatter per contributing leaf)
+
+Sampling. In a leaf of level ``L`` the step is ``dt = step · 2^L`` level-0 voxels; samples sit on
+the ray's grid ``t_near + k dt`` (level grids nest, so a full-resolution cut samples exactly where
+the dense reference does) plus one at each leaf's entry and exit, so every leaf is integrated on
+its own: an empty leaf (slot NONE) is skipped analytically and contributes exactly what a leaf of
+zero-extinction data would. A segment's length is converted to the transfer function's unit
+(volume's longest edge = 1) from its world length. The gradient is taken at the segment midpoint.
+
+Nothing the user changes per frame is a kernel literal: camera, model placement, transfer
+function, index content, material, step, LOD bias and the termination threshold are data or
+opaque scalars. Kernels differ per traversal mode, multilevel on/off, shading on/off (no diffuse
+and no specular: no gradient lookups), footprint depth mode, brick/apron size, enhancer chain and
+compositor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import drjit as dr
+import numpy as np
+
+from ..errors import LfsimError
+from .atlas import BrickAtlas
+from .compositing import FrontToBack
+from .preintegration import PreintegratedTF
+from .rays import Rays, VolumeGeometry
+from .sampling import LevelOfDetail, MultilevelSampler
+from .shading import Material, blinn_phong, flat_threshold
+from .spatial_index import SpatialIndex
+from .traversal import (MODES, LeafTrace, OctreeWalker, VoxelRay, affine_coefficients,
+                        apply_affine, module_of, voxel_rays)
+
+_SNAP = 1e-3          # of a step: a grid point this close to a leaf exit is merged with it
+
+
+# =============================================================================================
+# Configuration and output records
+# =============================================================================================
+@dataclass(frozen=True)
+class RenderSettings:
+    """Ray-caster configuration (validated).
+
+    step : sample spacing in voxels of the leaf's level (0 < step ≤ 4).
+    early_termination : stop a ray at accumulated opacity ≥ this, in (0, 1] (1: never early).
+    multilevel : blend each sample with the parent level by the fractional LOD.
+    lod_bias : added to ``λ = log2(footprint / voxel_size)`` (levels).
+    ambient, diffuse, specular : Blinn–Phong weights ≥ 0; shininess > 0.
+    light : direction towards the light (world, x y z), or None for a headlight (−ray direction).
+    background : RGB in [0, 1] behind the volume.
+    traversal : 'stackless' (neighbour pointers) or 'kd_restart' (re-descend from the root).
+    """
+
+    step: float = 0.5
+    early_termination: float = 0.99
+    multilevel: bool = True
+    lod_bias: float = 0.0
+    ambient: float = 0.2
+    diffuse: float = 0.8
+    specular: float = 0.3
+    shininess: float = 32.0
+    light: tuple[float, float, float] | None = None
+    background: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    traversal: str = "stackless"
+
+    def __post_init__(self):
+        def check(ok, key, what):
+            if not ok:
+                raise LfsimError(f"render setting {key}={getattr(self, key)!r} must be {what}")
+        finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
+        check(finite(self.step) and 0 < self.step <= 4, "step", "in (0, 4] voxels")
+        check(finite(self.early_termination) and 0 < self.early_termination <= 1,
+              "early_termination", "in (0, 1]")
+        check(isinstance(self.multilevel, bool), "multilevel", "true or false")
+        check(finite(self.lod_bias), "lod_bias", "a finite number of levels")
+        for key in ("ambient", "diffuse", "specular"):
+            check(finite(getattr(self, key)) and getattr(self, key) >= 0, key, ">= 0")
+        check(finite(self.shininess) and self.shininess > 0, "shininess", "> 0")
+        check(len(self.background) == 3 and all(finite(c) and 0 <= c <= 1 for c in self.background),
+              "background", "three numbers in [0, 1]")
+        if self.light is not None:
+            check(len(self.light) == 3 and all(finite(c) for c in self.light)
+                  and np.linalg.norm(self.light) > 0, "light", "None or a non-zero 3-vector")
+        check(self.traversal in MODES, "traversal", f"one of {', '.join(MODES)}")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RenderSettings":
+        """From a configuration dict; unknown keys are an error (a misspelt key is not a default)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known - {"type"})
+        if unknown:
+            raise LfsimError(f"unknown render setting(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(sorted(known))}")
+        d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k != "type"}
+        return cls(**d)
+
+    @property
+    def shaded(self) -> bool:
+        """Whether the kernel needs gradients (some diffuse or specular light)."""
+        return self.diffuse > 0 or self.specular > 0
+
+
+@dataclass
+class RenderOutput:
+    """What one frame returns.
+
+    rgba : Array4f per lane (premultiplied volume colour over the background, and the volume's
+        accumulated opacity). visibility : UInt8 per index node, 1 where a non-empty leaf
+        contributed (alpha > 0). samples : UInt32 per lane, scalar samples taken. leaves : UInt32
+        per lane, leaves visited. trace : :class:`~.traversal.LeafTrace` when asked for.
+    """
+
+    rgba: Any
+    visibility: Any
+    samples: Any
+    leaves: Any
+    trace: LeafTrace | None = None
+
+    def image(self, width: int, height: int) -> np.ndarray:
+        """``(height, width, 4)`` float32 NumPy image (lanes row by row)."""
+        channels = (self.rgba.x, self.rgba.y, self.rgba.z, self.rgba.w)
+        return np.stack([np.asarray(c, np.float32) for c in channels], -1).reshape(height, width, 4)
+
+
+# =============================================================================================
+# The enhancer seam (SPEC §3 "Enhancers"): records and an (empty by default) chain
+# =============================================================================================
+@dataclass
+class SampleRecord:
+    """One segment as enhancers see it, between sampling and shading.
+
+    position : Array3f world metres (segment end). direction : Array3f world unit ray direction.
+    t : Float metres along the ray. scalar : Float source units; gradient : Array3f ∇s per metre
+    (world axes; zero in unshaded kernels). c_alpha, alpha, importance, refraction : the
+    pre-integrated segment (Eq. 2). material : :class:`~.shading.Material`.
+    """
+
+    position: Any
+    direction: Any
+    t: Any
+    scalar: Any
+    gradient: Any
+    c_alpha: Any
+    alpha: Any
+    importance: Any
+    refraction: Any
+    material: Material
+
+
+class EnhancerChain:
+    """Enhancers applied in order. Each provides ``ray_start(m, ray) -> state`` (a PyTree),
+    ``sample(record, state, active) -> (record, state)`` and ``ray_end(rgba, state) -> rgba``.
+
+    Parameters must enter the kernel as opaque values (``dr.opaque``), made in ``ray_start``: a
+    literal recompiles per value, and a literal 0 can fold loop state into a constant, which
+    ``dr.while_loop`` rejects.
+    """
+
+    def __init__(self, enhancers=()):
+        self.enhancers = tuple(enhancers)
+
+    def __repr__(self) -> str:
+        return f"EnhancerChain({', '.join(repr(e) for e in self.enhancers)})"
+
+    def ray_start(self, m, ray: VoxelRay) -> tuple:
+        return tuple(e.ray_start(m, ray) for e in self.enhancers)
+
+    def sample(self, record: SampleRecord, states: tuple, active):
+        out = []
+        for e, s in zip(self.enhancers, states):
+            record, s = e.sample(record, s, active)
+            out.append(s)
+        return record, tuple(out)
+
+    def ray_end(self, rgba, states: tuple):
+        for e, s in zip(self.enhancers, states):
+            rgba = e.ray_end(rgba, s)
+        return rgba
+
+
+# =============================================================================================
+# Per-leaf integrator (called by the walker once per loop iteration)
+# =============================================================================================
+@dataclass
+class RayState:
+    """Per-ray loop state besides the walker's."""
+
+    t: Any               # Float: position of the last sample (voxel units)
+    s_prev: Any          # Float: scalar there (source units)
+    composite: Any       # the compositor's state
+    enhancers: Any       # tuple of enhancer states
+    contributed: Any     # Bool: the current leaf has had a segment with alpha > 0
+    samples: Any         # UInt32: samples taken
+
+
+class _Integrator:
+    """Sampling → pre-integration → enhancers → shading → compositing, one step at a time."""
+
+    def __init__(self, kernel: "_FrameConstants", sampler: MultilevelSampler, tf: PreintegratedTF,
+                 compositor, chain: EnhancerChain, visibility):
+        self.k, self.sampler, self.tf = kernel, sampler, tf
+        self.compositor, self.chain, self.visibility = compositor, chain, visibility
+
+    def leaf_done(self, state: RayState, leaf):
+        return state.t >= leaf.t_out
+
+    def terminated(self, state: RayState):
+        return self.compositor.done(state.composite)
+
+    def step(self, state: RayState, ray: VoxelRay, leaf, active) -> RayState:
+        m, k = self.k.m, self.k
+        live = active & ~leaf.empty
+
+        # ---- where the next sample goes: leaf entry, next grid point, or leaf exit -----------
+        dt = m.Float(m.UInt32(1) << leaf.level) * k.step
+        t_next = _next_on_grid(ray.t_near, state.t, dt, leaf.t_out)
+        t_next = dr.select(leaf.entered, leaf.t_in, t_next)
+        t_next = dr.select(live, t_next, leaf.t_out)          # empty leaf: skipped analytically
+        segment = live & ~leaf.entered                         # the entry sample has no segment
+        d = dr.select(segment, t_next - state.t, 0.0)
+
+        # ---- sampling: scalar at the new point, gradient at the segment midpoint -------------
+        lod = k.lod(ray, t_next)
+        bricks = self.sampler.bricks_of(leaf.node, leaf.level, lod, live)
+        s_cur = self.sampler.value(*bricks, ray.at(t_next))
+        grad = self.sampler.gradient(*bricks, ray.at(t_next - 0.5 * d))
+
+        # ---- optics of the segment (Eq. 2), then the enhancer chain --------------------------
+        c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
+                                                                 d * ray.metres * k.model_per_metre)
+        metres = t_next * ray.metres
+        record = SampleRecord(
+            position=dr.fma(ray.world_direction, metres, ray.world_origin),
+            direction=ray.world_direction, t=metres, scalar=s_cur,
+            gradient=apply_affine(k.gradient_to_world, grad, translate=False),
+            c_alpha=c_alpha, alpha=alpha, importance=importance, refraction=refraction,
+            material=k.material)
+        record, enh = self.chain.sample(record, state.enhancers, segment)
+
+        # ---- shading and compositing ------------------------------------------------------
+        view = -record.direction
+        light = view if k.light is None else k.light
+        shaded = (blinn_phong(record.c_alpha, record.alpha, record.gradient, light, view,
+                              record.material, k.flat) if k.shaded else record.c_alpha)
+        composite = self.compositor.step(state.composite, shaded, record.alpha,
+                                         record.importance, segment)
+
+        # ---- visibility feedback: one scatter when a contributing leaf is left ---------------
+        contributed = state.contributed | (segment & (record.alpha > 0.0))
+        leaving = active & ((t_next >= leaf.t_out) | self.compositor.done(composite))
+        dr.scatter(self.visibility, m.UInt8(1), leaf.node, leaving & contributed)
+
+        return RayState(t=dr.select(active, t_next, state.t),
+                        s_prev=dr.select(live, s_cur, state.s_prev), composite=composite,
+                        enhancers=enh, contributed=contributed & ~leaving,
+                        samples=dr.select(live, state.samples + 1, state.samples))
+
+
+def _next_on_grid(t0, t, dt, t_out):
+    """The first grid point ``t0 + k dt`` after ``t`` (by more than a hair), merged with the leaf
+    exit ``t_out`` when within ``_SNAP`` steps of it or beyond."""
+    k = dr.floor(dr.fma(t - t0, dr.rcp(dt), _SNAP)) + 1.0
+    g = dr.fma(k, dt, t0)
+    return dr.select(g >= t_out - _SNAP * dt, t_out, g)
+
+
+# =============================================================================================
+# The ray caster
+# =============================================================================================
+@dataclass
+class _FrameConstants:
+    """Per-frame opaque scalars shared by the kernel's stages."""
+
+    m: Any
+    step: Any
+    lod: LevelOfDetail
+    model_per_metre: Any          # TF length units per world metre (1 / longest edge)
+    gradient_to_world: tuple      # Aᵀ of world_to_voxel's A: ∇_world s = Aᵀ ∇_voxel s
+    material: Material
+    light: Any
+    flat: Any
+    shaded: bool
+    background: Any = field(default=None)
+
+
+class RayCaster:
+    """Renders rays through the in-core octree cut (see the module docstring).
+
+    Parameters
+    ----------
+    settings : :class:`RenderSettings`.
+    compositor : default :class:`~.compositing.FrontToBack` at ``settings.early_termination``.
+    enhancers : sequence of enhancers (see :class:`EnhancerChain`); empty by default.
+    """
+
+    def __init__(self, settings: RenderSettings = RenderSettings(), *, compositor=None,
+                 enhancers=()):
+        if not isinstance(settings, RenderSettings):
+            raise LfsimError(f"expected RenderSettings, got {type(settings).__name__}")
+        self.settings = settings
+        self.compositor = compositor or FrontToBack(settings.early_termination)
+        self.chain = EnhancerChain(enhancers)
+
+    def __repr__(self) -> str:
+        return f"RayCaster({self.settings!r}, compositor={self.compositor!r}, {self.chain!r})"
+
+    def render(self, rays: Rays, index: SpatialIndex, atlas: BrickAtlas, tf: PreintegratedTF,
+               geometry: VolumeGeometry, *, t_max=None, trace=None) -> RenderOutput:
+        """Render one frame: every output evaluated by one kernel.
+
+        Parameters
+        ----------
+        rays : world rays (one per lane) with their pixel footprint.
+        index, atlas : the in-core cut and its bricks. tf : the bound transfer function.
+        geometry : where the volume sits (its shape must match the index).
+        t_max : optional Float per lane (or scalar), world metres; the volume is cut beyond it.
+        trace : ``(rays, capacity)`` to record the leaves visited by the first lanes (debugging).
+        """
+        self._check(index, atlas, geometry)
+        m = module_of(rays.direction.x)
+        n = dr.width(rays.direction)
+        k = self._constants(m, rays, geometry, tf)
+        ray = voxel_rays(rays, affine_coefficients(m, geometry.world_to_voxel),
+                         tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz), t_max)
+        visibility = dr.zeros(m.UInt8, dr.width(index.key))
+        dr.make_opaque(visibility)
+        sampler = MultilevelSampler(index, atlas, multilevel=self.settings.multilevel,
+                                    gradients=k.shaded)
+        integrator = _Integrator(k, sampler, tf, self.compositor, self.chain, visibility)
+        walker = OctreeWalker(index, self.settings.traversal, trace=trace)
+
+        state = RayState(t=m.Float(ray.t_near), s_prev=dr.zeros(m.Float, n),
+                         composite=self.compositor.init(m, n),
+                         enhancers=self.chain.ray_start(m, ray),
+                         contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n))
+        state, leaves = walker.walk(ray, integrator, state)
+        rgba = self.chain.ray_end(self.compositor.finish(state.composite, k.background),
+                                  state.enhancers)
+        out = RenderOutput(rgba=rgba, visibility=visibility, samples=state.samples, leaves=leaves,
+                           trace=walker.trace)
+        dr.eval(out.rgba, out.visibility, out.samples, out.leaves,
+                *(() if walker.trace is None else (walker.trace.node, walker.trace.t_in,
+                                                   walker.trace.t_out)))
+        return out
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _constants(self, m, rays: Rays, geometry: VolumeGeometry, tf) -> _FrameConstants:
+        s = self.settings
+        op = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
+        a = np.asarray(geometry.world_to_voxel, np.float64)[:3, :3]
+        edges = np.linalg.norm(geometry.voxel_to_world[:3, :3], axis=0) * np.array(geometry.shape_xyz)
+        light = None
+        if s.light is not None:
+            light = m.Array3f(*(op(c) for c in np.asarray(s.light) / np.linalg.norm(s.light)))
+        return _FrameConstants(
+            m=m, step=op(s.step), lod=LevelOfDetail(m, rays.footprint, geometry.voxel_size, s.lod_bias),
+            model_per_metre=op(1.0 / edges.max()),
+            gradient_to_world=tuple(op(v) for v in np.concatenate(
+                [a.T, np.zeros((3, 1))], axis=1).ravel()),
+            material=Material(op(s.ambient), op(s.diffuse), op(s.specular), op(s.shininess)),
+            light=light, flat=flat_threshold(tf.scale, op(geometry.voxel_size)), shaded=s.shaded,
+            background=m.Array3f(*(op(c) for c in s.background)))
+
+    @staticmethod
+    def _check(index: SpatialIndex, atlas: BrickAtlas, geometry: VolumeGeometry) -> None:
+        if atlas.padded != index.brick + 2 * index.apron:
+            raise LfsimError(f"atlas bricks are {atlas.padded}³ but the index expects "
+                             f"{index.brick}+2·{index.apron}; build both from the same store")
+        if tuple(geometry.shape_xyz) != tuple(index.shape_xyz):
+            raise LfsimError(f"volume geometry shape {geometry.shape_xyz} (x, y, z) differs from "
+                             f"the index's {index.shape_xyz}; use the store's shape")

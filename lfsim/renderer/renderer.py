@@ -1,0 +1,138 @@
+"""One render process: the frame as a list of stages (SPEC §5).
+
+::
+
+    visibility of the last frame ─┐
+    views (footprints) ──────────► working set: loader → cache → cut → spatial index
+                                   ray caster: traversal → sampling → enhancers → shading → compositing
+                                   ─► image + visibility (for the next frame)
+
+Several views (the projectors a process owns, or one desktop camera) share one working set: the
+rays of all of them go through one kernel launch, and the cut is the finest any of them needs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import drjit as dr
+
+from .. import backend
+from ..errors import LfsimError
+from ..store.reader import BrickStore
+from .cut import View
+from .preintegration import PreintegratedTF
+from .raycaster import RayCaster, RenderOutput, RenderSettings
+from .rays import Rays, VolumeGeometry
+from .transfer_function import TransferFunction
+from .working_set import FrameStats, WorkingSet, WorkingSetSettings
+
+
+@dataclass
+class Frame:
+    """One rendered frame: the ray caster's output, the working set's stats, stage timings (ms)."""
+
+    output: RenderOutput
+    stats: FrameStats
+    timings_ms: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """JSON-able stats of the frame."""
+        s = self.stats
+        d = {k: getattr(s, k) for k in ("frame", "nodes", "working_set_bricks", "visible_bricks",
+                                        "requested", "loaded", "uploaded", "evictions", "resident",
+                                        "cache_bytes", "bits_per_node", "split", "coarsened",
+                                        "holes", "pending")}
+        d["timings_ms"] = {**{f"working_set.{k}": round(v, 3) for k, v in s.timings_ms.items()},
+                           **{k: round(v, 3) for k, v in self.timings_ms.items()}}
+        return d
+
+
+class VolumeRenderer:
+    """Renders rays through an out-of-core store, refining its working set frame by frame.
+
+    Parameters
+    ----------
+    store : a :class:`BrickStore` (or its path). tf : the :class:`TransferFunction`.
+    geometry : where the volume sits in the world (default: centred, longest edge 1 m).
+    settings : ray-caster settings. working_set : cache / loader / level-of-detail settings.
+    culling : refine only what the last frame saw (visibility feedback); off: everything in
+        view and too coarse is refined (the baseline of the seed's comparison).
+    enhancers : enhancer chain of the ray caster (illustrative tools).
+    """
+
+    def __init__(self, store, tf: TransferFunction, geometry: VolumeGeometry | None = None, *,
+                 settings: RenderSettings = RenderSettings(),
+                 working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
+                 enhancers=(), module=None):
+        self.store = store if isinstance(store, BrickStore) else BrickStore(store)
+        shape = self.store.layout.shape
+        spacing = tuple(self.store.manifest["source"]["spacing_xyz"])
+        self.module = module or backend.array_module()
+        self.geometry = geometry or VolumeGeometry.centred(shape, spacing)
+        self.ws = WorkingSet(self.store, self.geometry, self.module, working_set)
+        self.tf = tf
+        self.ptf = PreintegratedTF.bind(tf, value_range=self.store.value_range,
+                                        float_type=self.module.Float)
+        self.caster = RayCaster(settings, enhancers=enhancers)
+        self.culling = culling
+        self._visibility = None
+
+    def __repr__(self) -> str:
+        return (f"VolumeRenderer[{self.store!r}, tf={self.tf.name!r}, culling={self.culling}, "
+                f"{self.caster!r}, {self.ws!r}]")
+
+    def __enter__(self) -> "VolumeRenderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.ws.close()
+
+    # -- changes between frames ----------------------------------------------------------------
+    def set_transfer_function(self, tf: TransferFunction) -> None:
+        """Takes effect on the next frame, without recompiling kernels."""
+        self.tf = tf
+        self.ptf.update(tf, value_range=self.store.value_range)
+
+    def set_geometry(self, geometry: VolumeGeometry) -> None:
+        """Move the model (same volume)."""
+        self.geometry = geometry
+        self.ws.geometry = geometry
+
+    # -- frames ----------------------------------------------------------------------------------
+    def frame(self, rays: Rays, views: list[View], *, t_max=None, sync: bool = True) -> Frame:
+        """Render one frame of ``rays``; ``views`` are the footprints the cut must satisfy.
+
+        ``sync`` waits for the kernel so that the stage timings are true; without it the kernel
+        runs on while the caller goes on (the next frame's working-set update then waits for it).
+        """
+        if not views:
+            raise LfsimError("a frame needs at least one view")
+        t0 = time.perf_counter()
+        index, stats = self.ws.update(views, self.tf, self._visibility if self.culling else None)
+        t1 = time.perf_counter()
+        out = self.caster.render(rays, index, self.ws.cache.atlas, self.ptf, self.geometry,
+                                 t_max=t_max)
+        if sync:
+            dr.sync_thread()
+        t2 = time.perf_counter()
+        self._visibility = out.visibility
+        return Frame(out, stats, {"working_set": (t1 - t0) * 1e3, "render": (t2 - t1) * 1e3,
+                                  "total": (t2 - t0) * 1e3})
+
+    def converge(self, rays: Rays, views: list[View], *, max_frames: int = 100,
+                 timeout: float = 30.0, t_max=None) -> list[Frame]:
+        """Render frames until the cut stops changing and nothing is left to load."""
+        frames = []
+        for _ in range(max_frames):
+            frames.append(self.frame(rays, views, t_max=t_max))
+            stats = frames[-1].stats
+            if not stats.changed:
+                if stats.pending == 0:
+                    break
+                self.ws.loader.wait(timeout)
+        return frames

@@ -1,0 +1,159 @@
+"""Sampling the scalar and its gradient in the bricks of the cut (SPEC §3 "Multilevel sampling").
+
+A sample inside a leaf of level ``L`` reads the leaf's brick and, with multilevel sampling on, its
+parent's brick (level ``L + 1``), and blends the two by the fractional level of detail
+``λ = log2(footprint / voxel_size) + lod_bias``: the parent's weight is ``clamp(λ − L, 0, 1)``
+(quadrilinear filtering — trilinear in each level, linear across levels), so a border between
+leaves of different levels does not show as a step. A missing or empty parent gets weight 0.
+
+Gradients are central differences at the sampled level with ``h`` = one voxel of that level,
+expressed per level-0 voxel so the two levels blend in the same units.
+
+Brick coordinates: level-0 voxel ``p`` lies at level-``L`` voxel ``p / 2^L``; node ``(L, z, y, x)``
+holds level-``L`` voxels ``[x B, (x + 1) B)`` at padded-brick coordinates ``+ a`` (the apron), so
+``p_pad = p / 2^L − (x B − a)``. Values: ``offset + code · scale`` with the atlas's code in
+[0, 255].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import drjit as dr
+
+from .atlas import BrickAtlas
+from .spatial_index import LEVEL_SHIFT, NONE, SpatialIndex
+from .traversal import VoxelRay, module_of
+
+
+@dataclass
+class Brick:
+    """Where one node's brick is and how to decode it (per lane).
+
+    slot : UInt32 atlas slot (0, the zero slot, for a missing brick); valid : Bool.
+    inv_size : Float ``2^-L``; origin : Array3f ``x B − a`` per axis (level-``L`` voxels);
+    offset, scale : Float dequantisation (source units).
+    """
+
+    slot: Any
+    valid: Any
+    inv_size: Any
+    origin: Any
+    offset: Any
+    scale: Any
+
+
+class BrickSampler:
+    """Trilinear value and central-difference gradient in the brick of one node."""
+
+    def __init__(self, index: SpatialIndex, atlas: BrickAtlas):
+        self.index, self.atlas = index, atlas
+        self.m = module_of(index.key)
+
+    def brick(self, node, active) -> Brick:
+        """The brick of ``node`` (UInt32; NONE allowed: invalid)."""
+        m, idx = self.m, self.index
+        ok = active & (node != NONE)
+        key = dr.gather(m.UInt32, idx.key, node, ok)
+        slot = dr.gather(m.UInt32, idx.slot, node, ok)
+        valid = ok & (slot != NONE)
+        level = key >> LEVEL_SHIFT
+        mask = (1 << 9) - 1
+        corner = m.Array3f(m.Float(key & mask), m.Float((key >> 9) & mask),
+                           m.Float((key >> 18) & mask))
+        return Brick(slot=dr.select(valid, slot, 0), valid=valid,
+                     inv_size=dr.rcp(m.Float(m.UInt32(1) << level)),
+                     origin=corner * float(idx.brick) - float(idx.apron),
+                     offset=dr.gather(m.Float, idx.offset, node, valid),
+                     scale=dr.gather(m.Float, idx.scale, node, valid))
+
+    def value(self, b: Brick, p):
+        """Scalar (source units) at level-0 voxel position ``p`` (Array3f)."""
+        code = self.atlas.sample(b.slot, dr.fma(p, b.inv_size, -b.origin))
+        return dr.fma(code, b.scale, b.offset)
+
+    def gradient(self, b: Brick, p):
+        """∇s (source units per level-0 voxel), central differences with h = 1 voxel of the
+        brick's level."""
+        m = self.m
+        q = dr.fma(p, b.inv_size, -b.origin)
+        axes = (m.Array3f(1, 0, 0), m.Array3f(0, 1, 0), m.Array3f(0, 0, 1))
+        diff = [self.atlas.sample(b.slot, q + e) - self.atlas.sample(b.slot, q - e) for e in axes]
+        return m.Array3f(*diff) * (0.5 * b.scale * b.inv_size)
+
+
+class LevelOfDetail:
+    """Fractional level of detail along rays: ``λ = log2(footprint / voxel_size) + lod_bias``.
+
+    ``footprint = s0 + slope · depth`` with depth the world distance along the ray (``'ray'``) or
+    ``|z_world|`` of the sample (``'screen'``), see :class:`~lfsim.renderer.rays.Footprint`.
+    All numbers are opaque: new values reuse the kernel; the depth mode selects it.
+    """
+
+    def __init__(self, m, footprint, voxel_size: float, lod_bias: float):
+        self.depth = footprint.depth
+        self.s0 = dr.opaque(m.Float, float(footprint.s0))
+        self.slope = dr.opaque(m.Float, float(footprint.slope))
+        self.offset = dr.opaque(m.Float, float(lod_bias) - math.log2(float(voxel_size)))
+
+    def __call__(self, ray: VoxelRay, t):
+        metres = t * ray.metres
+        if self.depth == "ray":
+            depth = metres
+        else:
+            depth = dr.abs(dr.fma(ray.world_direction.z, metres, ray.world_origin.z))
+        return dr.log2(dr.fma(self.slope, depth, self.s0)) + self.offset
+
+
+@dataclass
+class ScalarSample:
+    """The blended scalar (source units) and gradient (per level-0 voxel; zero if not taken)."""
+
+    value: Any
+    gradient: Any
+
+
+class MultilevelSampler:
+    """Samples of a leaf blended with its parent by the fractional level of detail.
+
+    multilevel : off → the leaf alone. gradients : off → no gradient lookups (unshaded kernels).
+    """
+
+    def __init__(self, index: SpatialIndex, atlas: BrickAtlas, *, multilevel: bool = True,
+                 gradients: bool = True):
+        self.bricks = BrickSampler(index, atlas)
+        self.index, self.multilevel, self.gradients = index, bool(multilevel), bool(gradients)
+        self.m = module_of(index.key)
+
+    def bricks_of(self, node, level, lod, active):
+        """(leaf brick, parent brick, parent weight) for a sample at level of detail ``lod``."""
+        m = self.m
+        leaf = self.bricks.brick(node, active)
+        if not self.multilevel:
+            return leaf, None, m.Float(0.0)
+        parent = self.bricks.brick(dr.gather(m.UInt32, self.index.parent, node, active), active)
+        w = dr.clip(lod - m.Float(level), 0.0, 1.0)
+        return leaf, parent, dr.select(parent.valid, w, 0.0)
+
+    def value(self, leaf: Brick, parent, w, p):
+        s = self.bricks.value(leaf, p)
+        if parent is None:
+            return s
+        return self._blend(s, w, lambda: self.bricks.value(parent, p))
+
+    def gradient(self, leaf: Brick, parent, w, p):
+        if not self.gradients:
+            return dr.zeros(self.m.Array3f, dr.width(w))
+        g = self.bricks.gradient(leaf, p)
+        if parent is None:
+            return g
+        return self._blend(g, w, lambda: self.bricks.gradient(parent, p))
+
+    @staticmethod
+    def _blend(fine, w, coarse):
+        """``lerp(fine, coarse(), w)``, the parent's lookups only in lanes (packets) with w > 0."""
+        return dr.if_stmt(args=(fine, w), cond=w > 0.0,
+                          true_fn=lambda f, w: dr.lerp(f, coarse(), w),
+                          false_fn=lambda f, w: f)
