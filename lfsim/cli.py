@@ -139,6 +139,8 @@ def _add_render(sub) -> None:
     g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
     g.add_argument("--step", type=float, default=0.5, help="sample step in voxels of the level")
+    g.add_argument("--atlas", choices=("auto", "array", "texture"), default="auto",
+                   help="brick atlas layout (auto: hardware texture on CUDA, gathers on LLVM)")
     g.add_argument("--stats", help="write per-frame stats to this JSON file")
     p.set_defaults(run=_run_render)
 
@@ -183,7 +185,7 @@ def _run_render(args) -> None:
                                       args.model_size)
     settings = RenderSettings(step=args.step, traversal=args.traversal)
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
-                            voxels_per_pixel=args.voxels_per_pixel)
+                            voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas)
     m = backend.array_module()
     with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
                         culling=not args.no_culling, module=m) as renderer:
@@ -216,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_preprocess(sub)
     _add_info(sub)
     _add_render(sub)
+    from .commands import lightfield; lightfield.add_parser(sub)
     return parser
 
 

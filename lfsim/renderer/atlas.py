@@ -1,10 +1,16 @@
 """Device storage of bricks: a pool of slots, each one padded brick of ``P³`` 8-bit voxels.
 
-Layout ``'array'`` (both backends): one flat ``UInt8`` array, slot ``s`` at ``[s P³, (s+1) P³)``,
-voxel ``(x, y, z)`` of the brick at ``(z P + y) P + x``. Uploading a brick is one in-place
-``dr.scatter``; sampling is a trilinear filter over 8 gathers (on LLVM as fast as a texture, which
-is software there too). Slot 0 is reserved and all zeros: constant bricks point at it and decode to
-their offset alone.
+Two layouts with one interface (``upload``, ``sample``), chosen by :func:`make_atlas`:
+
+- :class:`BrickAtlas` (``'array'``, the LLVM default): one flat ``UInt8`` array, slot ``s`` at
+  ``[s P³, (s+1) P³)``, voxel ``(x, y, z)`` of the brick at ``(z P + y) P + x``. Uploading is one
+  in-place ``dr.scatter``; sampling is a trilinear filter over 8 gathers (on LLVM as fast as a
+  texture, which is software there too).
+- :class:`TextureAtlas` (``'texture'``, the CUDA default): slots tile a 3D 8-bit texture, so the
+  texture units filter in hardware. Uploads scatter into a linear copy that is copied into the
+  texture after each upload call (the cache makes one per frame).
+
+Slot 0 is reserved and all zeros: constant bricks point at it and decode to their offset alone.
 """
 
 from __future__ import annotations
@@ -33,8 +39,11 @@ class BrickAtlas:
             raise LfsimError(f"{capacity} slots of {padded}³ exceed Dr.Jit's 2³² elements per "
                              "array; lower the cache budget")
         self.capacity, self.padded, self.m = int(capacity), int(padded), module
-        self.data = dr.zeros(module.UInt8, self.capacity * padded ** 3)
         self.uploaded_bricks = 0
+        self._allocate()
+
+    def _allocate(self) -> None:
+        self.data = dr.zeros(self.m.UInt8, self.capacity * self.padded ** 3)
 
     @property
     def nbytes(self) -> int:
@@ -79,3 +88,59 @@ class BrickAtlas:
                 v1 = m.Float(dr.gather(m.UInt8, self.data, row + 1))
                 out += wz * wy * dr.lerp(v0, v1, f.x)
         return out
+
+
+class TextureAtlas(BrickAtlas):
+    """Slots tiled in a 3D ``Texture3f8u`` of ``(nz P, ny P, nx P)`` voxels, hardware-filtered on
+    CUDA. Slot ``s`` sits at tile ``(s % nx, s // nx % ny, s // (nx ny))``."""
+
+    def _allocate(self) -> None:
+        nx = max(1, int(round(self.capacity ** (1 / 3))))
+        nz = -(-self.capacity // (nx * nx))
+        self.tiles, P = (nx, nx, nz), self.padded
+        if nx * nx * nz * P ** 3 >= 2 ** 32:
+            raise LfsimError(f"{self.capacity} slots of {P}³ exceed Dr.Jit's 2³² elements per "
+                             "texture; lower the cache budget")
+        self.texture = self.m.Texture3f8u([nz * P, nx * P, nx * P], 1)
+        self.data = dr.zeros(self.m.UInt8, nx * nx * nz * P ** 3)   # linear copy, scattered into
+        self.texture.set_value(self.data)
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("BrickAtlas[", f"TextureAtlas[{self.tiles} tiles, ")
+
+    def _voxel_index(self, slots: np.ndarray) -> np.ndarray:
+        P, (nx, ny, nz) = self.padded, self.tiles
+        tx, ty, tz = slots % nx, slots // nx % ny, slots // (nx * ny)
+        z, y, x = np.meshgrid(np.arange(P), np.arange(P), np.arange(P), indexing="ij")
+        gz = tz[:, None] * P + z.ravel()[None, :]
+        gy = ty[:, None] * P + y.ravel()[None, :]
+        gx = tx[:, None] * P + x.ravel()[None, :]
+        return ((gz * (ny * P) + gy) * (nx * P) + gx).astype(np.uint32)
+
+    def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
+        slots = np.asarray(slots, np.int64).ravel()
+        if len(slots) == 0:
+            return
+        if slots.min() < 1 or slots.max() >= self.capacity:
+            raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
+        dr.scatter(self.data, to_device(self.m.UInt8, bricks),
+                   to_device(self.m.UInt32, self._voxel_index(slots)))
+        self.texture.set_value(self.data)      # one copy per upload call (the cache: per frame)
+        self.uploaded_bricks += len(slots)
+
+    def sample(self, slot, p):
+        m, P, (nx, ny, nz) = self.m, self.padded, self.tiles
+        s = m.UInt32(slot)
+        tile = m.Array3f(m.Float(s % nx), m.Float(s // nx % ny), m.Float(s // (nx * ny)))
+        q = dr.clip(p, 0.5, P - 0.5)                      # never filter across into a neighbour
+        coord = (tile * P + q) * m.Array3f(1.0 / (nx * P), 1.0 / (ny * P), 1.0 / (nz * P))
+        return self.texture.eval(coord)[0] * 255.0
+
+
+def make_atlas(capacity: int, padded: int, module, kind: str = "auto") -> BrickAtlas:
+    """A brick atlas: ``'texture'`` on CUDA (hardware filtering), ``'array'`` on LLVM by default."""
+    if kind == "auto":
+        kind = "texture" if module.__name__.endswith("cuda") else "array"
+    if kind not in ("array", "texture"):
+        raise LfsimError(f"atlas kind {kind!r} must be 'auto', 'array' or 'texture'")
+    return (TextureAtlas if kind == "texture" else BrickAtlas)(capacity, padded, module)

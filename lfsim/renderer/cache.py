@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import LfsimError
-from .atlas import BrickAtlas
+from .atlas import BrickAtlas, make_atlas
 from .spatial_index import NONE
 
 DEFAULT_BUDGET_BYTES = 600 * 2 ** 20       # the seed's cache per graphics board
@@ -62,13 +62,14 @@ class BrickCache:
 
     @staticmethod
     def create(padded: int, module, *, budget_bytes: int = DEFAULT_BUDGET_BYTES,
-               upload_budget: int = DEFAULT_UPLOAD_BUDGET) -> "BrickCache":
-        """A cache with a new atlas of ``budget_bytes // padded³`` slots (slot 0 included)."""
+               upload_budget: int = DEFAULT_UPLOAD_BUDGET, atlas: str = "auto") -> "BrickCache":
+        """A cache with a new atlas of ``budget_bytes // padded³`` slots (slot 0 included);
+        ``atlas`` picks its layout (see :func:`.atlas.make_atlas`)."""
         capacity = int(budget_bytes) // padded ** 3
         if capacity < 2:
             raise LfsimError(f"cache budget {budget_bytes} B holds {capacity} bricks of {padded}³; "
                              f"give at least {2 * padded ** 3} B")
-        return BrickCache(BrickAtlas(capacity, padded, module), upload_budget=upload_budget)
+        return BrickCache(make_atlas(capacity, padded, module, atlas), upload_budget=upload_budget)
 
     @property
     def capacity(self) -> int:

@@ -45,6 +45,7 @@ class WorkingSetSettings:
     voxels_per_pixel : level-of-detail target (desktop: 1 voxel per pixel).
     invisible_frames : coarsen a node after this many frames without a visible child.
     loader_batch : bricks per store read. loader_max_ready : bricks the loader may hold ready.
+    atlas : brick atlas layout, 'auto' (texture on CUDA, array on LLVM), 'array' or 'texture'.
     """
 
     cache_bytes: int = DEFAULT_BUDGET_BYTES
@@ -53,6 +54,7 @@ class WorkingSetSettings:
     invisible_frames: int = 3
     loader_batch: int = 32
     loader_max_ready: int = 1024
+    atlas: str = "auto"
 
     def __post_init__(self):
         for name in ("cache_bytes", "upload_budget", "invisible_frames", "loader_batch",
@@ -105,7 +107,7 @@ class WorkingSet:
         self.store, self.module, self.settings = store, module, settings
         lay = store.layout
         self.cache = BrickCache.create(lay.padded, module, budget_bytes=settings.cache_bytes,
-                                       upload_budget=settings.upload_budget)
+                                       upload_budget=settings.upload_budget, atlas=settings.atlas)
         self.cut = Cut(store, geometry, voxels_per_pixel=settings.voxels_per_pixel,
                        invisible_frames=settings.invisible_frames)
         self.loader = BrickLoader(store, batch=settings.loader_batch,

@@ -1,0 +1,173 @@
+"""``lfsim lightfield``: every projector image of the display from one render process.
+
+Writes the light field as one multi-part EXR (one part per projector, its pose and the display in
+the part header, :func:`lfsim.display_model.exr.write_lightfield`), optionally a PNG contact sheet
+and a JSON of per-view and total stats. A model placed outside every projector's view is not an
+error: a warning on stderr, empty images, exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from ..errors import LfsimError
+
+
+def add_parser(sub) -> None:
+    from ..cli import _triple
+
+    p = sub.add_parser("lightfield", help="render all projector images of a light-field display",
+                       description="Ray-cast an out-of-core store for every projector of a "
+                       "display (Eq. 1 rays, one shared working set) until the working set "
+                       "converges (or for --frames frames).")
+    p.add_argument("store")
+    p.add_argument("--display", required=True,
+                   help="display preset (holovizio72, small) or a display TOML file")
+    p.add_argument("-o", "--output", required=True, help="multi-part EXR to write (VIEWS.exr)")
+    p.add_argument("--h", type=float, default=None, dest="h",
+                   help="Eq. 1 multi-view factor in [0, 1] (default: the display's)")
+    p.add_argument("--phi", type=float, default=None,
+                   help="angular accuracy Φ in degrees (default: the display's)")
+    p.add_argument("--fov", type=float, default=None,
+                   help="display field of view in degrees (default: the display's)")
+    p.add_argument("--views", default=None, help="projectors to render, e.g. 0-7,12 (default all)")
+    p.add_argument("--size", type=_size, default=None,
+                   help="WIDTHxHEIGHT per projector (default: the display's projector resolution)")
+    p.add_argument("--tf", default="moderately_opaque",
+                   help="transfer function: a preset name or a TOML file")
+    p.add_argument("--sheet", help="also write a PNG contact sheet of all views")
+    p.add_argument("--sheet-downsample", type=int, default=1, help="average NxN pixels on the sheet")
+    p.add_argument("--stats", help="write per-view and total stats to this JSON file")
+    p.add_argument("--half", action="store_true", help="store half floats in the EXR")
+    g = p.add_argument_group("placement (display metres: screen centred at 0, z towards viewers)")
+    g.add_argument("--position", type=_triple(float), default=(0.0, 0.0, 0.0),
+                   help="X,Y,Z of the model's centre (default 0,0,0)")
+    g.add_argument("--rotation", type=_triple(float), default=(0.0, 0.0, 0.0),
+                   help="RX,RY,RZ degrees about the display's x, then y, then z axes")
+    g.add_argument("--scale", type=float, default=None,
+                   help="length of the model's longest side in metres (default: fit the workspace)")
+    g = p.add_argument_group("overlay")
+    g.add_argument("--cursor", type=_triple(float), default=None,
+                   help="draw a 3D cursor at X,Y,Z (display metres)")
+    g.add_argument("--cursor-size", type=float, default=0.06, help="cursor arm length, metres")
+    g.add_argument("--overlay-depth", action="store_true",
+                   help="the overlay's depth clips the volume (default: it shines through)")
+    g = p.add_argument_group("renderer")
+    g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
+    g.add_argument("--voxels-per-pixel", type=float, default=1.0,
+                   help="finest-level voxels per s(z) (level-of-detail target)")
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
+    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
+    g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
+    g.add_argument("--step", type=float, default=0.5, help="sample step in voxels of the level")
+    p.set_defaults(run=run)
+
+
+def _size(text: str):
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT") from None
+    return w, h
+
+
+def load_display(spec: str, *, h=None, phi=None, fov=None):
+    """A display preset or TOML file, with the command line's overrides applied (validated)."""
+    from ..display_model import Display
+
+    display = Display.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() \
+        else Display.preset(spec)
+    for flag, name, value in (("--h", "h", h), ("--phi", "angular_accuracy_deg", phi),
+                              ("--fov", "fov_deg", fov)):
+        if value is not None:
+            try:
+                display = dataclasses.replace(display, **{name: value})
+            except LfsimError as e:
+                raise LfsimError(f"{flag} {value:g}: {e}") from None
+    return display
+
+
+def _check(args) -> None:
+    if args.frames < 0:
+        raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
+    if args.size is not None and min(args.size) < 1:
+        raise LfsimError(f"--size {args.size[0]}x{args.size[1]} must be at least 1x1 pixels")
+    if args.scale is not None and not args.scale > 0:
+        raise LfsimError(f"--scale {args.scale:g} must be > 0 m")
+    for flag, v in (("--cache-mb", args.cache_mb), ("--voxels-per-pixel", args.voxels_per_pixel),
+                    ("--step", args.step), ("--cursor-size", args.cursor_size)):
+        if not v > 0:
+            raise LfsimError(f"{flag} {v:g} must be > 0")
+    if args.sheet_downsample < 1:
+        raise LfsimError(f"--sheet-downsample {args.sheet_downsample} must be >= 1")
+    if args.overlay_depth and args.cursor is None:
+        raise LfsimError("--overlay-depth needs an overlay; add --cursor X,Y,Z")
+
+
+def _placement(args, store, display):
+    from ..display_model import Placement
+
+    if args.scale is not None:
+        return Placement(args.position, args.rotation, args.scale)
+    fit = Placement.fit(display, tuple(store.layout.shape),
+                        tuple(store.manifest["source"]["spacing_xyz"]), rotation_deg=args.rotation)
+    return dataclasses.replace(fit, position=args.position)
+
+
+def run(args) -> None:
+    from .. import backend
+    from ..cli import load_tf
+    from ..display_model.contact_sheet import contact_sheet, save_png
+    from ..display_model.exr import write_lightfield
+    from ..display_model.lightfield import LightFieldRenderer, parse_views
+    from ..display_model.overlays import Overlay, cursor
+    from ..renderer.raycaster import RenderSettings
+    from ..renderer.working_set import WorkingSetSettings
+    from ..store.format import write_json_atomic
+    from ..store.reader import BrickStore
+
+    _check(args)
+    display = load_display(args.display, h=args.h, phi=args.phi, fov=args.fov)
+    views = None if args.views is None else parse_views(args.views, display.projector_count)
+    tf = load_tf(args.tf)
+    store = BrickStore(args.store)
+    placement = _placement(args, store, display)
+    overlay = None if args.cursor is None else Overlay(cursor(args.cursor, size=args.cursor_size))
+    for path in (args.output, args.sheet, args.stats):         # fail before rendering, not after
+        if path is not None and not Path(path).resolve().parent.is_dir():
+            raise LfsimError(f"folder {Path(path).parent} does not exist; create it first")
+    settings = RenderSettings(step=args.step, traversal=args.traversal)
+    ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
+                            voxels_per_pixel=args.voxels_per_pixel)
+    with LightFieldRenderer(store, display, tf, placement=placement, views=views,
+                            resolution=args.size, settings=settings, working_set=ws,
+                            culling=not args.no_culling, overlay=overlay,
+                            overlay_depth=args.overlay_depth) as r:
+        if args.frames:
+            outs = [r.frame() for _ in range(args.frames)]
+            lf = outs[-1]
+            lf.frames = [f for o in outs for f in o.frames]
+        else:
+            lf = r.converge()
+        description = repr(r)
+    if not lf.in_view:
+        print(f"lfsim: warning: the model ({placement!r}) is outside every projector's view; "
+              "the images are empty (move it with --position/--scale)", file=sys.stderr)
+    extra = {"store": str(args.store), "tf": args.tf, "placement": repr(placement),
+             "backend": backend.current(), "frames": len(lf.frames)}
+    write_lightfield(args.output, lf.images, display, lf.views, extra=extra,
+                     dtype="float16" if args.half else "float32")
+    if args.sheet:
+        save_png(args.sheet, contact_sheet(lf.images, views=lf.views,
+                                           downsample=args.sheet_downsample))
+    total = lf.summary()["total"]
+    print(f"{args.output}: {len(lf.views)} views of {lf.resolution[0]}x{lf.resolution[1]}, "
+          f"{len(lf.frames)} frames, {total['working_set_bricks']} bricks in the shared working "
+          f"set, last frame {total['timings_ms']['total']:.1f} ms on {backend.current()}")
+    if args.stats:
+        write_json_atomic(Path(args.stats), {"backend": backend.current(), "display": repr(display),
+                                             "renderer": description, **lf.summary()})

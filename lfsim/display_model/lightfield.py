@@ -1,0 +1,313 @@
+"""All projector images of the display from one render process (SPEC §1, §2, §5 "Several views").
+
+The frame as a list of stages::
+
+    placement ──► VolumeGeometry (voxel → display metres)
+    display, views ──► Eq. 1 rays of every pixel of every owned projector (one RayBatch)
+    one VolumeRenderer: one brick cache, one cut, one spatial index for all views
+        ──► one kernel over all views' rays ──► images (n, H, W, 4) + one visibility array
+    overlay (optional) ──► composited over each view (or its depth clips the volume rays)
+
+Level of detail. The display shows, at distance ``|z|`` from the screen, features no finer than
+``s(z) = s0 + 2 |z| tan(Φ/2)`` (SPEC §1). That footprint, ``Footprint(s0, 2 tan(Φ/2), 'screen')``,
+is both the loader's accuracy criterion (a node of level ``L`` is too coarse where
+``2^L · voxel_size > s(z) / voxels_per_pixel`` at its box's smallest ``|z|``, see
+:mod:`lfsim.renderer.cut`) and the kernel's blend between levels
+(``λ = log2(s(z) / voxel_size)``, :mod:`lfsim.renderer.sampling`). ``s(z)`` does not depend on the
+projector, so every projector asks the cut for the same resolution; the views differ in what
+they *see*, which the one combined visibility array records (the union over views, as the cut of
+a process must serve all its projectors). A preview resolution (fewer pixels than the display)
+keeps the display's ``s0``: the working set is the one the real display needs.
+
+Per-view statistics come from the kernel's per-lane counters: lanes are ordered view by view
+(:class:`.rays.RayBatch`), so a view's samples and leaves are sums over its block of lanes. One
+kernel renders every view, so a view's share of the render time is *estimated* as its share of
+the work (samples + leaf visits).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import drjit as dr
+import numpy as np
+
+from .. import backend
+from ..errors import LfsimError
+from ..renderer.cut import View
+from ..renderer.raycaster import RenderSettings
+from ..renderer.rays import Footprint, Rays, VolumeGeometry
+from ..renderer.renderer import Frame, VolumeRenderer
+from ..renderer.transfer_function import TransferFunction
+from ..renderer.working_set import WorkingSetSettings
+from ..store.reader import BrickStore
+from .display import Display
+from .overlays import Overlay, composite_overlay
+from .placement import Placement
+from .rays import RayBatch, generate_rays
+
+
+# -- small pieces ------------------------------------------------------------------------------
+def display_footprint(display: Display) -> Footprint:
+    """``s(z) = s0 + 2 |z| tan(Φ/2)`` (SPEC §1) as a ray-caster footprint (depth ``'screen'``)."""
+    return Footprint(display.pixel_size, 2.0 * math.tan(display.phi / 2.0), "screen")
+
+
+def placement_geometry(store: BrickStore, placement: Placement) -> VolumeGeometry:
+    """Where ``placement`` puts the store's volume in display metres (the renderer's world)."""
+    shape = tuple(store.layout.shape)
+    spacing = tuple(store.manifest["source"]["spacing_xyz"])
+    return VolumeGeometry(shape, placement.index_to_display(shape, spacing))
+
+
+def default_placement(store: BrickStore, display: Display) -> Placement:
+    """The largest centred placement that fits the display's workspace (:meth:`Placement.fit`)."""
+    return Placement.fit(display, tuple(store.layout.shape),
+                         tuple(store.manifest["source"]["spacing_xyz"]))
+
+
+def parse_views(text: str, count: int) -> list[int]:
+    """Projector indices from ``"0-7,12"`` (inclusive ranges and single indices, in order).
+
+    Raises :class:`LfsimError` for empty or malformed parts, reversed ranges, indices outside
+    ``[0, count - 1]`` and repeats.
+    """
+    out: list[int] = []
+    for part in str(text).split(","):
+        part = part.strip()
+        lo, sep, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi if sep else lo)
+        except ValueError:
+            raise LfsimError(f"views {text!r}: {part!r} is not an index or a range A-B; "
+                             "write e.g. 0-7,12") from None
+        if a > b:
+            raise LfsimError(f"views {text!r}: range {part!r} runs backwards; write {b}-{a}")
+        out.extend(range(a, b + 1))
+    bad = [k for k in out if not 0 <= k < count]
+    if bad:
+        raise LfsimError(f"views {text!r}: index {bad[0]} is outside the display's projectors "
+                         f"0-{count - 1}")
+    if len(set(out)) != len(out):
+        raise LfsimError(f"views {text!r} names a projector twice")
+    return out
+
+
+# -- the frame record ----------------------------------------------------------------------------
+@dataclass
+class LightFieldFrame:
+    """One light field: every owned projector's image and what it cost.
+
+    images : (n_views, H, W, 4) float32, premultiplied linear RGBA, rows top first.
+    views : projector index of each image. resolution : ``(W, H)``.
+    frames : the renderer's :class:`~lfsim.renderer.renderer.Frame` of every frame rendered (the
+        images are the last one's). per_view : one dict per view (see :meth:`per_view_stats`).
+    overlay_ms : time to trace the overlay (0 without one).
+    """
+
+    images: np.ndarray
+    views: list[int]
+    resolution: tuple[int, int]
+    frames: list[Frame]
+    per_view: list[dict]
+    overlay_ms: float = 0.0
+
+    @property
+    def in_view(self) -> bool:
+        """Whether any ray of any view reached the volume's box."""
+        return any(v["rays_hitting_volume"] > 0 for v in self.per_view)
+
+    def summary(self) -> dict:
+        """JSON-able totals (the last frame's working set and timings) and per-view stats."""
+        last = self.frames[-1].summary()
+        return {"views": list(self.views), "resolution": list(self.resolution),
+                "frames": len(self.frames), "in_view": self.in_view,
+                "total": {**last, "samples": int(sum(v["samples"] for v in self.per_view)),
+                          "leaves": int(sum(v["leaves"] for v in self.per_view)),
+                          "overlay_ms": round(self.overlay_ms, 3)},
+                "per_view": self.per_view,
+                "history": [f.summary() for f in self.frames]}
+
+
+def per_view_stats(frame: Frame, views: list[int], n_pixels: int) -> list[dict]:
+    """Samples, leaf visits and rays hitting the volume of each view, from the kernel's per-lane
+    counters (lanes view by view); ``time_share`` estimates the view's share of the render time
+    by its share of samples + leaf visits, ``render_ms`` that share of the frame's render time."""
+    out = frame.output
+    samples = np.asarray(out.samples, np.int64).reshape(len(views), n_pixels)
+    leaves = np.asarray(out.leaves, np.int64).reshape(len(views), n_pixels)
+    work = samples.sum(1) + leaves.sum(1)
+    total = max(int(work.sum()), 1)
+    render_ms = frame.timings_ms.get("render", 0.0)
+    return [{"view": int(v), "samples": int(samples[k].sum()), "leaves": int(leaves[k].sum()),
+             "rays_hitting_volume": int((leaves[k] > 0).sum()),
+             "samples_per_ray": round(float(samples[k].mean()), 3),
+             "time_share": round(work[k] / total, 5),
+             "render_ms": round(render_ms * work[k] / total, 3)}
+            for k, v in enumerate(views)]
+
+
+# -- the renderer --------------------------------------------------------------------------------
+class LightFieldRenderer:
+    """One render process of the display: a set of projectors sharing one working set.
+
+    Parameters
+    ----------
+    store : a :class:`BrickStore` or its path. display : the :class:`Display` (its ``h`` and
+        virtual observer shape the rays). tf : the transfer function.
+    placement : where the model floats in display space (default :func:`default_placement`).
+    views : projector indices this process owns (default all).
+    resolution : ``(W, H)`` per view (default the display's projector resolution).
+    settings : ray-caster settings. working_set : cache / loader settings; its
+        ``voxels_per_pixel`` scales ``s(z)`` (1: one finest-level voxel per ``s(z)``).
+    culling : refine only what the last frame saw. enhancers : the ray caster's enhancer chain.
+    overlay : an :class:`~.overlays.Overlay` drawn over every view (default none).
+    overlay_depth : the overlay's depth clips the volume rays (default: it shines through).
+    module : Dr.Jit array namespace (default :func:`lfsim.backend.array_module`).
+    """
+
+    def __init__(self, store, display: Display, tf: TransferFunction, *,
+                 placement: Placement | None = None, views=None, resolution=None,
+                 settings: RenderSettings = RenderSettings(),
+                 working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
+                 enhancers=(), overlay: Overlay | None = None, overlay_depth: bool = False,
+                 module=None):
+        if not isinstance(display, Display):
+            raise LfsimError(f"display must be a Display (got {type(display).__name__})")
+        self.store = store if isinstance(store, BrickStore) else BrickStore(store)
+        self.display = display
+        self.module = module or backend.array_module()
+        self.placement = placement or default_placement(self.store, display)
+        self.batch: RayBatch = generate_rays(display, views, resolution=_resolution(resolution),
+                                             module=self.module)
+        self.views = (list(range(display.projector_count)) if views is None
+                      else [int(v) for v in views])         # generate_rays validated them
+        self.footprint = display_footprint(display)
+        self.rays = Rays(self.batch.origin, self.batch.direction, self.footprint)
+        # s(z) is the same for every projector: one View states the need of all of them
+        self.cut_views = [View(self.footprint)]
+        self.renderer = VolumeRenderer(self.store, tf, placement_geometry(self.store, self.placement),
+                                       settings=settings, working_set=working_set, culling=culling,
+                                       enhancers=enhancers, module=self.module)
+        self.overlay, self.overlay_depth = overlay, bool(overlay_depth)
+        self._overlay_hits, self.overlay_ms = None, 0.0
+
+    def __repr__(self) -> str:
+        nx, ny = self.batch.resolution
+        return (f"LightFieldRenderer[{self.display.name}, views {_ranges(self.views)} at "
+                f"{nx}x{ny}, h={self.display.h:g}, {self.placement!r}, footprint {self.footprint}, "
+                f"overlay={'none' if self.overlay is None else len(self.overlay.glyphs)} glyphs"
+                f"{' (depth)' if self.overlay_depth else ''}, {self.renderer!r}]")
+
+    def __enter__(self) -> "LightFieldRenderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    @property
+    def n_pixels(self) -> int:
+        nx, ny = self.batch.resolution
+        return nx * ny
+
+    # -- changes between frames ----------------------------------------------------------
+    def set_placement(self, placement: Placement) -> None:
+        """Move the model (takes effect on the next frame; the cut follows)."""
+        self.placement = placement
+        self.renderer.set_geometry(placement_geometry(self.store, placement))
+
+    def set_transfer_function(self, tf: TransferFunction) -> None:
+        self.renderer.set_transfer_function(tf)
+
+    # -- frames ----------------------------------------------------------------------------
+    def frame(self) -> LightFieldFrame:
+        """Render one frame of every view (the working set refines once)."""
+        t_max = self._t_max()
+        return self._record([self.renderer.frame(self.rays, self.cut_views, t_max=t_max)])
+
+    def converge(self, *, max_frames: int = 100, timeout: float = 30.0) -> LightFieldFrame:
+        """Render frames until the cut stops changing and nothing is left to load."""
+        if max_frames < 1:
+            raise LfsimError(f"max_frames {max_frames} must be >= 1")
+        frames = self.renderer.converge(self.rays, self.cut_views, max_frames=max_frames,
+                                        timeout=timeout, t_max=self._t_max())
+        return self._record(frames)
+
+    def _t_max(self):
+        if self.overlay is None or not self.overlay_depth:
+            return None
+        return self._hits().t
+
+    def _hits(self):
+        """The overlay along the (fixed) rays, traced once."""
+        if self._overlay_hits is None:
+            t0 = time.perf_counter()
+            self._overlay_hits = self.overlay.trace(self.batch)
+            dr.eval(self._overlay_hits.rgba, self._overlay_hits.t)
+            dr.sync_thread()
+            self.overlay_ms = (time.perf_counter() - t0) * 1e3
+        return self._overlay_hits
+
+    def _record(self, frames: list[Frame]) -> LightFieldFrame:
+        nx, ny = self.batch.resolution
+        images = frames[-1].output.image(nx, ny * len(self.views)).reshape(len(self.views), ny,
+                                                                            nx, 4)
+        if self.overlay is not None:
+            over = self._hits().to_images(len(self.views), (nx, ny))
+            images = composite_overlay(images, over, depth_test=self.overlay_depth)
+        return LightFieldFrame(images=np.ascontiguousarray(images, np.float32),
+                               views=list(self.views), resolution=(nx, ny), frames=frames,
+                               per_view=per_view_stats(frames[-1], self.views, self.n_pixels),
+                               overlay_ms=self.overlay_ms)
+
+
+def render_lightfield(store, display: Display, tf: TransferFunction, *,
+                      placement: Placement | None = None, views=None, resolution=None,
+                      settings: RenderSettings = RenderSettings(),
+                      working_set: WorkingSetSettings = WorkingSetSettings(),
+                      culling: bool = True, overlay: Overlay | None = None,
+                      overlay_depth: bool = False, converge: bool = True, frames: int = 1,
+                      module=None) -> LightFieldFrame:
+    """Render a still light field: until converged (``converge=True``), or ``frames`` frames.
+
+    See :class:`LightFieldRenderer` for the parameters; the loader thread is closed on return.
+    """
+    if not converge and (int(frames) != frames or frames < 1):
+        raise LfsimError(f"frames {frames!r} must be an integer >= 1")
+    with LightFieldRenderer(store, display, tf, placement=placement, views=views,
+                            resolution=resolution, settings=settings, working_set=working_set,
+                            culling=culling, overlay=overlay, overlay_depth=overlay_depth,
+                            module=module) as r:
+        if converge:
+            return r.converge()
+        out = [r.frame() for _ in range(int(frames))]
+        last = out[-1]
+        last.frames = [f for o in out for f in o.frames]
+        return last
+
+
+# -- helpers ------------------------------------------------------------------------------------
+def _resolution(resolution):
+    if resolution is None:
+        return None
+    res = tuple(resolution)
+    if len(res) != 2 or any(int(v) != v or v < 1 for v in res):
+        raise LfsimError(f"resolution {resolution!r} must be two integers >= 1 (width, height)")
+    return tuple(int(v) for v in res)
+
+
+def _ranges(views: list[int]) -> str:
+    """``[0, 1, 2, 3, 7]`` -> ``'0-3,7'``."""
+    parts, start = [], None
+    for k, v in enumerate(views):
+        if start is None:
+            start = v
+        if k + 1 == len(views) or views[k + 1] != v + 1:
+            parts.append(f"{start}" if start == v else f"{start}-{v}")
+            start = None
+    return ",".join(parts)
