@@ -219,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_info(sub)
     _add_render(sub)
     from .commands import lightfield; lightfield.add_parser(sub)
+    from .commands import observe; observe.add_parser(sub)
     return parser
 
 

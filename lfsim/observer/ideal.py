@@ -12,8 +12,9 @@ A display shows only what lies behind its screen rectangle as seen from the eye:
 ray misses the screen (:func:`screen_mask`) are set to zero in the ideal view, as they are dark in
 the predicted one.
 
-This module also renders the light field itself, :func:`render_projector_images`, for callers that
-start from a store rather than from a light-field file.
+To share the light field's renderer, take it from the light-field render process:
+``LightFieldRenderer(store, display, tf, placement=...).renderer``
+(:mod:`lfsim.display_model.lightfield`).
 """
 
 from __future__ import annotations
@@ -95,24 +96,3 @@ def ideal_views(renderer, cameras: Sequence[EyeCamera], screen_size: tuple[float
     masks = np.stack([screen_mask(c, screen_size) for c in cams])
     return np.where(masks[..., None], rgba[..., :3], 0.0).astype(np.float32)
 
-
-def render_projector_images(renderer, display, *, resolution: tuple[int, int] | None = None,
-                            views: Sequence[int] | None = None,
-                            max_frames: int = 100) -> np.ndarray:
-    """The light field: every projector's image rendered with Eq. 1 rays, ``(N, n_y, n_x, 4)``.
-
-    Premultiplied linear RGBA, rows top first (the layout :func:`~lfsim.display_model.exr.
-    write_lightfield` stores). ``resolution`` overrides the projector resolution (previews); the
-    cut satisfies the display's footprint ``s(z) = s0 + 2 |z| tan(Phi / 2)`` (SPEC §1).
-    """
-    from ..display_model.rays import generate_rays
-    from ..renderer.cut import View
-    from ..renderer.rays import Footprint, Rays
-
-    batch = generate_rays(display, views, resolution=resolution, module=renderer.module)
-    footprint = Footprint(display.pixel_size, 2.0 * math.tan(display.phi / 2), "screen")
-    rays = Rays(batch.origin, batch.direction, footprint)
-    frames = renderer.converge(rays, [View(footprint)], max_frames=max_frames)
-    nx, ny = batch.resolution
-    n = len(batch) // (nx * ny)
-    return frames[-1].output.image(nx, ny * n).reshape(n, ny, nx, 4)

@@ -61,10 +61,18 @@ class BrickAtlas:
             return
         if slots.min() < 1 or slots.max() >= self.capacity:
             raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
-        n3 = self.padded ** 3
-        index = (slots[:, None] * n3 + np.arange(n3)[None, :]).astype(np.uint32)
-        dr.scatter(self.data, to_device(self.m.UInt8, bricks), to_device(self.m.UInt32, index))
+        dr.scatter(self.data, to_device(self.m.UInt8, bricks),
+                   to_device(self.m.UInt32, self._voxel_index(slots)))
+        self._uploaded()
         self.uploaded_bricks += len(slots)
+
+    def _voxel_index(self, slots: np.ndarray) -> np.ndarray:
+        """Storage index of every voxel of the bricks in ``slots``, in brick (z, y, x) order."""
+        n3 = self.padded ** 3
+        return (slots[:, None] * n3 + np.arange(n3)[None, :]).astype(np.uint32)
+
+    def _uploaded(self) -> None:
+        """Hook after a scatter (the texture layout refreshes its texture)."""
 
     # -- sampling (inside kernels) ----------------------------------------------------------
     def sample(self, slot, p):
@@ -117,16 +125,8 @@ class TextureAtlas(BrickAtlas):
         gx = tx[:, None] * P + x.ravel()[None, :]
         return ((gz * (ny * P) + gy) * (nx * P) + gx).astype(np.uint32)
 
-    def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
-        slots = np.asarray(slots, np.int64).ravel()
-        if len(slots) == 0:
-            return
-        if slots.min() < 1 or slots.max() >= self.capacity:
-            raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
-        dr.scatter(self.data, to_device(self.m.UInt8, bricks),
-                   to_device(self.m.UInt32, self._voxel_index(slots)))
+    def _uploaded(self) -> None:
         self.texture.set_value(self.data)      # one copy per upload call (the cache: per frame)
-        self.uploaded_bricks += len(slots)
 
     def sample(self, slot, p):
         m, P, (nx, ny, nz) = self.m, self.padded, self.tiles

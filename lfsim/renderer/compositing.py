@@ -2,7 +2,9 @@
 
 A compositor is an object with
 
-``init(m, n) -> state``                              per-ray state (a PyTree of Dr.Jit arrays)
+``init(m, n, max_importance=None) -> state``         per-ray state (a PyTree of Dr.Jit arrays);
+                                                     ``max_importance``: bound on any segment's
+                                                     importance (Float), for MImDA's termination
 ``step(state, c_alpha, alpha, importance, active) -> state``   one segment, front to back
 ``done(state) -> Bool``                               early termination: nothing ahead can matter
 ``finish(state, background) -> Array4f``             the pixel
@@ -12,7 +14,7 @@ A compositor is an object with
     C ← C + (1 − A) c_i α_i,      A ← A + (1 − A) α_i
 
 and stops a ray once ``A ≥ early_termination``. MImDA (SPEC Eq. 3) keeps ``i_max`` in its state and
-replaces ``step`` and ``done``; the ray caster only calls these four methods.
+replaces ``step`` and ``done`` (:mod:`.mimda`); the ray caster only calls these four methods.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ class FrontToBack:
     def __repr__(self) -> str:
         return f"FrontToBack(early_termination={self.early_termination:g})"
 
-    def init(self, m, n: int) -> CompositeState:
+    def init(self, m, n: int, max_importance=None) -> CompositeState:
         self._threshold = dr.opaque(m.Float, self.early_termination)
         return CompositeState(color=dr.zeros(m.Array3f, n), alpha=dr.zeros(m.Float, n))
 

@@ -21,6 +21,12 @@ function, index content, material, step, LOD bias and the termination threshold 
 opaque scalars. Kernels differ per traversal mode, multilevel on/off, shading on/off (no diffuse
 and no specular: no gradient lookups), footprint depth mode, brick/apron size, enhancer chain and
 compositor.
+
+Refraction (``RenderSettings.refraction``). After each segment the ray's direction (the record's,
+so an enhancer may steer it too) is bent by Snell's law (:mod:`.refraction`), and the walker
+re-aims the straight ray it follows from the current point: the current leaf stays, only its exit
+is recomputed (:class:`~.refraction.RefractingWalker`). Without refraction a direction set by an
+enhancer changes shading only.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import numpy as np
 from ..errors import LfsimError
 from .atlas import BrickAtlas
 from .compositing import FrontToBack
+from .refraction import RefractingWalker, refract
 from .preintegration import PreintegratedTF
 from .rays import Rays, VolumeGeometry
 from .sampling import LevelOfDetail, MultilevelSampler
@@ -61,6 +68,8 @@ class RenderSettings:
     light : direction towards the light (world, x y z), or None for a headlight (−ray direction).
     background : RGB in [0, 1] behind the volume.
     traversal : 'stackless' (neighbour pointers) or 'kd_restart' (re-descend from the root).
+    refraction : bend rays by Snell's law with the TF's refraction index at every step (SPEC §3;
+        stackless walk only, no ``t_max``).
     """
 
     step: float = 0.5
@@ -74,6 +83,7 @@ class RenderSettings:
     light: tuple[float, float, float] | None = None
     background: tuple[float, float, float] = (0.0, 0.0, 0.0)
     traversal: str = "stackless"
+    refraction: bool = False
 
     def __post_init__(self):
         def check(ok, key, what):
@@ -94,6 +104,9 @@ class RenderSettings:
             check(len(self.light) == 3 and all(finite(c) for c in self.light)
                   and np.linalg.norm(self.light) > 0, "light", "None or a non-zero 3-vector")
         check(self.traversal in MODES, "traversal", f"one of {', '.join(MODES)}")
+        check(isinstance(self.refraction, bool), "refraction", "true or false")
+        check(not (self.refraction and self.traversal != "stackless"), "traversal",
+              "'stackless' with refraction (the bent ray re-aims from its current leaf)")
 
     @classmethod
     def from_dict(cls, d: dict) -> "RenderSettings":
@@ -145,6 +158,8 @@ class SampleRecord:
     t : Float metres along the ray. scalar : Float source units; gradient : Array3f ∇s per metre
     (world axes; zero in unshaded kernels). c_alpha, alpha, importance, refraction : the
     pre-integrated segment (Eq. 2). material : :class:`~.shading.Material`.
+    coarse_gradient : Array3f ∇s per metre at the leaf's parent level (the leaf's own where it has
+    no parent), only when an enhancer of the chain sets ``needs_coarse_gradient``; else None.
     """
 
     position: Any
@@ -157,6 +172,7 @@ class SampleRecord:
     importance: Any
     refraction: Any
     material: Material
+    coarse_gradient: Any = None
 
 
 class EnhancerChain:
@@ -173,6 +189,17 @@ class EnhancerChain:
 
     def __repr__(self) -> str:
         return f"EnhancerChain({', '.join(repr(e) for e in self.enhancers)})"
+
+    def needs(self, what: str) -> bool:
+        """Whether an enhancer sets ``needs_gradient`` / ``needs_coarse_gradient`` (``what``)."""
+        return any(getattr(e, f"needs_{what}", False) for e in self.enhancers)
+
+    def max_importance(self, bound):
+        """Bound on the importance after the chain (MImDA's termination test), given the TF's:
+        an enhancer that rewrites importance provides ``max_importance(bound)``."""
+        for e in self.enhancers:
+            bound = e.max_importance(bound) if hasattr(e, "max_importance") else bound
+        return bound
 
     def ray_start(self, m, ray: VoxelRay) -> tuple:
         return tuple(e.ray_start(m, ray) for e in self.enhancers)
@@ -203,6 +230,8 @@ class RayState:
     enhancers: Any       # tuple of enhancer states
     contributed: Any     # Bool: the current leaf has had a segment with alpha > 0
     samples: Any         # UInt32: samples taken
+    direction: Any = None  # Array3f world direction for the next step (refraction only)
+    n_prev: Any = None     # Float refraction index of the last segment, 0 before it (refraction only)
 
 
 class _Integrator:
@@ -212,6 +241,7 @@ class _Integrator:
                  compositor, chain: EnhancerChain, visibility):
         self.k, self.sampler, self.tf = kernel, sampler, tf
         self.compositor, self.chain, self.visibility = compositor, chain, visibility
+        self.coarse = chain.needs("coarse_gradient")
 
     def leaf_done(self, state: RayState, leaf):
         return state.t >= leaf.t_out
@@ -241,12 +271,16 @@ class _Integrator:
         c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
                                                                  d * ray.metres * k.model_per_metre)
         metres = t_next * ray.metres
+        coarse = None
+        if self.coarse:
+            coarse = apply_affine(k.gradient_to_world, self.sampler.coarse_gradient(
+                *bricks, leaf.node, live, ray.at(t_next - 0.5 * d), grad), translate=False)
         record = SampleRecord(
             position=dr.fma(ray.world_direction, metres, ray.world_origin),
             direction=ray.world_direction, t=metres, scalar=s_cur,
             gradient=apply_affine(k.gradient_to_world, grad, translate=False),
             c_alpha=c_alpha, alpha=alpha, importance=importance, refraction=refraction,
-            material=k.material)
+            material=k.material, coarse_gradient=coarse)
         record, enh = self.chain.sample(record, state.enhancers, segment)
 
         # ---- shading and compositing ------------------------------------------------------
@@ -262,10 +296,19 @@ class _Integrator:
         leaving = active & ((t_next >= leaf.t_out) | self.compositor.done(composite))
         dr.scatter(self.visibility, m.UInt8(1), leaf.node, leaving & contributed)
 
+        # ---- refraction: bend the direction the walker follows next (Snell, refraction.py) ---
+        direction, n_prev = state.direction, state.n_prev
+        if k.refraction:
+            n1 = dr.select(n_prev > 0.0, n_prev, record.refraction)   # first segment: no bend
+            bent, _ = refract(record.direction, record.gradient, n1, record.refraction, k.flat)
+            direction = dr.select(segment, bent, direction)
+            n_prev = dr.select(segment, record.refraction, n_prev)
+
         return RayState(t=dr.select(active, t_next, state.t),
                         s_prev=dr.select(live, s_cur, state.s_prev), composite=composite,
                         enhancers=enh, contributed=contributed & ~leaving,
-                        samples=dr.select(live, state.samples + 1, state.samples))
+                        samples=dr.select(live, state.samples + 1, state.samples),
+                        direction=direction, n_prev=n_prev)
 
 
 def _next_on_grid(t0, t, dt, t_out):
@@ -292,6 +335,7 @@ class _FrameConstants:
     light: Any
     flat: Any
     shaded: bool
+    refraction: bool = False
     background: Any = field(default=None)
 
 
@@ -313,6 +357,11 @@ class RayCaster:
         self.compositor = compositor or FrontToBack(settings.early_termination)
         self.chain = EnhancerChain(enhancers)
 
+    def set_enhancers(self, enhancers) -> None:
+        """Replace the chain. Same types in the same order with new parameter values (a moved tool,
+        new thresholds) reuse the compiled kernel: parameters are opaque."""
+        self.chain = EnhancerChain(enhancers)
+
     def __repr__(self) -> str:
         return f"RayCaster({self.settings!r}, compositor={self.compositor!r}, {self.chain!r})"
 
@@ -329,22 +378,34 @@ class RayCaster:
         trace : ``(rays, capacity)`` to record the leaves visited by the first lanes (debugging).
         """
         self._check(index, atlas, geometry)
+        if self.settings.refraction and t_max is not None:
+            raise LfsimError("t_max (overlay depth) does not apply to refracted rays; "
+                             "render with refraction=False or without t_max")
         m = module_of(rays.direction.x)
         n = dr.width(rays.direction)
         k = self._constants(m, rays, geometry, tf)
-        ray = voxel_rays(rays, affine_coefficients(m, geometry.world_to_voxel),
-                         tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz), t_max)
+        to_voxel = affine_coefficients(m, geometry.world_to_voxel)
+        shape = tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz)
+        ray = voxel_rays(rays, to_voxel, shape, t_max)
         visibility = dr.zeros(m.UInt8, dr.width(index.key))
         dr.make_opaque(visibility)
+        gradients = k.shaded or k.refraction or self.chain.needs("gradient") \
+            or self.chain.needs("coarse_gradient")
         sampler = MultilevelSampler(index, atlas, multilevel=self.settings.multilevel,
-                                    gradients=k.shaded)
+                                    gradients=gradients)
         integrator = _Integrator(k, sampler, tf, self.compositor, self.chain, visibility)
-        walker = OctreeWalker(index, self.settings.traversal, trace=trace)
+        if k.refraction:
+            walker = RefractingWalker(index, to_voxel, shape, step=self.settings.step, trace=trace)
+        else:
+            walker = OctreeWalker(index, self.settings.traversal, trace=trace)
 
         state = RayState(t=m.Float(ray.t_near), s_prev=dr.zeros(m.Float, n),
-                         composite=self.compositor.init(m, n),
+                         composite=self.compositor.init(
+                             m, n, max_importance=self.chain.max_importance(tf.max_importance)),
                          enhancers=self.chain.ray_start(m, ray),
-                         contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n))
+                         contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n),
+                         direction=m.Array3f(ray.world_direction) if k.refraction else None,
+                         n_prev=dr.zeros(m.Float, n) if k.refraction else None)
         state, leaves = walker.walk(ray, integrator, state)
         rgba = self.chain.ray_end(self.compositor.finish(state.composite, k.background),
                                   state.enhancers)
@@ -371,7 +432,7 @@ class RayCaster:
                 [a.T, np.zeros((3, 1))], axis=1).ravel()),
             material=Material(op(s.ambient), op(s.diffuse), op(s.specular), op(s.shininess)),
             light=light, flat=flat_threshold(tf.scale, op(geometry.voxel_size)), shaded=s.shaded,
-            background=m.Array3f(*(op(c) for c in s.background)))
+            refraction=s.refraction, background=m.Array3f(*(op(c) for c in s.background)))
 
     @staticmethod
     def _check(index: SpatialIndex, atlas: BrickAtlas, geometry: VolumeGeometry) -> None:

@@ -151,6 +151,14 @@ class MultilevelSampler:
             return g
         return self._blend(g, w, lambda: self.bricks.gradient(parent, p))
 
+    def coarse_gradient(self, leaf: Brick, parent, w, node, active, p, fine):
+        """∇s at the parent level of ``node`` (per level-0 voxel), for multilevel shading
+        (unsharp masking, exaggerated shading); ``fine`` where the node has no parent brick."""
+        if parent is None:
+            parent = self.bricks.brick(dr.gather(self.m.UInt32, self.index.parent, node, active),
+                                       active)
+        return dr.select(parent.valid, self.bricks.gradient(parent, p), fine)
+
     @staticmethod
     def _blend(fine, w, coarse):
         """``lerp(fine, coarse(), w)``, the parent's lookups only in lanes (packets) with w > 0."""

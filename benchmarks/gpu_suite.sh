@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Every benchmark on a GPU machine in one call (the device tool's machine starts bare and is given
+# back 30 s after a call, so the 4K³ store is built here, from the bundled 256³ base, each time).
+#   bash benchmarks/gpu_suite.sh [stage ...]     stages: stores render kernel lightfield observer illustrative
+# Results: JSON files in $OUT (or gpu_out/). Each stage has its own time limit.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+out=${OUT:-gpu_out}
+mkdir -p "$out"
+export LFSIM_BACKEND=${LFSIM_BACKEND:-cuda} PYTHONUNBUFFERED=1
+py=${PYTHON:-python3}
+stages=${*:-stores render kernel lightfield observer illustrative}
+base=data/embryo/embryo.slc
+small=/tmp/lfsim_embryo.lfs zoom=/tmp/lfsim_zoom16.lfs
+
+stage() {  # stage NAME SECONDS CMD...: run, keep stdout as NAME.json, stderr as NAME.err
+  local name=$1 limit=$2; shift 2
+  local t0=$SECONDS
+  timeout "$limit" "$@" > "$out/$name.json" 2> "$out/$name.err"
+  echo "$name: rc=$? in $((SECONDS - t0)) s"
+}
+
+for s in $stages; do
+  case $s in
+    stores)
+      stage store_256 120 $py -m lfsim.cli preprocess $base -o $small --empty-below 12 --json --force
+      stage store_zoom16 420 $py -m lfsim.cli preprocess $base -o $zoom --zoom 16 --empty-below 12 \
+        --no-level0 --json --force ;;
+    render)
+      stage render 400 $py benchmarks/render.py --store $small --store $zoom --repeats 10 --compare-atlas ;;
+    kernel)
+      stage render_kernel 200 $py benchmarks/render_kernel.py ;;
+    lightfield)
+      stage lightfield 300 $py benchmarks/lightfield.py --store $zoom --full ;;
+    observer)
+      stage observer 200 $py benchmarks/observer.py ;;
+    illustrative)
+      stage illustrative 300 $py benchmarks/illustrative.py --store $zoom ;;
+    *) echo "unknown stage $s" >&2 ;;
+  esac
+done

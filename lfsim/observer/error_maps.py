@@ -1,0 +1,80 @@
+"""Error maps between a predicted and an ideal eye view, and their pictures.
+
+Two maps, both ``(H, W)`` float32: :func:`difference_map`, the absolute difference averaged over
+RGB (image units), and :func:`flip_map`, NVIDIA's per-pixel HDR-FLIP error (0 identical, about 1
+at most). :func:`save_map` draws one with a colour map and a labelled colour bar (matplotlib,
+headless: a ``Figure`` with the Agg canvas, so no global backend is switched).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LfsimError
+from .metrics import _pair, _range
+
+
+def difference_map(predicted, ideal) -> np.ndarray:
+    """``mean_c |predicted - ideal|`` per pixel, ``(H, W)``; images ``(H, W[, C])``."""
+    t, r = _pair(predicted, ideal)
+    d = np.abs(t - r)
+    return (d.mean(axis=-1) if d.ndim == 3 else d).astype(np.float32)
+
+
+def flip_map(predicted, ideal, data_range: float | None = None, ppd: float = 67.0) -> np.ndarray:
+    """Per-pixel HDR-FLIP error of linear RGB ``(H, W, 3)`` images, ``(H, W)``; its mean is
+    :func:`.metrics.flip` (same scaling by ``data_range``, default the ideal's peak)."""
+    try:
+        import flip_evaluator
+    except ImportError:
+        raise LfsimError("FLIP needs the flip-evaluator package: pip install flip-evaluator") from None
+    t, r = _pair(predicted, ideal)
+    if t.ndim != 3 or t.shape[-1] != 3:
+        raise LfsimError(f"FLIP compares RGB images (H, W, 3) (got shape {t.shape})")
+    s = _range(r, data_range)
+    err, _, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),
+                                        np.clip(t / s, 0, None).astype(np.float32), "HDR",
+                                        inputsRGB=False, applyMagma=False,
+                                        parameters={"ppd": float(ppd)})
+    return np.asarray(err, np.float32).reshape(t.shape[:2])
+
+
+def save_map(path, values, *, title: str, label: str, cmap: str = "magma",
+             vmin: float = 0.0, vmax: float | None = None) -> Path:
+    """Draw the ``(H, W)`` map ``values`` to ``path`` (PNG) with colour map ``cmap`` and a colour
+    bar labelled ``label``; ``vmax`` defaults to the map's maximum (at least ``vmin + 1e-12``)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    v = np.asarray(values, np.float64)
+    if v.ndim != 2:
+        raise LfsimError(f"an error map is an (H, W) array (got shape {v.shape})")
+    vmax = float(np.nanmax(v)) if vmax is None else float(vmax)
+    vmax = max(vmax, vmin + 1e-12)
+    h, w = v.shape
+    fig = Figure(figsize=(6.0, 6.0 * h / w + 0.8), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    im = ax.imshow(v, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    fig.colorbar(im, ax=ax, label=label, shrink=0.9)
+    path = Path(path)
+    fig.savefig(path)
+    return path
+
+
+def write_error_maps(out_dir, stem: str, predicted, ideal, *, with_flip: bool = True) -> dict:
+    """Write ``STEM_diff.png`` (and ``STEM_flip.png``) into ``out_dir``; returns
+    ``{'diff': path, 'flip': path}``."""
+    out_dir = Path(out_dir)
+    paths = {"diff": save_map(out_dir / f"{stem}_diff.png", difference_map(predicted, ideal),
+                              title=f"{stem}: |predicted - ideal| (mean over RGB)",
+                              label="absolute difference (linear image units)", cmap="viridis")}
+    if with_flip:
+        paths["flip"] = save_map(out_dir / f"{stem}_flip.png", flip_map(predicted, ideal),
+                                 title=f"{stem}: HDR-FLIP error", label="FLIP error", vmax=1.0)
+    return paths

@@ -1,0 +1,149 @@
+"""The enhancer interface (SPEC §3 "Enhancers"): a plain value with three hooks.
+
+An enhancer is a frozen dataclass whose fields are the tool's parameters (its *constant state*,
+shared by all rays). The ray caster's :class:`~lfsim.renderer.raycaster.EnhancerChain` calls, per
+frame, inside the one fused kernel:
+
+``ray_start(m, ray) -> state``             per-ray variable state (a PyTree; ``()`` for none)
+``sample(record, state, active) -> (record, state)``   each segment, before shading/compositing
+``ray_end(rgba, state) -> rgba``           the finished pixel
+
+A tool writes the three *bound* forms instead, :meth:`Enhancer.start`, :meth:`~Enhancer.step` and
+:meth:`~Enhancer.end`, which receive ``k``: the parameters as opaque Dr.Jit values
+(:meth:`Enhancer.bind`: a float becomes an opaque ``Float``, a 3-tuple an ``Array3f``, a tuple of
+floats a tuple of ``Float``; bools and strings stay Python values and select the kernel). So a new
+pose or threshold reuses the compiled kernel; a different chain (types, order, structural
+parameters, lengths of tuples) compiles a new one.
+
+The :class:`~lfsim.renderer.raycaster.SampleRecord` an enhancer sees and may rewrite: ``position``
+(world m), ``direction`` (unit, world; followed by refracted rays), ``t`` (m), ``scalar``,
+``gradient`` (∇s per metre, world), ``c_alpha`` (premultiplied colour), ``alpha``, ``importance``,
+``refraction``, ``material`` and, when the class sets ``needs_coarse_gradient``, ``coarse_gradient``.
+The view direction of SPEC §4 is ``v = record.direction`` (from the eye into the scene).
+
+Conventions: premultiplied colour — scaling opacity by ``f`` scales ``c_alpha`` by ``f`` too;
+scaling intensity by ``g`` scales ``c_alpha`` alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from types import SimpleNamespace
+from typing import ClassVar
+
+import drjit as dr
+
+from ...errors import LfsimError
+
+
+class Enhancer:
+    """Base of all enhancers (subclasses are ``@dataclass(frozen=True)``).
+
+    Class attributes: ``needs_gradient`` (the kernel must sample ∇s even when unshaded),
+    ``needs_coarse_gradient`` (fill ``record.coarse_gradient``).
+    """
+
+    needs_gradient: ClassVar[bool] = False
+    needs_coarse_gradient: ClassVar[bool] = False
+
+    # -- the seam the ray caster calls -------------------------------------------------------
+    def ray_start(self, m, ray):
+        k = self.bind(m)
+        object.__setattr__(self, "_k", k)          # the frame's opaque parameters (not a field)
+        return self.start(k, m, ray)
+
+    def sample(self, record, state, active):
+        return self.step(self._k, record, state, active)
+
+    def ray_end(self, rgba, state):
+        return self.end(self._k, rgba, state)
+
+    def max_importance(self, bound):
+        """Bound on importance after this enhancer, given the bound before it."""
+        return bound
+
+    # -- what a tool overrides -----------------------------------------------------------------
+    def bind(self, m) -> SimpleNamespace:
+        """The fields as opaque Dr.Jit values (see the module docstring)."""
+        return SimpleNamespace(**{f.name: _opaque(m, getattr(self, f.name)) for f in fields(self)})
+
+    def start(self, k, m, ray):
+        return ()
+
+    def step(self, k, record, state, active):
+        return record, state
+
+    def end(self, k, rgba, state):
+        return rgba
+
+
+@dataclass(frozen=True)
+class PassThrough(Enhancer):
+    """Does nothing: a chain of them renders exactly what no chain does."""
+
+
+# =============================================================================================
+# Helpers for tools: kernel math and parameter checks
+# =============================================================================================
+def smoothstep(x, a, b):
+    """Cubic step from 0 at ``a`` to 1 at ``b`` (``a < b``; Dr.Jit or Python numbers)."""
+    t = dr.clip((x - a) / (b - a), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def trapezoid(s, band):
+    """Membership in the band ``(s0, s1, s2, s3)``: 0 ≤ s0, ramps to 1 at s1, 1 to s2, 0 at s3.
+    A vertical edge (``s0 == s1``) is a step."""
+    s0, s1, s2, s3 = band
+    up = dr.clip((s - s0) / dr.maximum(s1 - s0, 1e-30), 0.0, 1.0)
+    down = dr.clip((s3 - s) / dr.maximum(s3 - s2, 1e-30), 0.0, 1.0)
+    return dr.select((s >= s0) & (s <= s3), dr.minimum(up, down), 0.0)
+
+
+def scale_opacity(record, factor):
+    """Multiply a segment's opacity (and so its premultiplied colour) by ``factor``."""
+    record.alpha = record.alpha * factor
+    record.c_alpha = record.c_alpha * factor
+    return record
+
+
+def check(ok: bool, tool: str, key: str, value, what: str) -> None:
+    if not ok:
+        raise LfsimError(f"{tool} {key}={value!r} must be {what}")
+
+
+def finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def vector3(tool: str, key: str, v, *, unit: bool = False) -> tuple[float, float, float]:
+    """A validated 3-tuple of floats (normalised when ``unit``)."""
+    ok = isinstance(v, (tuple, list)) and len(v) == 3 and all(finite(c) for c in v)
+    check(ok, tool, key, v, "three finite numbers (x, y, z)")
+    v = tuple(float(c) for c in v)
+    if unit:
+        n = math.sqrt(sum(c * c for c in v))
+        check(n > 0, tool, key, v, "a non-zero direction")
+        v = tuple(c / n for c in v)
+    return v
+
+
+def band4(tool: str, key: str, v) -> tuple[float, float, float, float]:
+    """A validated trapezoid ``(s0 ≤ s1 ≤ s2 ≤ s3)`` with ``s0 < s3``."""
+    ok = (isinstance(v, (tuple, list)) and len(v) == 4 and all(finite(c) for c in v)
+          and all(a <= b for a, b in zip(v, v[1:])) and v[0] < v[3])
+    check(ok, tool, key, v, "four ordered numbers s0 <= s1 <= s2 <= s3 with s0 < s3 (source units)")
+    return tuple(float(c) for c in v)
+
+
+def _opaque(m, v):
+    if isinstance(v, bool) or isinstance(v, str) or v is None:
+        return v
+    if isinstance(v, (int, float)):
+        return dr.opaque(m.Float, float(v))
+    if isinstance(v, tuple) and len(v) == 3 and all(isinstance(c, (int, float)) for c in v):
+        return m.Array3f(*(dr.opaque(m.Float, float(c)) for c in v))
+    if isinstance(v, tuple):
+        return tuple(_opaque(m, c) for c in v)
+    return v

@@ -1,0 +1,131 @@
+"""The whole frame loop (working set + ray caster) on real stores, and ``lfsim render``."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import drjit as dr
+import numpy as np
+import pytest
+
+from lfsim.renderer.camera import PinholeCamera
+from lfsim.renderer.cut import View
+from lfsim.renderer.reference import render_reference
+from lfsim.renderer.renderer import VolumeRenderer
+from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.working_set import WorkingSetSettings
+from lfsim.store.build import BuildParams, preprocess
+from lfsim.volume.raw import NpySource
+
+CAMERA = PinholeCamera(position=(0.35, 0.3, 1.5), fov_deg=35, width=96, height=64)
+
+
+@pytest.fixture(scope="module")
+def neghip_store(volumes_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("r") / "neghip.lfs"
+    preprocess(NpySource(volumes_dir / "neghip" / "neghip.npy"), out, BuildParams(brick=8))
+    return out
+
+
+def psnr(a, b):
+    mse = float(np.mean((np.asarray(a, float) - np.asarray(b, float)) ** 2))
+    return np.inf if mse == 0 else 10 * np.log10(1.0 / mse)
+
+
+def converged(store, tf, *, culling=True, ws=WorkingSetSettings(voxels_per_pixel=4.0),
+              camera=CAMERA):
+    from lfsim import backend
+
+    m = backend.array_module()
+    with VolumeRenderer(store, tf, culling=culling, working_set=ws, module=m) as r:
+        frames = r.converge(camera.rays(m), [View.of_camera(camera)])
+        return frames, frames[-1].output.image(camera.width, camera.height), r
+
+
+def test_culling_converges_to_the_same_image_with_fewer_bricks(backend_name, neghip_store):
+    tf = TransferFunction.preset("moderately_opaque")
+    with_c, img_c, _ = converged(neghip_store, tf, culling=True)
+    without, img_n, _ = converged(neghip_store, tf, culling=False)
+    assert with_c[-1].stats.working_set_bricks <= without[-1].stats.working_set_bricks
+    assert psnr(img_c, img_n) > 40
+
+
+def test_converged_octree_matches_the_dense_reference(backend_name, neghip_store, real_volume):
+    from lfsim import backend
+
+    tf = TransferFunction.preset("transparent")
+    frames, img, r = converged(neghip_store, tf, ws=WorkingSetSettings(voxels_per_pixel=64.0))
+    assert frames[-1].stats.pending == 0
+    m = backend.array_module()
+    rgba, _ = render_reference(CAMERA.rays(m), np.asarray(real_volume("neghip")), r.ptf, r.geometry,
+                               r.caster.settings)
+    ref = np.stack([np.asarray(c) for c in (rgba.x, rgba.y, rgba.z, rgba.w)], -1)
+    assert psnr(img, ref.reshape(img.shape)) > 40
+
+
+def test_tiny_cache_still_renders_coarser(backend_name, neghip_store):
+    tf = TransferFunction.preset("moderately_opaque")
+    tiny = WorkingSetSettings(voxels_per_pixel=4.0, cache_bytes=12 * 12 ** 3)
+    frames, img, _ = converged(neghip_store, tf, ws=tiny)
+    _, full, _ = converged(neghip_store, tf)
+    assert frames[-1].stats.resident <= 11 and np.isfinite(img).all() and img[..., 3].max() > 0
+    assert 15 < psnr(img, full) < np.inf       # coarser, but the same object
+
+
+def test_tf_change_takes_effect_without_recompiling(backend_name, neghip_store):
+    from lfsim import backend
+
+    m = backend.array_module()
+    rays, views = CAMERA.rays(m), [View.of_camera(CAMERA)]
+    with VolumeRenderer(neghip_store, TransferFunction.preset("moderately_opaque"), module=m,
+                        working_set=WorkingSetSettings(voxels_per_pixel=4.0)) as r:
+        frames = r.converge(rays, views)
+        a = frames[-1].output.image(CAMERA.width, CAMERA.height)
+        r.frame(rays, views)
+        dr.kernel_history_clear()
+        r.set_transfer_function(TransferFunction.preset("transparent"))
+        b = r.frame(rays, views).output.image(CAMERA.width, CAMERA.height)
+        compiled = [k for k in dr.kernel_history() if k.get("cache_hit") is False
+                    and k.get("type") == dr.KernelType.JIT and k.get("operation_count", 0) > 200]
+    assert not compiled, "a TF change recompiled the ray-casting kernel"
+    assert psnr(a, b) < 30
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--tf", "nonexistent_preset"], "preset"),
+    (["--eye", "0,0,0", "--target", "0,0,0"], "target equals its position"),
+    (["--fov", "nan"], "fov"),
+    (["--size", "0x10"], "size"),
+])
+def test_render_bad_input_is_one_line_exit_2(neghip_store, tmp_path, args, message):
+    r = subprocess.run([sys.executable, "-m", "lfsim.cli", "--backend", "llvm", "render",
+                        str(neghip_store), "-o", str(tmp_path / "x.png"), *args],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and message in r.stderr, r.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_render_tf_file_errors(neghip_store, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extinction = [[0.0, 1.0], [0.5, 2.0], [0.4, 3.0]]\ncolor = [[0.0, 1, 1, 1]]\n')
+    r = subprocess.run([sys.executable, "-m", "lfsim.cli", "--backend", "llvm", "render",
+                        str(neghip_store), "-o", str(tmp_path / "x.png"), "--tf", str(bad)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "increasing" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "lfsim.cli", "render", str(tmp_path), "-o",
+                        str(tmp_path / "x.png")], capture_output=True, text=True)
+    assert r.returncode == 2 and "not an lfsim store" in r.stderr
+
+
+def test_render_writes_png_exr_and_stats(neghip_store, tmp_path):
+    import json
+
+    for name in ("a.png", "a.exr"):
+        r = subprocess.run([sys.executable, "-m", "lfsim.cli", "--backend", "llvm", "render",
+                            str(neghip_store), "-o", str(tmp_path / name), "--size", "64x48",
+                            "--stats", str(tmp_path / "s.json")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        assert (tmp_path / name).stat().st_size > 0
+    stats = json.loads((tmp_path / "s.json").read_text())
+    assert stats["frames"][-1]["bits_per_node"] == 384 and stats["frames"][-1]["pending"] == 0
