@@ -186,12 +186,13 @@ def run(args) -> None:
             entry = {"eye": list(cam.position), "camera": repr(cam),
                      "files": _save_rgb(out, f"eye_{k:02d}_predicted", view)}
             if lf_renderer is not None:
-                from ..observer.ideal import ideal_views
+                from ..observer.ideal import ideal_views, screen_mask
 
                 ideal = ideal_views(lf_renderer.renderer, [cam], display.screen_size)[0]
                 entry["files"] += _save_rgb(out, f"eye_{k:02d}_ideal", ideal)
                 if ideal.max() > 0:
-                    entry.update(compare_views(view, ideal, with_flip=not args.no_flip))
+                    entry.update(compare_views(view, ideal, with_flip=not args.no_flip,
+                                               mask=screen_mask(cam, display.screen_size)))
                     maps = write_error_maps(out, f"eye_{k:02d}", view, ideal,
                                             with_flip=not args.no_flip)
                     entry["files"] += [p.name for p in maps.values()]

@@ -67,7 +67,8 @@ def perceived_views(display, images, cameras: Sequence[EyeCamera], *, method: st
     a = np.asarray(images)
     rgb = a[..., :3] if a.ndim == 4 and a.shape[-1] == 4 else a
     cams = list(cameras)
-    white = np.ones((display.projector_count, 1, 1, 3), np.float32)   # images always cover the screen
+    # white at the images' own resolution: Mitsuba's projector emitter takes its aspect from it
+    white = np.ones(np.shape(rgb)[:3] + (3,), np.float32)
     pred = _predict(display, rgb, cams, method, diffuser, spp)
     ref = _predict(display, white, cams, method, diffuser, spp)[..., 1]
     out = np.zeros_like(pred)
@@ -91,10 +92,21 @@ def _predict(display, rgb, cams, method, diffuser, spp) -> np.ndarray:
                                      spp=spp) for c in cams])
 
 
-def compare_views(predicted, ideal, *, with_flip: bool = True,
+def compare_views(predicted, ideal, *, mask=None, with_flip: bool = True,
                   data_range: float | None = None) -> dict:
     """PSNR (dB), SSIM and (optionally) mean FLIP of ``predicted`` against ``ideal``, both
-    ``(H, W, 3)``; ``data_range`` defaults to the ideal's peak (see :mod:`.metrics`)."""
+    ``(H, W, 3)``; ``data_range`` defaults to the ideal's peak (see :mod:`.metrics`).
+
+    ``mask`` (``(H, W)`` bool, e.g. :func:`.ideal.screen_mask`) crops both to its bounding box
+    first, so the black surround of a distant screen does not inflate the scores: eyes at
+    different distances with one field of view are then compared on what the screen shows.
+    """
+    if mask is not None:
+        rows, cols = np.flatnonzero(np.any(mask, axis=1)), np.flatnonzero(np.any(mask, axis=0))
+        if rows.size == 0:
+            raise LfsimError("the eye does not see the screen (empty mask); aim it at the screen")
+        box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        predicted, ideal = np.asarray(predicted)[box], np.asarray(ideal)[box]
     out = {"psnr": psnr(predicted, ideal, data_range), "ssim": ssim(predicted, ideal, data_range)}
     if with_flip:
         out["flip"] = flip(predicted, ideal, data_range)

@@ -2,11 +2,11 @@
 
 Eyes stand on a grid of ``x`` (across the viewing zone) and ``z`` (distance from the screen) at one
 height, by default the virtual observer's ``V_y`` (SPEC §2). For every eye the perceived view
-(:func:`.quality.perceived_views`) is compared with the ideal view (:func:`.ideal.ideal_views`):
-PSNR, SSIM and optionally FLIP, stored as ``(n_z, n_x)`` arrays (row ``i`` is ``z[i]``, column
-``j`` is ``x[j]``). With ``h = 1`` every eye at the distance of ``V`` sees correct parallax, so the
-map falls off with the distance from that line, and sideways where the projector row stops
-reaching the screen's far edge.
+(:func:`.quality.perceived_views`) is compared with the ideal view (:func:`.ideal.ideal_views`)
+over the screen's bounding box in the eye image: PSNR, SSIM and optionally FLIP, stored as
+``(n_z, n_x)`` arrays (row ``i`` is ``z[i]``, column ``j`` is ``x[j]``). With ``h = 1`` every
+eye at the distance of ``V`` sees correct parallax, so the map falls off with the distance from
+that line, and sideways where the projector row stops reaching the screen's far edge.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import LfsimError
 from .eye import EyeCamera, check_eye_positions
-from .ideal import ideal_views
+from .ideal import ideal_views, screen_mask
 from .quality import compare_views, perceived_views
 
 
@@ -111,7 +111,8 @@ def viewing_zone_map(display, images, renderer, x: Sequence[float], z: Sequence[
         if not ideal.max() > 0:
             raise LfsimError(f"the ideal view from {cam.position} is black: the volume is not in "
                              "view; check the placement and transfer function")
-        m = compare_views(view, ideal, with_flip=with_flip)
+        m = compare_views(view, ideal, mask=screen_mask(cam, display.screen_size),
+                          with_flip=with_flip)
         for k in scores:
             scores[k].append(m.get(k, np.nan))
     shape = (zs.size, xs.size)

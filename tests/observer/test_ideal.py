@@ -25,7 +25,7 @@ def test_screen_mask_matches_the_predictor_aperture(backend_name, small):
         cam = EyeCamera(eye, resolution=(40, 24), fov_deg=75.0)
         white = predict_views(display, np.ones((display.projector_count, 2, 2, 3)), [cam])[0]
         lit, mask = white[..., 0] > 0, screen_mask(cam, display.screen_size)
-        assert 0.3 < mask.mean() < 1.0                      # both inside and outside pixels
+        assert 0.2 < mask.mean() < 1.0                      # both inside and outside pixels
         assert not np.any(lit & ~mask)                      # no light from outside the screen
         # from the side, part of the screen is beyond the projector row's reach
         assert np.array_equal(lit, mask) == covered

@@ -125,3 +125,15 @@ def test_quality_check_thresholds():
     assert strict.to_dict()["thresholds"]["min_psnr"] == 70
     with pytest.raises(LfsimError):
         QualityThresholds(min_ssim=2.0)
+
+
+def test_mitsuba_and_analytic_perceived_views_agree(mitsuba):
+    from .conftest import gradient_images
+
+    display = ci_display()
+    cam = EyeCamera(tuple(display.observer), resolution=(32, 18))
+    images = gradient_images(display, (32, 18))
+    a = perceived_views(display, images, [cam])[0]
+    b = perceived_views(display, images, [cam], method="mitsuba")[0]
+    assert a.max() > 0.5
+    assert np.abs(a - b).max() < 1e-2
