@@ -5,8 +5,8 @@ header is authoritative, a ``--display`` that differs is an error) or a store re
 (``lfsim observe --store STORE --display small --tf ...``, which also writes ``lightfield.exr``).
 For each ``--eye X,Y,Z`` it writes into ``-o DIR``:
 
-* ``eye_NN_predicted.{png,exr}``: the perceived view (:func:`lfsim.observer.quality.perceived_views`,
-  analytic or Mitsuba);
+* ``eye_NN_predicted.{png,exr}``: the perceived view, analytic or Mitsuba
+  (:func:`lfsim.observer.quality.perceived_views`);
 * with a store (always in the second form; ``--store`` in the first): ``eye_NN_ideal.{png,exr}``,
   the volume seen directly from the eye, and ``eye_NN_diff.png`` / ``eye_NN_flip.png`` error maps;
 * ``metrics.json``: PSNR, SSIM, FLIP per eye, the display, the settings;
@@ -121,7 +121,7 @@ def _placement(args, store, display, extra):
 def _zone_grid(args, display):
     vz = display.observer_distance
     half = vz * np.tan(display.fov / 2)
-    xs = args.zone_x if args.zone_x is not None else np.linspace(-half, half, 7) + display.observer_x
+    xs = np.linspace(-half, half, 7) + display.observer_x if args.zone_x is None else args.zone_x
     zs = args.zone_z if args.zone_z is not None else np.linspace(0.5 * vz, 1.5 * vz, 5)
     return xs, zs
 
@@ -214,8 +214,10 @@ def run(args) -> None:
             lf_renderer.close()
     write_json_atomic(out / "metrics.json", _jsonable(record))
     for k, e in enumerate(record["eyes"]):
-        m = (f"PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.4f}"
-             + (f", FLIP {e['flip']:.4f}" if "flip" in e else "")) if "psnr" in e else "no ideal view"
+        m = "no ideal view"
+        if "psnr" in e:
+            m = f"PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.4f}"
+            m += f", FLIP {e['flip']:.4f}" if "flip" in e else ""
         print(f"eye {k} at ({', '.join(f'{v:g}' for v in e['eye'])}) m: {m}")
     print(f"{out}: {len(cams)} eye(s), metrics.json{' and zone map' if args.zone else ''}")
 

@@ -22,7 +22,8 @@ from .error_maps import difference_map, flip_map, write_error_maps
 from .zones import ZoneMap, plot_zone_map, viewing_zone_map
 
 __all__ = ["Diffuser", "lobe", "slope_density", "EyeCamera", "check_eye_positions",
-           "predict_view", "predict_views", "prepare_images", "ProjectorImages", "psnr", "ssim", "flip", "build_scene", "render_eye_view",
+           "predict_view", "predict_views", "prepare_images", "ProjectorImages", "psnr", "ssim",
+           "flip", "build_scene", "render_eye_view",
            "eye_rays", "ideal_views", "screen_mask", "QualityReport", "QualityThresholds",
            "compare_views", "miscalibrate", "perceived_views", "quality_check", "difference_map",
            "flip_map", "write_error_maps", "ZoneMap", "plot_zone_map", "viewing_zone_map"]

@@ -29,7 +29,8 @@ def flip_map(predicted, ideal, data_range: float | None = None, ppd: float = 67.
     try:
         import flip_evaluator
     except ImportError:
-        raise LfsimError("FLIP needs the flip-evaluator package: pip install flip-evaluator") from None
+        raise LfsimError("FLIP needs the flip-evaluator package: "
+                         "pip install flip-evaluator") from None
     t, r = _pair(predicted, ideal)
     if t.ndim != 3 or t.shape[-1] != 3:
         raise LfsimError(f"FLIP compares RGB images (H, W, 3) (got shape {t.shape})")

@@ -18,7 +18,9 @@ The check
 FLIP <= ``max_flip``). The defaults, :data:`DEFAULT_THRESHOLDS` (35 dB, 0.98), were set from the CI
 case of ``tests/observer/test_perceived_quality.py`` (24 projectors of 128 x 72 px, Phi = 1.2 x the
 projector pitch, neghip, eye at the virtual observer): the nominal display measures about 40 dB /
-0.993, the display with its central projector's image shifted by 4 px (10 cm) about 30 dB / 0.96.
+0.993; with its central projector's image shifted by 2 px 34.7 dB / 0.983 (fails), by 4 px
+(10 cm) 32.3 dB / 0.973. A 5 deg roll of that projector about the screen centre still passes
+(36.6 dB): the eye at V sees it only in a band near the centre of the roll.
 
 Mis-calibration
 ---------------

@@ -43,7 +43,8 @@ class ZoneMap:
     settings: dict = field(default_factory=dict)
 
     def best(self, metric: str = "ssim") -> tuple[float, float]:
-        """``(x, z)`` of the best-scoring eye for ``metric`` (``'psnr'``, ``'ssim'``, ``'flip'``)."""
+        """``(x, z)`` of the best-scoring eye for ``metric``: ``'psnr'``, ``'ssim'`` or ``'flip'``
+        (lowest wins)."""
         v = getattr(self, metric)
         if v is None:
             raise LfsimError(f"this zone map has no {metric!r} values")
@@ -66,8 +67,8 @@ class ZoneMap:
         return path
 
     def __repr__(self) -> str:
-        return (f"ZoneMap({len(self.x)} x {len(self.z)} eyes, x {self.x.min():g}..{self.x.max():g} m"
-                f", z {self.z.min():g}..{self.z.max():g} m, at y = {self.height:g} m, "
+        return (f"ZoneMap({len(self.x)} x {len(self.z)} eyes, "
+                f"x {self.x.min():g}..{self.x.max():g} m, z {self.z.min():g}..{self.z.max():g} m, at y = {self.height:g} m, "
                 f"best SSIM at {self.best('ssim')})")
 
 

@@ -158,8 +158,9 @@ class SampleRecord:
     t : Float metres along the ray. scalar : Float source units; gradient : Array3f ∇s per metre
     (world axes; zero in unshaded kernels). c_alpha, alpha, importance, refraction : the
     pre-integrated segment (Eq. 2). material : :class:`~.shading.Material`.
-    coarse_gradient : Array3f ∇s per metre at the leaf's parent level (the leaf's own where it has
-    no parent), only when an enhancer of the chain sets ``needs_coarse_gradient``; else None.
+    fine_gradient, coarse_gradient : Array3f ∇s per metre at the leaf's level and at its parent's
+    (the leaf's where it has no parent), unblended (``gradient`` is their blend by the level of
+    detail); only when an enhancer of the chain sets ``needs_level_gradients``, else None.
     """
 
     position: Any
@@ -172,6 +173,7 @@ class SampleRecord:
     importance: Any
     refraction: Any
     material: Material
+    fine_gradient: Any = None
     coarse_gradient: Any = None
 
 
@@ -191,7 +193,7 @@ class EnhancerChain:
         return f"EnhancerChain({', '.join(repr(e) for e in self.enhancers)})"
 
     def needs(self, what: str) -> bool:
-        """Whether an enhancer sets ``needs_gradient`` / ``needs_coarse_gradient`` (``what``)."""
+        """Whether an enhancer sets ``needs_gradient`` / ``needs_level_gradients`` (``what``)."""
         return any(getattr(e, f"needs_{what}", False) for e in self.enhancers)
 
     def max_importance(self, bound):
@@ -241,7 +243,7 @@ class _Integrator:
                  compositor, chain: EnhancerChain, visibility):
         self.k, self.sampler, self.tf = kernel, sampler, tf
         self.compositor, self.chain, self.visibility = compositor, chain, visibility
-        self.coarse = chain.needs("coarse_gradient")
+        self.levels = chain.needs("level_gradients")
 
     def leaf_done(self, state: RayState, leaf):
         return state.t >= leaf.t_out
@@ -265,22 +267,25 @@ class _Integrator:
         lod = k.lod(ray, t_next)
         bricks = self.sampler.bricks_of(leaf.node, leaf.level, lod, live)
         s_cur = self.sampler.value(*bricks, ray.at(t_next))
-        grad = self.sampler.gradient(*bricks, ray.at(t_next - 0.5 * d))
+        mid = ray.at(t_next - 0.5 * d)
+        if self.levels:                       # both levels' gradients for multilevel shading
+            fine, coarse = self.sampler.level_gradients(bricks[0], bricks[1], leaf.node, live, mid)
+            grad = dr.lerp(fine, coarse, bricks[2])
+        else:
+            grad = self.sampler.gradient(*bricks, mid)
 
         # ---- optics of the segment (Eq. 2), then the enhancer chain --------------------------
         c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
                                                                  d * ray.metres * k.model_per_metre)
         metres = t_next * ray.metres
-        coarse = None
-        if self.coarse:
-            coarse = apply_affine(k.gradient_to_world, self.sampler.coarse_gradient(
-                *bricks, leaf.node, live, ray.at(t_next - 0.5 * d), grad), translate=False)
+        to_world = lambda g: apply_affine(k.gradient_to_world, g, translate=False)  # noqa: E731
         record = SampleRecord(
             position=dr.fma(ray.world_direction, metres, ray.world_origin),
             direction=ray.world_direction, t=metres, scalar=s_cur,
-            gradient=apply_affine(k.gradient_to_world, grad, translate=False),
-            c_alpha=c_alpha, alpha=alpha, importance=importance, refraction=refraction,
-            material=k.material, coarse_gradient=coarse)
+            gradient=to_world(grad), c_alpha=c_alpha, alpha=alpha, importance=importance,
+            refraction=refraction, material=k.material,
+            fine_gradient=to_world(fine) if self.levels else None,
+            coarse_gradient=to_world(coarse) if self.levels else None)
         record, enh = self.chain.sample(record, state.enhancers, segment)
 
         # ---- shading and compositing ------------------------------------------------------
@@ -390,7 +395,7 @@ class RayCaster:
         visibility = dr.zeros(m.UInt8, dr.width(index.key))
         dr.make_opaque(visibility)
         gradients = k.shaded or k.refraction or self.chain.needs("gradient") \
-            or self.chain.needs("coarse_gradient")
+            or self.chain.needs("level_gradients")
         sampler = MultilevelSampler(index, atlas, multilevel=self.settings.multilevel,
                                     gradients=gradients)
         integrator = _Integrator(k, sampler, tf, self.compositor, self.chain, visibility)

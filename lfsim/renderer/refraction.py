@@ -8,8 +8,9 @@ to ``n_i`` whose normal is the normalised gradient ``N = ∇s / |∇s|`` (orient
     d' = η d + (η cos θ_i − √k) N                      (k ≥ 0)
     d' = d + 2 cos θ_i N                               (k < 0: total internal reflection)
 
-Where ``n`` does not change (``n_{i−1} = n_i``, constant ``n`` in the TF) or the gradient is flat
-the direction is kept bit for bit, so constant ``n`` renders the unrefracted image exactly. Across
+Where ``n`` does not change (``|n_i − n_{i−1}| ≤ 1e-5 n_{i−1}``: a constant ``n`` in the TF comes
+out of pre-integration with float32 rounding of that order) or the gradient is flat the direction
+is kept bit for bit, so constant ``n`` renders the unrefracted image exactly. Across
 parallel layers the discrete rule keeps ``n sin θ`` invariant, as Snell's law does.
 
 Walking a bent ray (the design choice). The octree walker follows a straight ray through each leaf.
@@ -32,6 +33,8 @@ import drjit as dr
 
 from .traversal import _TINY_DIR, OctreeWalker, VoxelRay, apply_affine, module_of
 
+_SAME_INDEX = 1e-5     # relative |Δn| below which two indices are one (pre-integration rounding)
+
 
 def refract(direction, gradient, n1, n2, flat_below):
     """Direction after crossing from index ``n1`` to ``n2`` at a surface of normal ``∇s``.
@@ -46,10 +49,11 @@ def refract(direction, gradient, n1, n2, flat_below):
     Returns
     -------
     (direction, reflected) : the new unit direction (Array3f; ``direction`` itself, bit for bit,
-        where ``n1 == n2`` or the gradient is flat) and a Bool, total internal reflection.
+        where ``n1 ≈ n2`` (relative 1e-5) or the gradient is flat) and a Bool, total internal
+        reflection.
     """
     g2 = dr.squared_norm(gradient)
-    bends = (g2 > flat_below * flat_below) & (n1 != n2)
+    bends = (g2 > flat_below * flat_below) & (dr.abs(n2 - n1) > _SAME_INDEX * n1)
     normal = gradient * dr.rsqrt(dr.select(bends, g2, 1.0))
     c = dr.dot(normal, direction)
     normal = dr.select(c > 0.0, -normal, normal)                  # facing against the ray

@@ -59,13 +59,14 @@ class VolumeRenderer:
     settings : ray-caster settings. working_set : cache / loader / level-of-detail settings.
     culling : refine only what the last frame saw (visibility feedback); off: everything in
         view and too coarse is refined (the baseline of the seed's comparison).
-    enhancers : enhancer chain of the ray caster (illustrative tools).
+    enhancers : enhancer chain of the ray caster (illustrative tools, :mod:`.enhancers`).
+    compositor : the ray caster's compositor (default front-to-back; :class:`~.mimda.MImDA`).
     """
 
     def __init__(self, store, tf: TransferFunction, geometry: VolumeGeometry | None = None, *,
                  settings: RenderSettings = RenderSettings(),
                  working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
-                 enhancers=(), module=None):
+                 enhancers=(), compositor=None, module=None):
         self.store = store if isinstance(store, BrickStore) else BrickStore(store)
         shape = self.store.layout.shape
         spacing = tuple(self.store.manifest["source"]["spacing_xyz"])
@@ -75,7 +76,7 @@ class VolumeRenderer:
         self.tf = tf
         self.ptf = PreintegratedTF.bind(tf, value_range=self.store.value_range,
                                         float_type=self.module.Float)
-        self.caster = RayCaster(settings, enhancers=enhancers)
+        self.caster = RayCaster(settings, compositor=compositor, enhancers=enhancers)
         self.culling = culling
         self._visibility = None
 
@@ -97,6 +98,11 @@ class VolumeRenderer:
         """Takes effect on the next frame, without recompiling kernels."""
         self.tf = tf
         self.ptf.update(tf, value_range=self.store.value_range)
+
+    def set_enhancers(self, enhancers) -> None:
+        """New tool poses / parameters for the next frame; the same chain of types reuses the
+        kernel."""
+        self.caster.set_enhancers(enhancers)
 
     def set_geometry(self, geometry: VolumeGeometry) -> None:
         """Move the model (same volume)."""

@@ -151,13 +151,15 @@ class MultilevelSampler:
             return g
         return self._blend(g, w, lambda: self.bricks.gradient(parent, p))
 
-    def coarse_gradient(self, leaf: Brick, parent, w, node, active, p, fine):
-        """∇s at the parent level of ``node`` (per level-0 voxel), for multilevel shading
-        (unsharp masking, exaggerated shading); ``fine`` where the node has no parent brick."""
+    def level_gradients(self, leaf: Brick, parent, node, active, p):
+        """∇s of the leaf's level and of its parent's (per level-0 voxel), unblended, for
+        multilevel shading (unsharp masking, exaggerated shading); the parent's is the leaf's
+        where the node has no parent brick."""
+        fine = self.bricks.gradient(leaf, p)
         if parent is None:
             parent = self.bricks.brick(dr.gather(self.m.UInt32, self.index.parent, node, active),
                                        active)
-        return dr.select(parent.valid, self.bricks.gradient(parent, p), fine)
+        return fine, dr.select(parent.valid, self.bricks.gradient(parent, p), fine)
 
     @staticmethod
     def _blend(fine, w, coarse):

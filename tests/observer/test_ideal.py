@@ -37,8 +37,8 @@ def test_eye_rays_are_the_cameras_rays(backend_name):
     m = backend.array_module()
     cams = [EyeCamera((x, 0.1, 1.5), resolution=(8, 5), fov_deg=60.0) for x in (-0.2, 0.3)]
     rays, views = eye_rays(cams, (1.6, 0.9), m)
-    d = np.stack([np.asarray(c) for c in (rays.direction.x, rays.direction.y, rays.direction.z)], -1)
-    o = np.stack([np.asarray(c) for c in (rays.origin.x, rays.origin.y, rays.origin.z)], -1)
+    d = np.stack([np.asarray(rays.direction[a]) for a in range(3)], -1)
+    o = np.stack([np.asarray(rays.origin[a]) for a in range(3)], -1)
     ref = np.concatenate([c.ray_directions((1.6, 0.9)).reshape(-1, 3) for c in cams])
     assert np.allclose(d, ref, atol=1e-6)
     assert np.allclose(o[:40], cams[0].position) and np.allclose(o[40:], cams[1].position)

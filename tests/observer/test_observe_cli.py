@@ -70,8 +70,8 @@ def test_exr_alone_writes_predicted_views_and_metrics(backend_name, views_exr, s
 @pytest.mark.slow
 def test_store_writes_every_output(store, tmp_path):
     out = tmp_path / "out"
-    assert main(["observe", "--store", str(store), "--display", "small", "--tf", "moderately_opaque",
-                 "--eye", "0,0.1,1.5", "--size", "48x27", "--projector-size", "48x27",
+    assert main(["observe", "--store", str(store), "--display", "small",
+                 "--tf", "moderately_opaque", "--eye", "0,0.1,1.5", "--size", "48x27", "--projector-size", "48x27",
                  "--zone", "--zone-x=-0.3:0.3:2", "--zone-z", "1.2:1.8:2", "--zone-size", "32x18",
                  "-o", str(out)]) == 0
     names = {p.name for p in out.iterdir()}

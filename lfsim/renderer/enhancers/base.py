@@ -18,7 +18,8 @@ parameters, lengths of tuples) compiles a new one.
 The :class:`~lfsim.renderer.raycaster.SampleRecord` an enhancer sees and may rewrite: ``position``
 (world m), ``direction`` (unit, world; followed by refracted rays), ``t`` (m), ``scalar``,
 ``gradient`` (∇s per metre, world), ``c_alpha`` (premultiplied colour), ``alpha``, ``importance``,
-``refraction``, ``material`` and, when the class sets ``needs_coarse_gradient``, ``coarse_gradient``.
+``refraction``, ``material`` and, when the class sets ``needs_level_gradients``, ``fine_gradient``
+and ``coarse_gradient`` (the leaf's and its parent's level, unblended).
 The view direction of SPEC §4 is ``v = record.direction`` (from the eye into the scene).
 
 Conventions: premultiplied colour — scaling opacity by ``f`` scales ``c_alpha`` by ``f`` too;
@@ -28,7 +29,7 @@ scaling intensity by ``g`` scales ``c_alpha`` alone.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, is_dataclass
 from types import SimpleNamespace
 from typing import ClassVar
 
@@ -41,11 +42,11 @@ class Enhancer:
     """Base of all enhancers (subclasses are ``@dataclass(frozen=True)``).
 
     Class attributes: ``needs_gradient`` (the kernel must sample ∇s even when unshaded),
-    ``needs_coarse_gradient`` (fill ``record.coarse_gradient``).
+    ``needs_level_gradients`` (fill ``record.fine_gradient`` and ``record.coarse_gradient``).
     """
 
     needs_gradient: ClassVar[bool] = False
-    needs_coarse_gradient: ClassVar[bool] = False
+    needs_level_gradients: ClassVar[bool] = False
 
     # -- the seam the ray caster calls -------------------------------------------------------
     def ray_start(self, m, ray):
@@ -66,7 +67,8 @@ class Enhancer:
     # -- what a tool overrides -----------------------------------------------------------------
     def bind(self, m) -> SimpleNamespace:
         """The fields as opaque Dr.Jit values (see the module docstring)."""
-        return SimpleNamespace(**{f.name: _opaque(m, getattr(self, f.name)) for f in fields(self)})
+        names = [f.name for f in fields(self)] if is_dataclass(self) else []
+        return SimpleNamespace(**{name: _opaque(m, getattr(self, name)) for name in names})
 
     def start(self, k, m, ray):
         return ()

@@ -1,11 +1,13 @@
 """Multilevel shading from the gradients of two octree levels (SPEC §3 "Multilevel sampling").
 
-``g_f`` is the sample's gradient (the leaf's, blended with the parent's by the level of detail),
-``g_c`` the gradient at the parent level (``record.coarse_gradient``), both world, per metre.
+``g_f`` and ``g_c`` are the gradients at the leaf's level and at its parent's
+(``record.fine_gradient``, ``record.coarse_gradient``, unblended), ``g`` the shaded gradient (their
+blend by the level of detail); all world, per metre.
 
-Unsharp masking of the normal field: ``g ← g_f + unsharp · (g_f − g_c)``. The difference holds
-what the coarser level smooths away — the tiny details — so ``unsharp > 0`` enhances them at run
-time (where both levels agree nothing changes).
+Unsharp masking of the normal field: ``g ← g + unsharp · (g_f − g_c)``. The difference holds what
+the coarser level smooths away — the tiny details — so ``unsharp > 0`` enhances them at run time,
+even where the level of detail shades with the coarser level (where both levels agree nothing
+changes).
 
 Exaggerated shading (after Rusinkiewicz et al. 2006, two scales): the light ``l`` is projected on
 the tangent plane of the coarse normal, ``l_c = normalize(l − (l·n_c) n_c)``, and the fine normal is
@@ -33,10 +35,12 @@ class MultilevelShading(Enhancer):
     """Unsharp masking and exaggerated shading from two levels (see the module docstring).
 
     unsharp : ≥ 0. exaggeration : in [0, 1]. gain : > 0. light : None or a direction.
+    ``exaggeration`` 0 leaves the exaggerated term out of the kernel: going from 0 to non-zero
+    compiles once; other changes reuse the kernel.
     """
 
     needs_gradient = True
-    needs_coarse_gradient = True
+    needs_level_gradients = True
 
     unsharp: float = 1.0
     exaggeration: float = 0.0
@@ -52,8 +56,8 @@ class MultilevelShading(Enhancer):
             object.__setattr__(self, "light", vector3(_TOOL, "light", self.light, unit=True))
 
     def step(self, k, record, state, active):
-        fine, coarse = record.gradient, record.coarse_gradient
-        record.gradient = dr.fma(fine - coarse, k.unsharp, fine)
+        fine, coarse = record.fine_gradient, record.coarse_gradient
+        record.gradient = dr.fma(fine - coarse, k.unsharp, record.gradient)
         if self.exaggeration == 0.0:        # structural: the exaggerated term is not traced
             return record, state
 

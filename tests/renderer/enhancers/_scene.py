@@ -34,6 +34,7 @@ def random_record(m, n=256, seed=0):
                   scalar=rng.uniform(0, 1, n), gradient=rng.normal(size=(n, 3)) * 3,
                   c_alpha=alpha[:, None] * rng.uniform(0, 1, (n, 3)), alpha=alpha,
                   importance=rng.uniform(0, 1, n), refraction=rng.uniform(1, 1.5, n),
+                  fine_gradient=rng.normal(size=(n, 3)) * 3,
                   coarse_gradient=rng.normal(size=(n, 3)) * 3,
                   ambient=np.full(n, 0.2), diffuse=np.full(n, 0.7), specular=np.full(n, 0.3))
     f = lambda x: m.Float(np.asarray(x, np.float32))  # noqa: E731
@@ -44,6 +45,7 @@ def random_record(m, n=256, seed=0):
                        importance=f(np_rec["importance"]), refraction=f(np_rec["refraction"]),
                        material=Material(f(np_rec["ambient"]), f(np_rec["diffuse"]),
                                          f(np_rec["specular"]), f(np.full(n, 16.0))),
+                       fine_gradient=v(np_rec["fine_gradient"]),
                        coarse_gradient=v(np_rec["coarse_gradient"]))
     return rec, np_rec
 

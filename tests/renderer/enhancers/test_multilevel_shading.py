@@ -36,8 +36,9 @@ def test_step_follows_the_formulas(m, exaggeration):
     tool = MultilevelShading(unsharp=1.5, exaggeration=exaggeration, gain=3.0)
     rec, ref = random_record(m, seed=13)
     got = numpy_of(apply(m, tool, rec))
-    fine, coarse = ref["gradient"], ref["coarse_gradient"]
-    np.testing.assert_allclose(got["gradient"], fine + 1.5 * (fine - coarse), rtol=1e-5, atol=1e-5)
+    fine, coarse = ref["fine_gradient"], ref["coarse_gradient"]
+    np.testing.assert_allclose(got["gradient"], ref["gradient"] + 1.5 * (fine - coarse), rtol=1e-5,
+                               atol=1e-5)
     view = -ref["direction"]
     n_f, n_c = unit_towards(fine, view), unit_towards(coarse, view)
     l_c = view - (view * n_c).sum(1, keepdims=True) * n_c
@@ -71,12 +72,19 @@ def test_unsharp_masking_enhances_detail_on_a_real_volume(m, neghip_store):
     render = lambda ch: RayCaster(RenderSettings(**SHADED), enhancers=ch).render(  # noqa: E731
         cam.rays(m), cut.index, cut.atlas, tf, geometry).image(32, 32)
     plain, none, sharp = render(()), render([MultilevelShading(unsharp=0.0)]), render(
-        [MultilevelShading(unsharp=2.0)])
+        [MultilevelShading(unsharp=1.0)])
     np.testing.assert_array_equal(none, plain)
-    # more local contrast: the image's high-pass energy grows
-    lap = lambda im: np.abs(np.diff(im[..., :3], 2, axis=0)).mean() + np.abs(  # noqa: E731
-        np.diff(im[..., :3], 2, axis=1)).mean()
-    assert lap(sharp) > 1.05 * lap(plain)
+    # more local contrast of the shading inside the opaque object: the Laplacian of the
+    # un-premultiplied luminance grows
+    opaque = plain[1:-1, 1:-1, 3] > 0.9
+    assert opaque.sum() > 200
+
+    def high_pass(im):
+        lum = im[..., :3].mean(-1) / np.maximum(im[..., 3], 1e-6)
+        lap = 4 * lum[1:-1, 1:-1] - lum[:-2, 1:-1] - lum[2:, 1:-1] - lum[1:-1, :-2] - lum[1:-1, 2:]
+        return np.abs(lap)[opaque].mean()
+
+    assert high_pass(sharp) > 1.03 * high_pass(plain)
 
 
 def test_parameters_are_validated():
