@@ -1,86 +1,286 @@
-"""The README's main job: preprocess the bundled real volume and show what the store holds.
+"""The README's main job: the bundled embryo scan on the HoloVizio-class display, end to end.
 
-Reads ``data/embryo/embryo.slc`` (VTK's 256³ embryo scan), builds the bricked multiresolution store
-``demo_out/embryo.lfs`` and writes:
+Stages (each a short function below):
 
-- ``demo_out/store_summary.txt`` / ``.json`` — levels, bricks, empty fraction, size, 8-bit error;
-- ``demo_out/store_levels.png`` — the middle slice of every level, rebuilt from the stored 8-bit
-  bricks, with the brick grid and empty bricks marked.
+1. **store**: preprocess ``data/embryo/embryo.slc`` (VTK's 256³ embryo) into the bricked
+   multiresolution store ``OUT/embryo.lfs``; ``store_levels.png`` shows the middle slice of every
+   level rebuilt from the 8-bit bricks, empty bricks marked.
+2. **light field**: render all 72 projector images of the ``holovizio72`` display (Eq. 1 rays,
+   one shared working set) until the working set converges; ``lightfield.exr`` (one part per
+   projector) and ``projectors.png`` (contact sheet).
+3. **observers**: five eyes at the virtual observer's height and distance, across the viewing
+   zone (the eyes every screen point sees within the FOV, :meth:`Display.viewing_zone`); for each,
+   the predicted view (analytic observer) and the ideal view (the volume seen directly), side by
+   side in ``eyes.png``, with ``eye_NN_diff.png`` / ``eye_NN_flip.png`` error maps.
+4. **viewing zone**: PSNR / SSIM / FLIP over a grid of eye positions seen from above, ``zone.png``.
+5. **summary**: ``summary.txt`` / ``summary.json`` (store, display, light-field cost, metrics per
+   eye, zone, stage times) and a short printed account of where everything is.
 
-Later stages (renderer, light field, observer) extend this demo.
+On the CPU (LLVM) the projectors render at 160×120 by default (all 72 of them); ``--full`` (or a
+CUDA backend) renders the display's 800×600. ``--quick`` uses tiny sizes (the smoke test).
+Run: ``.venv/bin/python -m experiments.demo [--out demo_out] [--full | --quick]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
-
-def plot_levels(store, path: Path) -> None:
-    """Middle z-slice of each level from the decoded bricks; empty bricks shown hatched."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from lfsim.store.bricking import EMPTY
-
-    levels = store.layout.levels
-    fig, axes = plt.subplots(1, levels, figsize=(3.2 * levels, 3.6), squeeze=False)
-    B = store.layout.brick
-    for level, ax in enumerate(axes[0]):
-        vol = store.assemble_level(level)
-        z = vol.shape[0] // 2
-        ax.imshow(np.nan_to_num(vol[z], nan=0.0), cmap="gray", vmin=store.value_range[0],
-                  vmax=store.value_range[1], interpolation="nearest")
-        flags = store.index[level].flags[z // B]
-        for (by, bx), f in np.ndenumerate(flags):
-            ax.add_patch(plt.Rectangle((bx * B - 0.5, by * B - 0.5), B, B, fill=False, lw=0.4,
-                                       ec="tab:red" if f == EMPTY else "tab:cyan",
-                                       hatch="///" if f == EMPTY else None, alpha=0.6))
-        zs, ys, xs = store.layout.level_shape(level)
-        ax.set_title(f"level {level}: {xs}x{ys}x{zs}", fontsize=9)
-        ax.set_axis_off()
-    fig.suptitle(f"{store.manifest['source']['name']}: bricks {B}³ (+{store.layout.apron} apron); "
-                 "red hatched = empty, not stored", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+#: (projector image, eye image, zone eye image, zone grid n_x x n_z) per mode
+SIZES = {"quick": ((32, 24), (48, 27), (48, 27), (3, 2)),
+         "cpu": ((160, 120), (160, 90), (64, 36), (7, 4)),
+         "full": (None, (320, 180), (96, 54), (9, 5))}
+N_EYES = 5
 
 
-def main(argv=None) -> int:
-    from lfsim.errors import LfsimError
+# -- 1. store --------------------------------------------------------------------------------
+def build_store(volume: Path, out: Path, empty_below: float):
+    """Preprocess ``volume`` into ``out/NAME.lfs``; write the store summary and level picture."""
     from lfsim.store.build import BuildParams, preprocess
     from lfsim.store.info import format_summary, store_summary
     from lfsim.store.reader import BrickStore
     from lfsim.volume.open import open_volume
 
+    src = open_volume(volume)
+    path = out / (volume.stem + ".lfs")
+    print(f"[1/5] preprocessing {src}")
+    preprocess(src, path, BuildParams(empty_below=empty_below), force=True)
+    summary = store_summary(path)
+    (out / "store_summary.txt").write_text(format_summary(summary) + "\n")
+    (out / "store_summary.json").write_text(json.dumps(summary, indent=1))
+    store = BrickStore(path)
+    plot_levels(store, out / "store_levels.png")
+    return store, summary
+
+
+def plot_levels(store, path: Path) -> None:
+    """Middle z-slice of each level from the decoded bricks; empty bricks shown hatched."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    from lfsim.store.bricking import EMPTY
+
+    levels, B = store.layout.levels, store.layout.brick
+    fig = Figure(figsize=(3.2 * levels, 3.6), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    for level in range(levels):
+        ax = fig.add_subplot(1, levels, level + 1)
+        vol = store.assemble_level(level)
+        z = vol.shape[0] // 2
+        ax.imshow(np.nan_to_num(vol[z], nan=0.0), cmap="gray", vmin=store.value_range[0],
+                  vmax=store.value_range[1], interpolation="nearest")
+        for (by, bx), f in np.ndenumerate(store.index[level].flags[z // B]):
+            ax.add_patch(Rectangle((bx * B - 0.5, by * B - 0.5), B, B, fill=False, lw=0.4,
+                                   ec="tab:red" if f == EMPTY else "tab:cyan",
+                                   hatch="///" if f == EMPTY else None, alpha=0.6))
+        zs, ys, xs = store.layout.level_shape(level)
+        ax.set_title(f"level {level}: {xs}x{ys}x{zs}", fontsize=9)
+        ax.set_axis_off()
+    fig.suptitle(f"{store.manifest['source']['name']}: bricks {B}³ (+{store.layout.apron} apron); "
+                 "red hatched = empty, not stored", fontsize=9)
+    fig.savefig(path)
+
+
+# -- 2. light field --------------------------------------------------------------------------
+def render_light_field(store, display, tf, resolution, out: Path):
+    """All projector images (converged); writes ``lightfield.exr`` and ``projectors.png``.
+
+    Returns the open :class:`LightFieldRenderer` (its volume renderer also draws the ideal
+    views) and the :class:`LightFieldFrame`."""
+    from lfsim.display_model.contact_sheet import contact_sheet, save_png
+    from lfsim.display_model.exr import write_lightfield
+    from lfsim.display_model.lightfield import LightFieldRenderer
+
+    nx, ny = resolution or display.projector_resolution
+    print(f"[2/5] rendering {display.projector_count} projector images of {nx}x{ny}")
+    lfr = LightFieldRenderer(store, display, tf, resolution=resolution)
+    lf = lfr.converge()
+    p = lfr.placement
+    write_lightfield(out / "lightfield.exr", lf.images, display, lf.views, extra={
+        "store": str(store.path), "placement": {"position": list(p.position),
+                                                "rotation_deg": list(p.rotation_deg),
+                                                "scale": p.scale}})
+    save_png(out / "projectors.png",
+             contact_sheet(lf.images, views=lf.views, downsample=max(1, nx // 200)))
+    return lfr, lf
+
+
+# -- 3. observers ----------------------------------------------------------------------------
+def eye_row(display, n: int = N_EYES) -> np.ndarray:
+    """``n`` eyes at ``V``'s height and distance spanning the viewing zone there, (n, 3) m."""
+    lo, hi = display.viewing_zone(display.observer_distance)
+    xs = np.linspace(lo, hi, n) if hi > lo else np.full(n, display.observer_x)
+    return np.array([[x, display.observer_height, display.observer_distance] for x in xs])
+
+
+def cameras(display, eyes, resolution):
+    """Eye cameras of one field of view, wide enough for every eye to see the whole screen (one
+    field of view lets the ideal views of all eyes converge as one batch)."""
+    from lfsim.observer import EyeCamera
+
+    fov = max(EyeCamera(tuple(e), resolution=resolution).auto_fov_deg(display.screen_size)
+              for e in eyes)
+    return [EyeCamera(tuple(e), resolution=resolution, fov_deg=fov) for e in eyes]
+
+
+def observe(display, images, renderer, cams, out: Path) -> list[dict]:
+    """Predicted and ideal view of each eye, metrics and error maps; ``eyes.png``."""
+    from lfsim.observer import compare_views, ideal_views, perceived_views, screen_mask
+    from lfsim.observer.error_maps import write_error_maps
+
+    print(f"[3/5] predicting the views of {len(cams)} eyes")
+    seen = perceived_views(display, images, cams)
+    ideal = ideal_views(renderer, cams, display.screen_size)
+    records = []
+    for k, (cam, p, i) in enumerate(zip(cams, seen, ideal)):
+        m = compare_views(p, i, mask=screen_mask(cam, display.screen_size))
+        maps = write_error_maps(out, f"eye_{k:02d}", p, i)
+        records.append({"eye": list(cam.position), **{k_: float(v) for k_, v in m.items()},
+                        "files": sorted(q.name for q in maps.values())})
+    plot_eyes(seen, ideal, records, out / "eyes.png")
+    return records
+
+
+def plot_eyes(seen, ideal, records, path: Path) -> None:
+    """One row per eye: predicted view, ideal view, |difference| (sRGB, common exposure)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from lfsim.display_model.contact_sheet import to_srgb8
+    from lfsim.observer.error_maps import difference_map
+
+    peak = max(float(np.max(ideal)), 1e-12)
+    k, (h, w) = len(records), seen.shape[1:3]
+    fig = Figure(figsize=(9.0, 3.0 * k * h / w + 0.6), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    for r, (p, i, rec) in enumerate(zip(seen, ideal, records)):
+        x, y, z = rec["eye"]
+        panels = [(to_srgb8(p / peak), f"predicted, eye ({x:+.3f}, {y:g}, {z:g}) m"),
+                  (to_srgb8(i / peak), f"ideal: PSNR {rec['psnr']:.1f} dB, SSIM {rec['ssim']:.3f}"),
+                  (difference_map(p, i) / peak, f"|predicted - ideal|, FLIP {rec['flip']:.3f}")]
+        for c, (img, title) in enumerate(panels):
+            ax = fig.add_subplot(k, 3, 3 * r + c + 1)
+            ax.imshow(img, cmap="magma" if img.ndim == 2 else None, vmin=0, vmax=1 if c else None)
+            ax.set_title(title, fontsize=7)
+            ax.set_axis_off()
+    fig.savefig(path)
+
+
+# -- 4. viewing zone -------------------------------------------------------------------------
+def map_zone(display, images, renderer, resolution, grid, out: Path):
+    """Metrics over eyes across the display's FOV at ``0.75 V_z .. 1.5 V_z``; ``zone.png/json``."""
+    from lfsim.observer import plot_zone_map, viewing_zone_map
+
+    n_x, n_z = grid
+    vz = display.observer_distance
+    half = vz * math.tan(display.fov / 2)
+    xs, zs = np.linspace(-half, half, n_x) + display.observer_x, np.linspace(0.75 * vz, 1.5 * vz, n_z)
+    eyes = [(x, display.observer_height, z) for x in xs for z in zs]
+    fov = cameras(display, eyes, resolution)[0].fov_deg
+    print(f"[4/5] mapping the viewing zone: {n_x} x {n_z} eyes")
+    zone = viewing_zone_map(display, images, renderer, xs, zs, resolution=resolution,
+                            fov_deg=fov, with_flip=True)
+    plot_zone_map(zone, out / "zone.png")
+    zone.write_json(out / "zone.json")
+    return zone
+
+
+# -- 5. summary ------------------------------------------------------------------------------
+def write_summary(out: Path, record: dict) -> str:
+    """``summary.json`` (everything) and ``summary.txt`` (the short account, also returned)."""
+    (out / "summary.json").write_text(json.dumps(record, indent=1, default=str))
+    lf, st = record["lightfield"], record["store"]
+    lines = [f"lfsim demo on {record['backend']} ({record['mode']}), {record['seconds']:.1f} s",
+             f"store   {st['path']}: {st['bricks']} bricks, {100 * st['empty_fraction']:.0f} % "
+             f"empty, {st['bytes_on_disk'] / 2**20:.1f} MiB",
+             f"display {record['display_name']}: {record['projectors']} projectors rendered at "
+             f"{lf['resolution'][0]}x{lf['resolution'][1]}, {lf['frames']} frames, "
+             f"{lf['bricks']} bricks in the working set",
+             "eyes    (x, y, z) m            PSNR dB   SSIM    FLIP"]
+    lines += [f"        ({e['eye'][0]:+.3f}, {e['eye'][1]:g}, {e['eye'][2]:g})  "
+              f"{e['psnr']:7.2f}  {e['ssim']:.4f}  {e['flip']:.4f}" for e in record["eyes"]]
+    z = record["zone"]
+    lines.append(f"zone    best SSIM at x = {z['best_ssim']['x']:+.3f} m, z = {z['best_ssim']['z']:g} m")
+    lines.append("stages  " + ", ".join(f"{k} {v:.1f} s" for k, v in record["stage_seconds"].items()))
+    lines.append(f"files   in {out}/: " + ", ".join(record["files"]))
+    text = "\n".join(lines)
+    (out / "summary.txt").write_text(text + "\n")
+    return text
+
+
+# -- the job -------------------------------------------------------------------------------------
+def parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--volume", default=str(REPO / "data" / "embryo" / "embryo.slc"))
     ap.add_argument("--out", default=str(REPO / "demo_out"))
     ap.add_argument("--empty-below", type=float, default=12.0)
-    args = ap.parse_args(argv)
+    ap.add_argument("--display", default="holovizio72", help="display preset or TOML file")
+    ap.add_argument("--tf", default="moderately_opaque", help="transfer function preset or TOML")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--full", action="store_true", help="the display's full projector resolution")
+    g.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    return ap.parse_args(argv)
+
+
+def run(args) -> str:
+    from lfsim import backend
+    from lfsim.cli import load_tf
+    from lfsim.commands.lightfield import load_display
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    mode = "quick" if args.quick else "full" if args.full or backend.current() == "cuda" else "cpu"
+    proj_res, eye_res, zone_res, grid = SIZES[mode]
+    display, tf = load_display(args.display), load_tf(args.tf)
+    times, t0 = {}, time.perf_counter()
+
+    store, store_info = build_store(Path(args.volume), out, args.empty_below)
+    times["store"] = time.perf_counter() - t0
+    lfr, lf = render_light_field(store, display, tf, proj_res, out)
+    times["light field"] = time.perf_counter() - t0 - sum(times.values())
     try:
-        src = open_volume(args.volume)
-        store_path = out / (Path(args.volume).stem + ".lfs")
-        print(f"preprocessing {src}")
-        preprocess(src, store_path, BuildParams(empty_below=args.empty_below), force=True)
-        summary = store_summary(store_path)
-        text = format_summary(summary)
-        print(text)
-        (out / "store_summary.txt").write_text(text + "\n")
-        (out / "store_summary.json").write_text(json.dumps(summary, indent=1))
-        plot_levels(BrickStore(store_path), out / "store_levels.png")
+        eyes = observe(display, lf.images, lfr.renderer, cameras(display, eye_row(display), eye_res),
+                       out)
+        times["eyes"] = time.perf_counter() - t0 - sum(times.values())
+        zone = map_zone(display, lf.images, lfr.renderer, zone_res, grid, out)
+        times["zone"] = time.perf_counter() - t0 - sum(times.values())
+    finally:
+        lfr.close()
+
+    print("[5/5] writing the summary")
+    total = lf.summary()["total"]
+    record = {
+        "backend": backend.current(), "mode": mode, "seconds": time.perf_counter() - t0,
+        "stage_seconds": times, "display_name": display.name, "display": repr(display),
+        "projectors": display.projector_count, "renderer": repr(lfr),
+        "store": {"path": str(store.path), **{k: store_info[k] for k in
+                  ("bricks", "empty_fraction", "bytes_on_disk", "quantization_error_level0")}},
+        "lightfield": {"resolution": list(lf.resolution), "frames": len(lf.frames),
+                       "bricks": total.get("working_set_bricks"), "total": total},
+        "eyes": eyes, "zone": zone.to_dict(),
+        "files": sorted(p.name for p in out.iterdir() if p.is_file() or p.suffix == ".lfs")}
+    record["files"] = sorted(set(record["files"]) | {"summary.txt", "summary.json"})
+    return write_summary(out, record)
+
+
+def main(argv=None) -> int:
+    from lfsim.errors import LfsimError
+
+    args = parse_args(argv)
+    try:
+        print("\n" + run(args))
     except LfsimError as e:
         print(f"demo: error: {e}", file=sys.stderr)
         return 2
-    print(f"\nwrote {store_path}/, {out / 'store_summary.txt'}, {out / 'store_levels.png'}")
     return 0
 
 

@@ -16,10 +16,10 @@ dependence can be seen:
 - a three-tool chain (clip plane, probe, layer) in one kernel;
 - transparent material with continuous refraction.
 
-Writes ``OUT/gallery.png`` and ``OUT/gallery.json`` (the configuration of every row and its frame
+Writes ``OUT/gallery.png`` and ``OUT/gallery.json`` (default ``out/gallery/``) (the configuration of every row and its frame
 time). Usage::
 
-    python experiments/gallery.py [--volume chris_t1] [--size 192] [--angle 60] [--out gallery_out]
+    python experiments/gallery.py [--volume chris_t1] [--size 192] [--angle 60] [--out out/gallery] [--only probe,band]
 """
 
 from __future__ import annotations
@@ -53,17 +53,19 @@ def rows(store, voxel_size: float):
     lo, hi = store.value_range
     at = lambda *u: [lo + (hi - lo) * x for x in u]  # noqa: E731  (normalised axis → source units)
     clip = {"type": "clip_plane", "normal": [0, 1, 0], "point": [0, 0.02, 0], "thickness": 0.015}
-    probe = {"type": "probe", "centre": [0, 0.1, 0.05], "radius": 0.22, "axis": [0, -1, 0],
+    probe = {"type": "probe", "centre": [0, 0.3, 0.05], "radius": 0.2, "axis": [0, -1, 0],
              "gradient_max": (hi - lo) / (4 * voxel_size), "g_low": 0.05, "g_high": 0.4}
-    skin = {"type": "view_layer", "band": at(0.08, 0.12, 0.25, 0.3), "axis": [0, -1, 0],
+    # T1: scalp ≈ 0.4–0.5, grey matter ≈ 0.35, white matter ≈ 0.5 of the range, skull dark
+    skin = {"type": "view_layer", "band": at(0.28, 0.32, 0.45, 0.49), "axis": [0, -1, 0],
             "opacity": [[0, 0.03], [25, 0.03], [55, 1.0]]}
     return [
         ("plain", "mri_head", [], None, False),
         ("clip plane", "mri_head", [clip], None, False),
         ("probe", "mri_head", [probe], None, False),
         ("band picker + MImDA", "mri_head",
-         [{"type": "band_picker", "band": at(0.3, 0.35, 0.5, 0.6), "axis": [0, -1, 0]}], 0.8, False),
-        ("view layer (skin)", "mri_head", [skin], None, False),
+         [{"type": "band_picker", "band": at(0.47, 0.5, 0.56, 0.6), "axis": [0, -1, 0]}], 0.8,
+         False),
+        ("view layer (scalp, GM)", "mri_head", [skin], None, False),
         ("multilevel shading", "mri_head",
          [{"type": "multilevel_shading", "unsharp": 2.0, "exaggeration": 0.6}], None, False),
         ("chain: clip, probe, layer", "mri_head", [clip, probe, skin], None, False),
@@ -101,8 +103,9 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=192, help="tile width and height, pixels")
     ap.add_argument("--angle", type=float, default=60.0, help="second view, degrees round z")
     ap.add_argument("--distance", type=float, default=1.8, help="camera distance, metres")
-    ap.add_argument("--out", default=str(REPO / "gallery_out"))
+    ap.add_argument("--out", default=str(REPO / "out" / "gallery"))
     ap.add_argument("--backend", default="llvm")
+    ap.add_argument("--only", default="", help="comma-separated words: render matching rows only")
     args = ap.parse_args()
 
     from lfsim import backend
@@ -129,6 +132,8 @@ def main() -> None:
                                          width=args.size, height=args.size))
         tiles, labels, record = [], [], []
         for label, preset, configs, gamma, refraction in rows(store, geometry.voxel_size):
+            if args.only and not any(w in label for w in args.only.split(",")):
+                continue
             images, ms = render_row(store, label, preset, configs, gamma, refraction, cameras, m)
             tiles += images
             labels += [f"{label} 0", f"{label} {args.angle:g}"]

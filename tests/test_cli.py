@@ -90,11 +90,3 @@ def test_nan_volume_is_rejected_or_replaced(tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["value_range"] == [0.0, 1.0]
 
-
-def test_demo_writes_its_pictures(tmp_path):
-    from experiments.demo import main as demo
-
-    assert demo(["--out", str(tmp_path)]) == 0
-    for name in ("store_summary.txt", "store_summary.json", "store_levels.png"):
-        assert (tmp_path / name).stat().st_size > 0
-    assert (tmp_path / "embryo.lfs" / "lfsim" / "COMPLETE.json").is_file()

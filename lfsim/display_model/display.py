@@ -71,7 +71,9 @@ class Display:
         ``D``, distance of the projector row behind the screen in metres (> 0).
     projector_spacing : float or None
         Distance between neighbouring projectors in metres (arc length on an arc); ``None``
-        spaces them so that the row spans ``fov_deg`` seen from the screen centre.
+        spaces them so that the row spans ``fov_deg`` seen from the screen centre. The presets
+        give ``(W + 2 D tan(FOV/2)) / N`` instead, the full FOV from every screen point (see
+        :mod:`.projectors`, "Coverage").
     mirrors : bool
         Side mirrors at ``x = +-W/2`` fold the projector row (see :mod:`.projectors`).
     observer_x, observer_height, observer_distance : float
@@ -227,6 +229,14 @@ class Display:
     def projector_positions(self) -> np.ndarray:
         """Centres of projection ``E`` (virtual ones when folded by mirrors), shape (count, 3), m."""
         return np.array([p.position for p in self.projectors])
+
+    def viewing_zone(self, z: float) -> tuple[float, float]:
+        """``(x_min, x_max)`` in metres of the eyes at distance ``z`` (m) that every screen point
+        sees within the field of view, ``|x| + W/2 <= z tan(FOV/2)``; on a row that covers the
+        full FOV from every screen point (:mod:`.projectors`, "Coverage") these eyes see the whole
+        screen lit. Empty (``x_min > x_max``) closer than ``W / (2 tan(FOV/2))``."""
+        half = float(z) * math.tan(self.fov / 2) - self.screen_width / 2
+        return (-half, half)
 
     def spatial_resolution(self, z):
         """``s(z)`` in metres at distance ``z`` (m) from the screen (SPEC §1); array in, array out."""

@@ -22,6 +22,20 @@ The seed does not give the layout (SPEC §1); this is the default we build:
   physically at the mirror image ``E' = (+-W - E_x, E_y, E_z)``; all its light reaches the screen
   by one reflection, so, seen from the screen, it *is* a projector at ``E`` (its physical image is
   the virtual one flipped left-right). Rays (Eq. 1) and the observer use ``E``.
+
+Coverage: choosing the spacing
+------------------------------
+The default spacing spans the FOV *from the screen centre* only. Seen from a screen point ``X``,
+the projector whose beam leaves towards angle ``theta`` stands at ``E_x = X_x - D tan(theta)``, so
+for the full FOV from *every* screen point (as a HoloVizio emits) the row must reach
+``R = W/2 + D tan(FOV/2)`` on both sides: ``d = (W + 2 D tan(FOV/2)) / N``. With the default,
+an eye at ``V`` of the ``holovizio72`` preset saw only the middle 61 % of the screen lit. The
+outer part of such a row lies beyond the screen edges; side mirrors fold it back (one reflection
+while ``R <= 3W/2``, i.e. ``D <= W / tan(FOV/2)``). On a line, every screen point sees the row
+uniformly in slope, pitch ``p = d / D`` in ``tan(angle)``, so a Gaussian lobe of slope FWHM
+``2 tan(Phi/2) = 1.2 p`` sums to a ripple of about 1 % (``+-2 exp(-3.56 (w/p)^2)``). The presets
+use these rules and give their derivation (``presets/*.toml``); :meth:`.Display.viewing_zone`
+gives the eyes that then see the whole screen lit.
 """
 
 from __future__ import annotations

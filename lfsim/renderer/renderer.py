@@ -21,6 +21,7 @@ import drjit as dr
 from .. import backend
 from ..errors import LfsimError
 from ..store.reader import BrickStore
+from .compositing import FrontToBack
 from .cut import View
 from .preintegration import PreintegratedTF
 from .raycaster import RayCaster, RenderOutput, RenderSettings
@@ -103,6 +104,10 @@ class VolumeRenderer:
         """New tool poses / parameters for the next frame; the same chain of types reuses the
         kernel."""
         self.caster.set_enhancers(enhancers)
+
+    def set_compositor(self, compositor) -> None:
+        """Front-to-back (None) or e.g. :class:`~.mimda.MImDA` from the next frame on."""
+        self.caster.compositor = compositor or FrontToBack(self.caster.settings.early_termination)
 
     def set_geometry(self, geometry: VolumeGeometry) -> None:
         """Move the model (same volume)."""

@@ -118,7 +118,7 @@ def _check_output(out: Path, resume: bool, force: bool) -> bool:
     if not force:
         raise LfsimError(f"{out} already exists; pass --resume to finish an interrupted build "
                          "or --force to replace it")
-    if not is_store and any(out.iterdir()):
+    if not is_store and (not out.is_dir() or any(out.iterdir())):
         raise LfsimError(f"{out} exists and is not an lfsim store; refusing to delete it with --force")
     return True
 

@@ -14,7 +14,10 @@ def test_holovizio_preset_is_the_seed_display():
     d = Display.preset("holovizio72")
     assert (d.projector_count, d.projector_resolution) == (72, (800, 600))
     assert (d.screen_width, d.screen_height) == (1.60, 0.90)
-    assert (d.fov_deg, d.angular_accuracy_deg, d.pixel_size) == (50.0, 0.8, 0.0015)
+    assert (d.fov_deg, d.pixel_size) == (50.0, 0.0015)
+    # Phi: the seed's 0.8 deg cannot cover the pitch of 72 whole-screen projectors that light the
+    # full FOV from every screen point (presets/holovizio72.toml; tests/display_model/test_coverage.py)
+    assert d.angular_accuracy_deg == 1.34
     assert d.observer_distance > 0 and 0 <= d.h <= 1
     assert d.projector_count * 800 * 600 == 34_560_000           # SPEC §1: ~35 MPixel
     assert Display.preset() == d                                   # the default preset
@@ -31,10 +34,10 @@ def test_round_trip_through_dict_and_toml(tmp_path):
     assert Display.from_dict(d.to_dict()) == d
     text = (
         '[screen]\nwidth = 1.6\nheight = 0.9\npixel_size = 0.0015\nfov_deg = 50.0\n'
-        'angular_accuracy_deg = 0.8\n'
+        'angular_accuracy_deg = 14.8\n'
         '[projectors]\ncount = 8\nresolution = [64, 48]\nlayout = "line"\ndistance = 2.0\n'
-        'mirrors = false\n'
-        '[observer]\nx = 0.0\nheight = 0.1\ndistance = 1.5\nh = 1.0\n')
+        'spacing = 0.43315\nmirrors = false\n'
+        '[observer]\nx = 0.0\nheight = 0.1\ndistance = 2.0\nh = 1.0\n')
     (tmp_path / "mine.toml").write_text(text)
     loaded = Display.from_toml(tmp_path / "mine.toml")
     assert loaded.name == "mine"
@@ -43,7 +46,7 @@ def test_round_trip_through_dict_and_toml(tmp_path):
 
 def test_repr_prints_the_configuration():
     text = repr(Display.preset())
-    for part in ("holovizio72", "1.6 x 0.9 m", "s0 = 1.5 mm", "FOV = 50 deg", "Phi = 0.8 deg",
+    for part in ("holovizio72", "1.6 x 0.9 m", "s0 = 1.5 mm", "FOV = 50 deg", "Phi = 1.34 deg",
                  "72 x 800x600", "line", "h = 1"):
         assert part in text
 

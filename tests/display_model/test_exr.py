@@ -60,8 +60,8 @@ def test_part_headers_carry_projector_pose(tmp_path, small):
 
 def test_mirrored_display_and_wide_part_names(tmp_path):
     d = Display.from_dict({**Display.preset("small").to_dict(), "name": "m"} | {
-        "projectors": {**Display.preset("small").to_dict()["projectors"], "count": 120,
-                       "mirrors": True, "resolution": [4, 3]}})
+        "projectors": {**{k: v for k, v in Display.preset("small").to_dict()["projectors"].items()
+                          if k != "spacing"}, "count": 120, "mirrors": True, "resolution": [4, 3]}})
     assert any(p.mirrored for p in d.projectors)
     views = [0, 7, 119]
     exr.write_lightfield(tmp_path / "m.exr", _images(3, 3, 4), d, views)

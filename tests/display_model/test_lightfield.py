@@ -96,6 +96,7 @@ def _node_z_min(keys, store, placement):
 def test_s_of_z_is_the_accuracy_criterion(store, small, tf):
     """Without culling every non-empty node is refined exactly until its voxels are no larger
     than s(z) at its nearest point to the screen plane."""
+    small = dataclasses.replace(small, angular_accuracy_deg=0.8)   # sharp: the cut mixes levels
     with LightFieldRenderer(store, small, tf, placement=NEAR, resolution=(32, 24),
                             culling=False) as lfr:
         lf = lfr.converge()

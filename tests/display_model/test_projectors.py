@@ -13,11 +13,12 @@ from lfsim.errors import LfsimError
 
 
 def _small(**changes) -> Display:
-    return dataclasses.replace(Display.preset("small"), **changes)
+    # the default (centre-FOV) spacing unless a test gives one; the preset's own is explicit
+    return dataclasses.replace(Display.preset("small"), **{"projector_spacing": None, **changes})
 
 
 def test_line_row_spans_the_field_of_view():
-    d = Display.preset()                                            # 72 projectors, line
+    d = dataclasses.replace(Display.preset(), projector_spacing=None)    # 72, line, default spacing
     e = d.projector_positions
     assert np.all(e[:, 2] == -d.projector_distance) and np.all(e[:, 1] == 0)
     step = np.diff(e[:, 0])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from lfsim.errors import LfsimError
 
 
 def test_s_of_z_values():
-    d = Display.preset()                                            # s0 = 1.5 mm, Phi = 0.8 deg
+    d = dataclasses.replace(Display.preset(), angular_accuracy_deg=0.8)   # s0 = 1.5 mm, Phi = 0.8 deg
     z = np.array([-0.5, -0.1, 0.0, 0.1, 0.5])
     s = d.spatial_resolution(z)
     assert s[2] == pytest.approx(0.0015)

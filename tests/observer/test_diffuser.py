@@ -14,7 +14,7 @@ from lfsim.observer.diffuser import Diffuser, lobe, profile_1d, register
 def test_config_validation_and_repr(small):
     d = Diffuser.for_display(small)
     assert d.horizontal_fwhm_deg == small.angular_accuracy_deg
-    assert "gaussian" in repr(d) and "0.8 deg" in repr(d)
+    assert "gaussian" in repr(d) and f"{small.angular_accuracy_deg:g} deg" in repr(d)
     for bad in ({"horizontal_fwhm_deg": 0.0}, {"horizontal_fwhm_deg": float("nan")},
                 {"horizontal_fwhm_deg": 180.0},
                 {"horizontal_fwhm_deg": 1.0, "vertical_fwhm_deg": 180.0},

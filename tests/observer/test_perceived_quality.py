@@ -31,6 +31,9 @@ def ci_display() -> Display:
     d = Display.preset("small").to_dict()
     d["screen"].update(fov_deg=80.0, angular_accuracy_deg=1.2 * 80.0 / CI_PROJECTORS)
     d["projectors"].update(count=CI_PROJECTORS, resolution=list(CI_RESOLUTION), distance=3.0)
+    # pinned, not inherited from "small": the thresholds were calibrated on this exact layout
+    d["projectors"].pop("spacing", None)
+    d["observer"].update(height=0.1, distance=1.5)
     d["name"] = "ci24"
     return Display.from_dict(d, "ci24")
 
