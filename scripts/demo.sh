@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install lfsim, then run the main job on the bundled real volume (VTK's embryo scan):
-# preprocess it into a brick store and print the store's summary. Output in demo_out/.
+# brick store -> light field of the 72-projector display -> what observers across the viewing zone
+# see, against the ideal view. Pictures and a summary in demo_out/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
