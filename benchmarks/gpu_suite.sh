@@ -22,18 +22,22 @@ stage() {  # stage NAME SECONDS CMD...: run, keep stdout as NAME.json, stderr as
 
 for s in $stages; do
   case $s in
-    stores)
-      stage store_256 120 $py -m lfsim.cli preprocess $base -o $small --empty-below 12 --json --force
-      stage store_zoom16 420 $py -m lfsim.cli preprocess $base -o $zoom --zoom 16 --empty-below 12 \
-        --no-level0 --json --force ;;
+    stores)   # kept while the machine stays warm between calls
+      [ -f $small/lfsim/COMPLETE.json ] ||
+        stage store_256 120 $py -m lfsim.cli preprocess $base -o $small --empty-below 12 --json --force
+      [ -f $zoom/lfsim/COMPLETE.json ] ||
+        stage store_zoom16 420 $py -m lfsim.cli preprocess $base -o $zoom --zoom 16 --empty-below 12 \
+          --no-level0 --json --force ;;
+    render_small)
+      stage render_small 300 $py benchmarks/render.py --store $small --repeats 10 --compare-atlas ;;
     render)
-      stage render 400 $py benchmarks/render.py --store $small --store $zoom --repeats 10 --compare-atlas ;;
+      stage render_zoom16 400 $py benchmarks/render.py --store $zoom --repeats 10 ;;
     kernel)
       stage render_kernel 200 $py benchmarks/render_kernel.py ;;
     lightfield)
-      stage lightfield 300 $py benchmarks/lightfield.py --store $zoom --full ;;
+      stage lightfield 300 $py benchmarks/lightfield.py --store $zoom --full --single 0,35,71 ;;
     observer)
-      stage observer 200 $py benchmarks/observer.py ;;
+      stage observer 200 $py benchmarks/observer.py --repeats 3 ;;
     illustrative)
       stage illustrative 300 $py benchmarks/illustrative.py --store $zoom ;;
     *) echo "unknown stage $s" >&2 ;;

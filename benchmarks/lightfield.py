@@ -59,6 +59,7 @@ def steady_frames(lfr, repeat: int) -> list:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--volume", default="embryo")
+    ap.add_argument("--store", default=None, help="use this store instead of bricking --volume")
     ap.add_argument("--brick", type=int, default=32)
     ap.add_argument("--empty-below", type=float, default=6.0)
     ap.add_argument("--display", default="holovizio72")
@@ -85,10 +86,13 @@ def main() -> None:
     singles = (list(range(display.projector_count)) if args.single is None
                else parse_views(args.single, display.projector_count))
     with tempfile.TemporaryDirectory() as tmp:
-        store = Path(tmp) / f"{args.volume}.lfs"
         t0 = time.perf_counter()
-        preprocess(NpySource(VOLUMES / args.volume / f"{args.volume}.npy"), store,
-                   BuildParams(brick=args.brick, empty_below=args.empty_below))
+        if args.store:
+            store = Path(args.store)
+        else:
+            store = Path(tmp) / f"{args.volume}.lfs"
+            preprocess(NpySource(VOLUMES / args.volume / f"{args.volume}.npy"), store,
+                       BuildParams(brick=args.brick, empty_below=args.empty_below))
         build_s = time.perf_counter() - t0
 
         # ---- all views in one process --------------------------------------------------------
