@@ -16,10 +16,11 @@ dependence can be seen:
 - a three-tool chain (clip plane, probe, layer) in one kernel;
 - transparent material with continuous refraction.
 
-Writes ``OUT/gallery.png`` and ``OUT/gallery.json`` (default ``out/gallery/``) (the configuration of every row and its frame
-time). Usage::
+Writes ``OUT/gallery.png`` and ``OUT/gallery.json`` (the configuration of every row and its frame
+time; default ``OUT`` = ``out/gallery``). Usage::
 
-    python experiments/gallery.py [--volume chris_t1] [--size 192] [--angle 60] [--out out/gallery] [--only probe,band]
+    python experiments/gallery.py [--volume chris_t1] [--size 192] [--angle 60] [--out DIR]
+                                  [--only probe,band]
 """
 
 from __future__ import annotations
