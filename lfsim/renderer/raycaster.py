@@ -267,16 +267,20 @@ class _Integrator:
         lod = k.lod(ray, t_next)
         bricks = self.sampler.bricks_of(leaf.node, leaf.level, lod, live)
         s_cur = self.sampler.value(*bricks, ray.at(t_next))
+        c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
+                                                                 d * ray.metres * k.model_per_metre)
         mid = ray.at(t_next - 0.5 * d)
         if self.levels:                       # both levels' gradients for multilevel shading
             fine, coarse = self.sampler.level_gradients(bricks[0], bricks[1], leaf.node, live, mid)
             grad = dr.lerp(fine, coarse, bricks[2])
-        else:
+        elif k.refraction:                    # the ray bends in transparent material too
             grad = self.sampler.gradient(*bricks, mid)
+        else:                                 # 6 lookups only where the segment is seen
+            grad = dr.if_stmt(args=(mid,), cond=alpha > 0.0,
+                              true_fn=lambda q: self.sampler.gradient(*bricks, q),
+                              false_fn=lambda q: dr.zeros(m.Array3f, dr.width(q)))
 
-        # ---- optics of the segment (Eq. 2), then the enhancer chain --------------------------
-        c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
-                                                                 d * ray.metres * k.model_per_metre)
+        # ---- the enhancer chain ------------------------------------------------------------
         metres = t_next * ray.metres
         to_world = lambda g: apply_affine(k.gradient_to_world, g, translate=False)  # noqa: E731
         record = SampleRecord(
