@@ -17,7 +17,7 @@ from ..errors import LfsimError
 
 
 def add_parser(sub) -> None:
-    from ..cli import _triple
+    from ..cli import _size, _triple
 
     p = sub.add_parser("lightfield", help="render all projector images of a light-field display",
                        description="Ray-cast an out-of-core store for every projector of a "
@@ -64,14 +64,6 @@ def add_parser(sub) -> None:
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
     g.add_argument("--step", type=float, default=0.5, help="sample step in voxels of the level")
     p.set_defaults(run=run)
-
-
-def _size(text: str):
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT") from None
-    return w, h
 
 
 def load_display(spec: str, *, h=None, phi=None, fov=None):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from .metrics import _pair, _range
+from .metrics import _pair, flip_map  # noqa: F401  (flip_map: part of this module's interface)
 
 
 def difference_map(predicted, ideal) -> np.ndarray:
@@ -21,25 +21,6 @@ def difference_map(predicted, ideal) -> np.ndarray:
     t, r = _pair(predicted, ideal)
     d = np.abs(t - r)
     return (d.mean(axis=-1) if d.ndim == 3 else d).astype(np.float32)
-
-
-def flip_map(predicted, ideal, data_range: float | None = None, ppd: float = 67.0) -> np.ndarray:
-    """Per-pixel HDR-FLIP error of linear RGB ``(H, W, 3)`` images, ``(H, W)``; its mean is
-    :func:`.metrics.flip` (same scaling by ``data_range``, default the ideal's peak)."""
-    try:
-        import flip_evaluator
-    except ImportError:
-        raise LfsimError("FLIP needs the flip-evaluator package: "
-                         "pip install flip-evaluator") from None
-    t, r = _pair(predicted, ideal)
-    if t.ndim != 3 or t.shape[-1] != 3:
-        raise LfsimError(f"FLIP compares RGB images (H, W, 3) (got shape {t.shape})")
-    s = _range(r, data_range)
-    err, _, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),
-                                        np.clip(t / s, 0, None).astype(np.float32), "HDR",
-                                        inputsRGB=False, applyMagma=False,
-                                        parameters={"ppd": float(ppd)})
-    return np.asarray(err, np.float32).reshape(t.shape[:2])
 
 
 def save_map(path, values, *, title: str, label: str, cmap: str = "magma",

@@ -49,9 +49,9 @@ def ssim(test, reference, data_range: float | None = None) -> float:
                                        use_sample_covariance=False, **kw))
 
 
-def flip(test, reference, data_range: float | None = None, ppd: float = 67.0) -> float:
-    """Mean HDR-FLIP error (0 identical, larger worse) of linear RGB ``(H, W, 3)`` images,
-    both divided by ``data_range`` first; ``ppd`` is pixels per degree of visual angle."""
+def flip_map(test, reference, data_range: float | None = None, ppd: float = 67.0) -> np.ndarray:
+    """Per-pixel HDR-FLIP error ``(H, W)`` of linear RGB ``(H, W, 3)`` images, both divided by
+    ``data_range`` first (default the reference's peak); ``ppd`` is pixels per degree."""
     try:
         import flip_evaluator
     except ImportError:
@@ -60,8 +60,13 @@ def flip(test, reference, data_range: float | None = None, ppd: float = 67.0) ->
     if t.ndim != 3 or t.shape[-1] != 3:
         raise LfsimError(f"FLIP compares RGB images (H, W, 3) (got shape {t.shape})")
     s = _range(r, data_range)
-    _, mean, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),
-                                         np.clip(t / s, 0, None).astype(np.float32), "HDR",
-                                         inputsRGB=False, applyMagma=False,
-                                         parameters={"ppd": float(ppd)})
-    return float(mean)
+    err, _, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),
+                                        np.clip(t / s, 0, None).astype(np.float32), "HDR",
+                                        inputsRGB=False, applyMagma=False,
+                                        parameters={"ppd": float(ppd)})
+    return np.asarray(err, np.float32).reshape(t.shape[:2])
+
+
+def flip(test, reference, data_range: float | None = None, ppd: float = 67.0) -> float:
+    """Mean HDR-FLIP error (0 identical, larger worse): the mean of :func:`flip_map`."""
+    return float(flip_map(test, reference, data_range, ppd).mean())
