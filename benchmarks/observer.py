@@ -49,10 +49,11 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--backend", default=None, help="llvm, cuda or auto (default: LFSIM_BACKEND)")
     args = ap.parse_args()
 
     from lfsim import backend
-    backend.select("llvm")
+    backend.select(args.backend)
     import drjit as dr
     import mitsuba as mi
     mi.set_variant(backend.mitsuba_variant())
@@ -96,7 +97,7 @@ def main() -> None:
         "eye_resolution": list(res),
         "machine": {"cpu": platform.processor() or platform.machine(),
                     "cores": len(os.sched_getaffinity(0)), "drjit_threads": dr.thread_count(),
-                    "backend": "llvm"},
+                    "backend": backend.current()},
         "scene_load_s": round(load_s, 3),
         "mitsuba_all_projectors_1spp_s": round(mitsuba_s, 3),
         "analytic_image_upload_s": round(upload_s, 3),
