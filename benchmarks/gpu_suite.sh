@@ -1,15 +1,22 @@
 #!/usr/bin/env bash
 # Every benchmark on a GPU machine in one call (the device tool's machine starts bare and is given
 # back 30 s after a call, so the 4K³ store is built here, from the bundled 256³ base, each time).
-#   bash benchmarks/gpu_suite.sh [stage ...]     stages: stores render kernel lightfield observer illustrative
+#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative
 # Results: JSON files in $OUT (or gpu_out/). Each stage has its own time limit.
+#
+# Set-up here, once: ../shared/tools/device-bundle --deps mitsuba==3.9.1 drjit==1.5.0 tensorstore \
+#   zarr crc32c tqdm OpenEXR   (-> .device/bundle.tar.xz, git-ignored); pytest wheels in .whl/ and
+#   small volumes in .gpu/volumes for the CUDA test run. On the device (carry .device .whl .gpu):
+#   mkdir -p /tmp/site && tar -xJf .device/bundle.tar.xz -C /tmp/site && export PYTHONPATH=/tmp/site:$PWD
+#   LFSIM_SHARED_VOLUMES=$PWD/.gpu/volumes python3 -m pytest -q tests/renderer   # CUDA test run
+#   bash benchmarks/gpu_suite.sh stores render_small ...
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}
 mkdir -p "$out"
 export LFSIM_BACKEND=${LFSIM_BACKEND:-cuda} PYTHONUNBUFFERED=1
 py=${PYTHON:-python3}
-stages=${*:-stores render kernel lightfield observer illustrative}
+stages=${*:-stores render_small render kernel lightfield observer illustrative}
 base=data/embryo/embryo.slc
 small=/tmp/lfsim_embryo.lfs zoom=/tmp/lfsim_zoom16.lfs
 

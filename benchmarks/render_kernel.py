@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-EMBRYO = REPO.parent / "shared" / "data" / "volumes" / "embryo" / "embryo.npy"
+EMBRYO = REPO / "data" / "embryo" / "embryo.slc"          # the bundled scan: runs anywhere
 
 
 def best_of(fn, repeat: int):
@@ -64,12 +64,12 @@ def main() -> None:
     from lfsim.renderer.transfer_function import TransferFunction
     from lfsim.store.build import BuildParams, preprocess
     from lfsim.store.reader import BrickStore
-    from lfsim.volume.raw import NpySource
+    from lfsim.volume.open import open_volume
 
     m = backend.array_module()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "embryo.lfs"
-        preprocess(NpySource(EMBRYO), out, BuildParams(brick=32, empty_below=args.empty_below),
+        preprocess(open_volume(EMBRYO), out, BuildParams(brick=32, empty_below=args.empty_below),
                    progress=False)
         store = BrickStore(out)
         index, atlas = full_cut(store, 0, m)
