@@ -1,4 +1,4 @@
-"""The ``lfsim`` command: one entry point, one subcommand per stage of the pipeline.
+"""lfsim — simulate light-field displays showing out-of-core volumes: one command, a subcommand per stage.
 
 Bad input ends in a one-line ``lfsim: error: ...`` on stderr and exit status 2, never a traceback.
 """
@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 
+from .commands import lightfield, observe
 from .errors import LfsimError
 
 
@@ -218,8 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_preprocess(sub)
     _add_info(sub)
     _add_render(sub)
-    from .commands import lightfield; lightfield.add_parser(sub)
-    from .commands import observe; observe.add_parser(sub)
+    lightfield.add_parser(sub)
+    observe.add_parser(sub)
     return parser
 
 
