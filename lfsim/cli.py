@@ -1,4 +1,4 @@
-"""lfsim — simulate light-field displays showing out-of-core volumes: one command, a subcommand per stage.
+"""lfsim — light-field display simulation: one command, one subcommand per pipeline stage.
 
 Bad input ends in a one-line ``lfsim: error: ...`` on stderr and exit status 2, never a traceback.
 """
