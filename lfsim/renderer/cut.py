@@ -190,6 +190,9 @@ def coarseness(keys, table: NodeTable, geometry: VolumeGeometry, views, *,
 
 
 # -- the cut ----------------------------------------------------------------------------------------
+PRESSURE = 0.75   # fraction of the cache the cut may fill before hidden subtrees are coarsened
+
+
 @dataclass
 class StepResult:
     """What one :meth:`Cut.step` did and wants."""
@@ -313,7 +316,10 @@ class Cut:
         leafy = inner_idx[all_leaves]
         # children that are all empty are not hidden, they are nothing: coarsening would bring
         # back the parent's (coarser, non-empty) data and split it again next frame
-        hidden = (~empty[kids_idx[all_leaves]]).any(axis=1) & \
+        # Hidden subtrees are coarsened only under cache pressure: a parent whose blurred data
+        # is visible while its children's is not would otherwise split and merge forever.
+        pressure = int(needs.sum()) > PRESSURE * capacity
+        hidden = (~empty[kids_idx[all_leaves]]).any(axis=1) & pressure & \
             (self.frame - last_seen[leafy] >= self.invisible_frames)
         c_leafy, _ = self._coarseness(keys[leafy], views)
         unneeded = (c_leafy <= 0) | hidden

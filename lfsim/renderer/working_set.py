@@ -121,6 +121,7 @@ class WorkingSet:
         self.index: SpatialIndex | None = None
         self._pull: PullUp | None = None
         self._mask_key, self._mask_value = None, 0
+        self._index_mask = None                           # TF mask the current index was built for
 
     def __repr__(self) -> str:
         s = self.settings
@@ -191,11 +192,14 @@ class WorkingSet:
         lap("pin")
         self.loader.want(step.requests, step.priority)
         lap("request")
-        self.arrays = self._arrays(mask)
-        lay = self.store.layout
-        self.index = SpatialIndex.upload(self.arrays, self.module, brick=lay.brick, apron=lay.apron,
-                                         levels=lay.levels, shape_zyx=lay.shape)
-        self._pull = PullUp(self.arrays)
+        # Same tree, same slots, same transfer function: the uploaded index is still exact.
+        if self.index is None or step.changed or len(keys) or mask != self._index_mask:
+            self.arrays = self._arrays(mask)
+            lay = self.store.layout
+            self.index = SpatialIndex.upload(self.arrays, self.module, brick=lay.brick,
+                                             apron=lay.apron, levels=lay.levels, shape_zyx=lay.shape)
+            self._pull = PullUp(self.arrays)
+            self._index_mask = mask
         lap("index")
         counts = self.loader.counts
         stats = FrameStats(

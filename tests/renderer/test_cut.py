@@ -288,8 +288,12 @@ def test_coarsens_unneeded_nodes(neghip_store):
         cut.step(near, mask, None, everything, capacity=10 ** 6)
     n = len(cut.inner)
     nothing = lambda lo, hi: np.zeros(len(lo), bool)               # noqa: E731
-    sizes = []
-    for _ in range(4):                                               # invisible: coarsened after 2
-        sizes.append(len(cut.inner))
+    for _ in range(4):                       # invisible, but the cache has room: kept (no thrash)
         cut.step(near, mask, leaf_visibility(cut, nothing), everything, capacity=10 ** 6)
-    assert sizes[0] == n and sizes[1] == n and sizes[-1] < n
+    assert len(cut.inner) == n
+    tight = int(cut.needs.sum()) + 2         # under cache pressure: coarsened after 2 frames
+    sizes = []
+    for _ in range(4):
+        sizes.append(len(cut.inner))
+        cut.step(near, mask, leaf_visibility(cut, nothing), everything, capacity=tight)
+    assert sizes[-1] < n

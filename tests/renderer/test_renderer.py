@@ -129,3 +129,22 @@ def test_render_writes_png_exr_and_stats(neghip_store, tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     stats = json.loads((tmp_path / "s.json").read_text())
     assert stats["frames"][-1]["bits_per_node"] == 384 and stats["frames"][-1]["pending"] == 0
+
+
+def test_converged_frames_reuse_the_index_until_something_changes(backend_name, neghip_store):
+    from lfsim import backend
+
+    m = backend.array_module()
+    rays, views = CAMERA.rays(m), [View.of_camera(CAMERA)]
+    with VolumeRenderer(neghip_store, TransferFunction.preset("moderately_opaque"), module=m,
+                        working_set=WorkingSetSettings(voxels_per_pixel=4.0)) as r:
+        r.converge(rays, views)
+        for _ in range(10):                             # let late coarsening settle
+            if not r.frame(rays, views).stats.changed:
+                break
+        index = r.ws.index
+        assert not r.frame(rays, views).stats.changed
+        assert r.ws.index is index                      # nothing changed: no rebuild, no upload
+        r.set_transfer_function(TransferFunction.preset("transparent"))
+        r.frame(rays, views)
+        assert r.ws.index is not index                  # new TF mask: slots may change
