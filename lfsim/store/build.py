@@ -18,7 +18,8 @@ import io
 import os
 import shutil
 import time
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -41,7 +42,9 @@ class BuildParams:
         stored; ``None`` keeps every brick.
     keep_level0 : store the full-resolution level of the lossless pyramid (coarser levels are always
         stored: they are the input of the next level). Off for very large procedural sources.
-    zstd_level : compression level of every chunk. workers : threads (0: one per core).
+    zstd_level : compression level of every chunk. workers : parallel workers (0: one per core).
+    parallel : ``'threads'``, ``'processes'`` or ``'auto'`` (processes beyond 2 workers: the
+        per-brick Python work holds the GIL, which caps threads at a few cores).
     """
 
     brick: int = 32
@@ -50,6 +53,7 @@ class BuildParams:
     keep_level0: bool = True
     zstd_level: int = 1
     workers: int = 0
+    parallel: str = "auto"
 
     def __post_init__(self):
         if self.empty_below is not None and not np.isfinite(self.empty_below):
@@ -58,11 +62,14 @@ class BuildParams:
             raise LfsimError(f"zstd level {self.zstd_level} must be in 1..22")
         if self.workers < 0:
             raise LfsimError(f"workers {self.workers} must be >= 0 (0: one per core)")
+        if self.parallel not in ("auto", "threads", "processes"):
+            raise LfsimError(f"parallel {self.parallel!r} must be 'auto', 'threads' or 'processes'")
 
     def content(self) -> dict:
-        """The parameters that determine the store's content (not ``workers``)."""
+        """The parameters that determine the store's content (not how it is parallelised)."""
         d = asdict(self)
         d.pop("workers")
+        d.pop("parallel")
         return d
 
 
@@ -184,13 +191,24 @@ class _Builder:
 
         total = sum(len(self.layout.units(lv)) for lv in range(self.layout.levels))
         workers = self.params.workers or len(os.sched_getaffinity(0))
+        processes = self.params.parallel == "processes" or (
+            self.params.parallel == "auto" and workers > 2)
+        pool = (ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_init_worker, initargs=(self,))
+                if processes else ThreadPoolExecutor(workers))
         with tqdm(total=total, unit="unit", desc="preprocess", disable=None if progress is None
-                  else not progress, leave=False) as bar, ThreadPoolExecutor(workers) as pool:
+                  else not progress, leave=False) as bar, pool:
             for level in range(self.layout.levels):
                 todo = [u for u in self.layout.units(level) if not self.progress_file(level, u).exists()]
                 bar.update(len(self.layout.units(level)) - len(todo))
-                for _ in pool.map(lambda u, lv=level: self.unit(lv, u), todo):
+                run = _run_unit if processes else self.unit
+                for _ in pool.map(run, [level] * len(todo), todo):
                     bar.update(1)
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_arrays"] = {}            # TensorStore handles are reopened in each worker
+        return state
 
     # -- one work unit ---------------------------------------------------------------------
     def unit(self, level: int, unit: tuple[int, int, int]) -> None:
@@ -266,6 +284,18 @@ class _Builder:
         err = {"rms": float(np.sqrt(sq / count)) if count else 0.0, "max_abs": float(emax),
                "voxels": int(count)}
         return fields, err, h.digest()
+
+
+_WORKER: "_Builder | None" = None
+
+
+def _init_worker(builder: _Builder) -> None:
+    global _WORKER
+    _WORKER = builder
+
+
+def _run_unit(level: int, unit) -> None:
+    _WORKER.unit(level, unit)
 
 
 def _finish(out, layout, source, params, build, builder: _Builder, seconds: float) -> dict:

@@ -75,6 +75,7 @@ def open_volume(path, *, shape=None, dtype=None, byte_order=None, spacing=None, 
             raise LfsimError(f"{path}: {', '.join(given)} apply to raw files only; {fmt} files "
                              "carry them in their header (spacing= may still override)")
         src = _READERS[fmt](path, spacing=spacing)
+        src._init = ((path,), {"spacing": spacing})       # reopened, not copied, when pickled
     else:
         raise LfsimError(f"{path}: unknown format {fmt!r}; use one of raw, "
                          f"{', '.join(_READERS)}")

@@ -33,12 +33,24 @@ _BYTE_ORDERS = {"little": "<", "big": ">"}
 
 
 # -- shared by every file reader -------------------------------------------------------------
+def _construct(cls, args, kwargs):
+    return cls(*args, **kwargs)
+
+
 class FileSource(VolumeSource):
     """A source read from a file; records its path, format and stored dtype."""
 
     path: Path
     format: str = "file"
     stored_dtype: np.dtype
+
+    def __reduce_ex__(self, protocol):
+        # A file source pickles as its constructor call (``_init = (args, kwargs)``, set by the
+        # reader or by open_volume): a worker process reopens the file instead of receiving a
+        # copy of the voxels or an unpicklable memory map.
+        if "_init" in self.__dict__:
+            return (_construct, (type(self), *self._init))
+        return super().__reduce_ex__(protocol)
 
     def describe(self) -> dict:
         return {**super().describe(), "path": str(self.path), "format": self.format,
@@ -137,6 +149,7 @@ class NpySource(ArraySource):
     format = "npy"
 
     def __init__(self, path, *, spacing=None):
+        self._init = ((path,), {"spacing": spacing})
         path = Path(path)
         with file_errors(path, ".npy"):
             a = np.load(path, mmap_mode="r", allow_pickle=False)
@@ -167,6 +180,9 @@ class RawSource(FileSource):
 
     def __init__(self, path, shape, dtype, *, byte_order=None, spacing=None, offset: int = 0,
                  trailing_ok: bool = False, name: str | None = None):
+        self._init = ((path, shape, dtype), {"byte_order": byte_order, "spacing": spacing,
+                                             "offset": offset, "trailing_ok": trailing_ok,
+                                             "name": name})
         paths = [Path(p) for p in ([path] if isinstance(path, (str, os.PathLike)) else path)]
         self.path = paths[0] if len(paths) == 1 else paths[0].parent
         what = str(self.path)

@@ -252,3 +252,16 @@ def test_downsample2_is_the_box_filter():
     assert d.shape == (3, 3, 4)
     assert np.isclose(d[0, 0, 0], v[:2, :2, :2].mean())
     assert np.isclose(d[2, 2, 3], v[4, 4:6, 6].mean())   # odd edges replicate
+
+
+def test_process_workers_build_the_same_store(volumes_dir, tmp_path):
+    """Worker processes (for many-core hosts) get the source by reopening it, not by copy."""
+    import pickle
+
+    src = NpySource(volumes_dir / "ironprot" / "ironprot.npy")
+    assert len(pickle.dumps(src)) < 2000                        # the memory map is not copied
+    a, b = tmp_path / "threads.lfs", tmp_path / "processes.lfs"
+    preprocess(src, a, BuildParams(brick=8, empty_below=5.0, workers=2, parallel="threads"))
+    preprocess(src, b, BuildParams(brick=8, empty_below=5.0, workers=2, parallel="processes"))
+    assert BrickStore(a).content_digest() == BrickStore(b).content_digest()
+    assert BrickStore(b).manifest["content_digest"] == BrickStore(a).manifest["content_digest"]
