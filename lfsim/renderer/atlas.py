@@ -61,15 +61,16 @@ class BrickAtlas:
             return
         if slots.min() < 1 or slots.max() >= self.capacity:
             raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
-        dr.scatter(self.data, to_device(self.m.UInt8, bricks),
-                   to_device(self.m.UInt32, self._voxel_index(slots)))
+        m, n3 = self.m, self.padded ** 3
+        voxel = dr.arange(m.UInt32, len(slots) * n3)          # indices built on the device
+        slot = dr.gather(m.UInt32, to_device(m.UInt32, slots), voxel // n3)
+        dr.scatter(self.data, to_device(m.UInt8, bricks), self._voxel_index(slot, voxel % n3))
         self._uploaded()
         self.uploaded_bricks += len(slots)
 
-    def _voxel_index(self, slots: np.ndarray) -> np.ndarray:
-        """Storage index of every voxel of the bricks in ``slots``, in brick (z, y, x) order."""
-        n3 = self.padded ** 3
-        return (slots[:, None] * n3 + np.arange(n3)[None, :]).astype(np.uint32)
+    def _voxel_index(self, slot, local):
+        """Storage index of voxel ``local`` ((z P + y) P + x) of the brick in ``slot``."""
+        return slot * (self.padded ** 3) + local
 
     def _uploaded(self) -> None:
         """Hook after a scatter (the texture layout refreshes its texture)."""
@@ -116,14 +117,13 @@ class TextureAtlas(BrickAtlas):
     def __repr__(self) -> str:
         return super().__repr__().replace("BrickAtlas[", f"TextureAtlas[{self.tiles} tiles, ")
 
-    def _voxel_index(self, slots: np.ndarray) -> np.ndarray:
+    def _voxel_index(self, slot, local):
         P, (nx, ny, nz) = self.padded, self.tiles
-        tx, ty, tz = slots % nx, slots // nx % ny, slots // (nx * ny)
-        z, y, x = np.meshgrid(np.arange(P), np.arange(P), np.arange(P), indexing="ij")
-        gz = tz[:, None] * P + z.ravel()[None, :]
-        gy = ty[:, None] * P + y.ravel()[None, :]
-        gx = tx[:, None] * P + x.ravel()[None, :]
-        return ((gz * (ny * P) + gy) * (nx * P) + gx).astype(np.uint32)
+        z, y, x = local // (P * P), local // P % P, local % P
+        gz = slot // (nx * ny) * P + z
+        gy = slot // nx % ny * P + y
+        gx = slot % nx * P + x
+        return (gz * (ny * P) + gy) * (nx * P) + gx
 
     def _uploaded(self) -> None:
         self.texture.set_value(self.data)      # one copy per upload call (the cache: per frame)
