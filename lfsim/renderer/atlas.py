@@ -6,6 +6,7 @@ Two layouts with one interface (``upload``, ``sample``), chosen by :func:`make_a
   ``[s P³, (s+1) P³)``, voxel ``(x, y, z)`` of the brick at ``(z P + y) P + x``. Uploading is one
   in-place ``dr.scatter``; sampling is a trilinear filter over 8 gathers (on LLVM as fast as a
   texture, which is software there too).
+- :class:`PagedAtlas` wraps several of either when one would exceed Dr.Jit's 2³² elements.
 - :class:`TextureAtlas` (``'texture'``, the CUDA default): slots tile a 3D 8-bit texture, so the
   texture units filter in hardware. Uploads scatter into a linear copy that is copied into the
   texture after each upload call (the cache makes one per frame).
@@ -137,10 +138,84 @@ class TextureAtlas(BrickAtlas):
         return self.texture.eval(coord)[0] * 255.0
 
 
-def make_atlas(capacity: int, padded: int, module, kind: str = "auto") -> BrickAtlas:
-    """A brick atlas: ``'texture'`` on CUDA (hardware filtering), ``'array'`` on LLVM by default."""
+class PagedAtlas:
+    """Several atlases behind one slot space, for caches beyond Dr.Jit's 2³² elements per array.
+
+    Global slot 0 is page 0's zero slot; global slot ``s > 0`` is local slot ``(s - 1) % (n - 1) + 1``
+    of page ``(s - 1) // (n - 1)``, for pages of ``n`` slots (each page keeps its own slot 0).
+    A sample reads every page and keeps its own page's value, so paging costs lookups: it is used
+    only where one page cannot hold the cache.
+    """
+
+    def __init__(self, capacity: int, padded: int, module, page_class=BrickAtlas,
+                 page_slots: int | None = None):
+        n = page_slots or (2 ** 32 - 1) // padded ** 3
+        if n < 2:
+            raise LfsimError(f"an atlas page of {n} slots of {padded}³ cannot hold a brick")
+        n_pages = max(1, -(-(capacity - 1) // (n - 1)))
+        self.capacity, self.padded, self.m, self.page_slots = int(capacity), int(padded), module, n
+        self.pages = [page_class(min(n, capacity - k * (n - 1)), padded, module)
+                      for k in range(n_pages)]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(p.nbytes for p in self.pages)
+
+    @property
+    def uploaded_bricks(self) -> int:
+        return sum(p.uploaded_bricks for p in self.pages)
+
+    def __repr__(self) -> str:
+        return f"PagedAtlas[{len(self.pages)} pages: {', '.join(map(repr, self.pages))}]"
+
+    def _split(self, slots):
+        """(page, local slot) of global slots (NumPy or Dr.Jit)."""
+        n = self.page_slots - 1
+        page = (slots - 1) // n
+        return page, slots - page * n
+
+    def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
+        slots = np.asarray(slots, np.int64).ravel()
+        if len(slots) and (slots.min() < 1 or slots.max() >= self.capacity):
+            raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
+        page, local = self._split(slots)
+        for k in np.unique(page):
+            self.pages[k].upload(local[page == k], np.asarray(bricks)[page == k])
+
+    def sample(self, slot, p):
+        m = self.m
+        s = m.UInt32(slot)
+        if len(self.pages) == 1:
+            return self.pages[0].sample(s, p)
+        page, local = self._split(dr.maximum(s, 1))
+        local = dr.select(s == 0, 0, local)
+        out = m.Float(0)
+        for k, atlas in enumerate(self.pages):
+            mine = dr.select(s == 0, k == 0, page == k)
+            out += dr.select(mine, atlas.sample(dr.select(mine, local, 0), p), 0.0)
+        return out
+
+
+def make_atlas(capacity: int, padded: int, module, kind: str = "auto", *,
+               page_slots: int | None = None):
+    """A brick atlas: ``'texture'`` on CUDA (hardware filtering), ``'array'`` on LLVM by default;
+    paged (:class:`PagedAtlas`) when one array or texture cannot hold ``capacity`` slots."""
     if kind == "auto":
         kind = "texture" if module.__name__.endswith("cuda") else "array"
     if kind not in ("array", "texture"):
         raise LfsimError(f"atlas kind {kind!r} must be 'auto', 'array' or 'texture'")
-    return (TextureAtlas if kind == "texture" else BrickAtlas)(capacity, padded, module)
+    cls = TextureAtlas if kind == "texture" else BrickAtlas
+    limit = page_slots or _max_slots(cls, padded)
+    if capacity > limit:
+        return PagedAtlas(capacity, padded, module, cls, limit)
+    return cls(capacity, padded, module)
+
+
+def _max_slots(cls, padded: int) -> int:
+    """Most slots one page of ``cls`` holds under 2³² elements (the texture rounds to a cube)."""
+    n = (2 ** 32 - 1) // padded ** 3
+    if cls is TextureAtlas:                 # nx² nz tiles with nx = round(cbrt(capacity))
+        while n > 2 and (lambda nx: nx * nx * -(-n // (nx * nx)))(max(1, round(n ** (1 / 3)))) \
+                * padded ** 3 >= 2 ** 32:
+            n -= 1
+    return n

@@ -55,3 +55,28 @@ def test_make_atlas_picks_a_layout(backend_name):
     assert type(make_atlas(4, 6, m, "array")) is BrickAtlas
     with pytest.raises(Exception, match="atlas kind"):
         make_atlas(4, 6, m, "holographic")
+
+
+@pytest.mark.parametrize("kind", ["array", "texture"])
+def test_paged_atlas_equals_one_atlas(backend_name, real_volume, kind):
+    """Caches beyond 2³² voxels are split into pages; a paged atlas samples like a single one."""
+    from lfsim import backend
+    from lfsim.renderer.atlas import PagedAtlas
+
+    m = backend.array_module()
+    P = 8
+    vol = np.asarray(real_volume("neghip"))
+    bricks = np.stack([vol[i:i + P, 20:20 + P, 30:30 + P] for i in range(0, 40, 4)])
+    slots = np.arange(1, 11)
+    single = make_atlas(11, P, m, kind)
+    paged = make_atlas(11, P, m, kind, page_slots=4)            # pages of 3 usable slots
+    assert isinstance(paged, PagedAtlas) and len(paged.pages) == 4
+    single.upload(slots, bricks)
+    paged.upload(slots, bricks)
+    rng = np.random.default_rng(2)
+    n = 300
+    s = m.UInt32(rng.integers(0, 11, n).astype(np.uint32))
+    p = m.Array3f(*(m.Float(rng.uniform(0.5, P - 0.5, n)) for _ in range(3)))
+    tol = 1.0 if backend_name == "cuda" and kind == "texture" else 1e-3   # texel-grid rounding
+    np.testing.assert_allclose(np.asarray(paged.sample(s, p)), np.asarray(single.sample(s, p)),
+                               atol=tol)
