@@ -32,3 +32,10 @@ def real_volume(volumes_dir):
 def backend_name() -> str:
     from lfsim import backend
     return backend.select(os.environ.get("LFSIM_BACKEND", "llvm"))
+
+
+@pytest.fixture(scope="session")
+def m(backend_name):
+    """The Dr.Jit array namespace of the test backend (``drjit.llvm`` or ``drjit.cuda``)."""
+    from lfsim import backend
+    return backend.array_module()

@@ -8,7 +8,6 @@ error: a warning on stderr, empty images, exit 0.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 from pathlib import Path

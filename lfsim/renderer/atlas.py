@@ -119,7 +119,7 @@ class TextureAtlas(BrickAtlas):
         return super().__repr__().replace("BrickAtlas[", f"TextureAtlas[{self.tiles} tiles, ")
 
     def _voxel_index(self, slot, local):
-        P, (nx, ny, nz) = self.padded, self.tiles
+        P, (nx, ny, _) = self.padded, self.tiles
         z, y, x = local // (P * P), local // P % P, local % P
         gz = slot // (nx * ny) * P + z
         gy = slot // nx % ny * P + y

@@ -15,10 +15,6 @@ from lfsim.display_model.overlays import (Box, Label, Mesh, Overlay, Quad, Spher
 from lfsim.errors import LfsimError
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")

@@ -14,10 +14,6 @@ from lfsim.store.bricking import STORED
 from ._stores import neghip_store  # noqa: F401  (fixture)
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from lfsim.renderer.rays import VolumeGeometry
 from lfsim.renderer.transfer_function import TransferFunction
 
 from ._stores import neghip_store  # noqa: F401  (fixture)
-from .enhancers._scene import Scene, orbit, radius_field, store_of
+from .enhancers._scene import Scene, core_in_shell, orbit, store_of
 
 
 CORE_TF = {"extinction": [[0.0, 0.0], [0.2, 0.0], [0.25, 8.0], [1.0, 8.0]],
@@ -25,17 +25,12 @@ CORE_TF = {"extinction": [[0.0, 0.0], [0.2, 0.0], [0.25, 8.0], [1.0, 8.0]],
            "importance": [[0.0, 0.1], [0.5, 0.1], [0.6, 1.0]]}
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")
 def core(m, tmp_path_factory):
     """Important core (s = 0.7, red, i = 1) of radius 0.2 m in a shell (s = 0.3, green, i = 0.1)."""
-    r = radius_field()
-    store = store_of(np.where(r < 0.2, 0.7, np.where(r < 0.45, 0.3, 0.0)),
+    store = store_of(core_in_shell(),
                      tmp_path_factory.mktemp("mimda"))
     return Scene(m, store, CORE_TF)
 

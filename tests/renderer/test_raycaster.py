@@ -28,10 +28,6 @@ W, H = 48, 36
 UNSHADED = dict(ambient=1.0, diffuse=0.0, specular=0.0)
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")

@@ -23,10 +23,6 @@ from ._stores import neghip_store  # noqa: F401  (fixture)
 from .enhancers._scene import N, Scene, orbit, store_of
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 def refract_reference(d, g, n1, n2):

@@ -19,10 +19,6 @@ from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 from .test_traversal import mixed_cut
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 def test_keys_round_trip():

@@ -21,10 +21,6 @@ MIN_LENGTH = 1e-3       # voxels: shorter visits (a ray grazing an edge) are amb
 CHEAP = dict(multilevel=False, ambient=1.0, diffuse=0.0, specular=0.0)   # small kernels, quick builds
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 def random_rays(m, geometry, n, seed):

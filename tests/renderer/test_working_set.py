@@ -22,10 +22,6 @@ SMALL = WorkingSetSettings(cache_bytes=4 * 2 ** 20)    # room for every brick of
 EYE = View(Footprint(0.0, 2 * np.tan(np.radians(15)) / 128), (0.2, 0.1, 1.3))
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 def kernel_stand_in(ws, m):

@@ -78,6 +78,12 @@ def smoothstep(x, a, b):
 N = 32             # synthetic volumes are N³, spanning [−0.5, 0.5]³ m (centred, size 1)
 
 
+def core_in_shell() -> np.ndarray:
+    """A core (s = 0.7) of radius 0.2 m inside a shell (s = 0.3) of radius 0.45 m, empty outside."""
+    r = radius_field()
+    return np.where(r < 0.2, 0.7, np.where(r < 0.45, 0.3, 0.0))
+
+
 def radius_field(n=N):
     """Distance of each voxel centre from the volume centre, metres (volume edge 1 m)."""
     c = (np.arange(n) + 0.5) / n - 0.5

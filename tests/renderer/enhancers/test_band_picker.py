@@ -12,22 +12,18 @@ from lfsim.renderer.enhancers import BandPicker
 from lfsim.renderer.mimda import MImDA
 from lfsim.renderer.transfer_function import TransferFunction
 
-from ._scene import Scene, apply, numpy_of, orbit, radius_field, random_record, smoothstep, store_of
+from ._scene import (Scene, apply, core_in_shell, numpy_of, orbit, random_record, smoothstep,
+                     store_of)
 
 BAND = (0.6, 0.65, 0.75, 0.8)        # around the core's 0.7
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")
 def core(m, tmp_path_factory):
     """Core s = 0.7 (red) of radius 0.2 m inside a shell s = 0.3 (green) of radius 0.45 m."""
-    r = radius_field()
-    vol = np.where(r < 0.2, 0.7, np.where(r < 0.45, 0.3, 0.0))
+    vol = core_in_shell()
     store = store_of(vol, tmp_path_factory.mktemp("band"))
     return Scene(m, store, {"extinction": [[0.0, 0.0], [0.2, 0.0], [0.25, 4.0], [1.0, 4.0]],
                             "color": [[0.0, 0.0, 1.0, 0.0], [0.5, 0.0, 1.0, 0.0],

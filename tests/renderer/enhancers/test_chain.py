@@ -24,10 +24,6 @@ from .._stores import neghip_store  # noqa: F401  (fixture)
 W = H = 32
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")

@@ -14,10 +14,6 @@ from ._scene import N, Scene, apply, numpy_of, orbit, random_record, smoothstep,
 TAU = 2.0                     # per metre: the cube is 1 m across
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")

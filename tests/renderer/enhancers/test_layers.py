@@ -8,21 +8,16 @@ import pytest
 from lfsim.errors import LfsimError
 from lfsim.renderer.enhancers import ViewLayer
 
-from ._scene import Scene, apply, numpy_of, orbit, radius_field, random_record, store_of
+from ._scene import Scene, apply, core_in_shell, numpy_of, orbit, random_record, store_of
 
 SHELL = (0.2, 0.25, 0.35, 0.4)      # around the shell's 0.3
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")
 def core(m, tmp_path_factory):
-    r = radius_field()
-    store = store_of(np.where(r < 0.2, 0.7, np.where(r < 0.45, 0.3, 0.0)),
+    store = store_of(core_in_shell(),
                      tmp_path_factory.mktemp("layers"))
     return Scene(m, store, {"extinction": [[0.0, 0.0], [0.2, 0.0], [0.25, 4.0], [1.0, 4.0]],
                             "color": [[0.0, 0.0, 1.0, 0.0], [0.5, 0.0, 1.0, 0.0],

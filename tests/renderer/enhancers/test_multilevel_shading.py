@@ -20,10 +20,6 @@ from ._scene import N, Scene, apply, numpy_of, orbit, random_record, store_of
 SHADED = dict(ambient=0.2, diffuse=0.8, specular=0.0)
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 def unit_towards(g, view):

@@ -12,10 +12,6 @@ from lfsim.renderer.enhancers import Probe
 from ._scene import Scene, apply, numpy_of, orbit, radius_field, random_record, smoothstep, store_of
 
 
-@pytest.fixture(scope="module")
-def m(backend_name):
-    from lfsim import backend
-    return backend.array_module()
 
 
 @pytest.fixture(scope="module")
