@@ -102,13 +102,7 @@ class RefractingWalker(OctreeWalker):
             return leaf.alive & ~integrator.terminated(state) & (it < cap)
 
         def body(ray, leaf, state, leaves, it):
-            move = integrator.leaf_done(state, leaf)
-            leaf = self.next(ray, leaf, move)
-            entered = move & leaf.alive
-            self._record(leaf, entered, lane, leaves)
-            leaves = dr.select(entered, leaves + 1, leaves)
-            state = integrator.step(state, ray, leaf, leaf.alive)
-            leaf.entered = m.Bool(False)
+            leaf, state, leaves = self.advance(ray, leaf, state, leaves, lane, integrator)
             ray, leaf = self.turn(ray, leaf, state.t, state.direction, leaf.alive)
             return ray, leaf, state, leaves, it + 1
 

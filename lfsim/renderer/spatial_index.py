@@ -12,7 +12,7 @@ volume. Per node the index holds::
     key        level << 27 | z << 18 | y << 9 | x (brick-grid coordinates at the node's level)
     slot       brick-atlas slot, or NONE when the node is empty (under the store's threshold or
                the current transfer function): the ray skips it analytically
-    offset, scale   dequantisation: value = offset + 255 · q · scale, q in [0, 1] as read
+    offset, scale   dequantisation: value = offset + code · scale, code in [0, 255] (atlas.sample)
 
 That is 10 × 32 bits + 2 float32 = 384 bits per node (the seed: 192, without the per-node value
 mapping and the explicit parent/key, which its kernel tracked during descent).
@@ -58,7 +58,7 @@ class IndexArrays:
     key: np.ndarray         # uint32 (N,)
     slot: np.ndarray        # uint32 (N,)
     offset: np.ndarray      # float32 (N,)
-    scale: np.ndarray       # float32 (N,) source units per code (× 255 in the kernel's q ∈ [0, 1])
+    scale: np.ndarray       # float32 (N,) source units per code
 
     @property
     def size(self) -> int:

@@ -210,18 +210,23 @@ class OctreeWalker:
             return leaf.alive & ~integrator.terminated(state)
 
         def body(leaf, state, leaves):
-            move = integrator.leaf_done(state, leaf)
-            leaf = self.next(ray, leaf, move)
-            entered = move & leaf.alive
-            self._record(leaf, entered, lane, leaves)
-            leaves = dr.select(entered, leaves + 1, leaves)
-            state = integrator.step(state, ray, leaf, leaf.alive)
-            leaf.entered = self.m.Bool(False)           # the leaf has had its first step
-            return leaf, state, leaves
+            return self.advance(ray, leaf, state, leaves, lane, integrator)
 
         leaf, state, leaves = dr.while_loop(state=(leaf, state, leaves), cond=cond, body=body,
                                             labels=("leaf", "state", "leaves"), label="octree_walk")
         return state, leaves
+
+    def advance(self, ray: VoxelRay, leaf: Leaf, state, leaves, lane, integrator):
+        """One loop iteration: move to the next leaf where the current one is done, then let the
+        integrator take one step in the (new) leaf. Returns ``(leaf, state, leaves)``."""
+        move = integrator.leaf_done(state, leaf)
+        leaf = self.next(ray, leaf, move)
+        entered = move & leaf.alive
+        self._record(leaf, entered, lane, leaves)
+        leaves = dr.select(entered, leaves + 1, leaves)
+        state = integrator.step(state, ray, leaf, leaf.alive)
+        leaf.entered = self.m.Bool(False)               # the leaf has had its first step
+        return leaf, state, leaves
 
     def first(self, ray: VoxelRay) -> Leaf:
         """The leaf holding each ray's entry point."""

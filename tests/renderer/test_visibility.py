@@ -1,8 +1,8 @@
-"""Visibility feedback: read-back and pull-up against the per-node reference, and its speed."""
+"""Visibility feedback: read-back and pull-up against the per-node reference (speed:
+``benchmarks/visibility.py``)."""
 
 from __future__ import annotations
 
-import time
 from types import SimpleNamespace
 
 import drjit as dr
@@ -50,22 +50,13 @@ def test_pull_up_matches_reference(p):
         PullUp(arrays)(np.zeros(arrays.size + 1, np.uint8))
 
 
-def test_read_back_and_pull_up_under_1ms(backend_name):
+def test_read_back_and_pull_up_from_the_device(backend_name):
     from lfsim import backend
     m = backend.array_module()
     arrays = random_tree(5, 1.0, 0)                      # complete: 4681 nodes
     assert arrays.size == 4681
     marks = ((np.arange(arrays.size) % 7) == 0) & arrays.is_leaf()
-    plan = PullUp(arrays)
     dev = to_device(m.UInt8, marks.astype(np.uint8))
     dr.eval(dev)
-    np.testing.assert_array_equal(plan(dev), pull_up_reference(arrays, marks))
-    times = []
-    for _ in range(50):
-        t = time.perf_counter()
-        plan(dev)
-        times.append(time.perf_counter() - t)
-    median_ms = 1e3 * float(np.median(times))
-    print(f"read-back + pull-up of {arrays.size} nodes: {median_ms:.3f} ms (median of 50)")
-    assert median_ms < 1.0
+    np.testing.assert_array_equal(PullUp(arrays)(dev), pull_up_reference(arrays, marks))
     assert read_back(dev).dtype == np.uint8
