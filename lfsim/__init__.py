@@ -11,4 +11,6 @@ Data flow, one sub-package per stage::
 
 __version__ = "0.1.0"
 
-from .errors import LfsimError  # noqa: F401
+from .errors import LfsimError
+
+__all__ = ["LfsimError", "__version__"]

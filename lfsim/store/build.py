@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import shutil
 import time
@@ -131,7 +132,6 @@ def _check_output(out: Path, resume: bool, force: bool) -> bool:
 
 
 def _check_resumable(out: Path, build: dict) -> None:
-    import json
     old = json.loads((out / fmt.BUILD).read_text())
     for key in ("format", "source", "params", "layout"):
         if old.get(key) != build[key]:
