@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every benchmark on a GPU machine in one call (the device tool's machine starts bare and is given
 # back 30 s after a call, so the 4K³ store is built here, from the bundled 256³ base, each time).
-#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative
+#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative profile tests
 # Results: JSON files in $OUT (or gpu_out/). Each stage has its own time limit.
 #
 # Set-up here, once: ../shared/tools/device-bundle --deps mitsuba==3.9.1 drjit==1.5.0 tensorstore \
@@ -20,11 +20,12 @@ stages=${*:-stores render_small render kernel lightfield observer illustrative}
 base=data/embryo/embryo.slc
 small=/tmp/lfsim_embryo.lfs zoom=/tmp/lfsim_zoom16.lfs
 
-stage() {  # stage NAME SECONDS CMD...: run, keep stdout as NAME.json, stderr as NAME.err
+stage() {  # stage NAME SECONDS CMD...: run, keep stdout as NAME.json, the tail of stderr in stderr.log
   local name=$1 limit=$2; shift 2
   local t0=$SECONDS
-  timeout "$limit" "$@" > "$out/$name.json" 2> "$out/$name.err"
-  echo "$name: rc=$? in $((SECONDS - t0)) s"
+  echo "== $name" >> "$out/stderr.log"
+  timeout "$limit" "$@" > "$out/$name.json" 2> >(tail -c 20000 >> "$out/stderr.log")
+  echo "$name: rc=$? in $((SECONDS - t0)) s" | tee -a "$out/stages.log"
 }
 
 for s in $stages; do
@@ -33,20 +34,25 @@ for s in $stages; do
       [ -f $small/lfsim/COMPLETE.json ] ||
         stage store_256 120 $py -m lfsim.cli preprocess $base -o $small --empty-below 12 --json --force
       [ -f $zoom/lfsim/COMPLETE.json ] ||
-        stage store_zoom16 420 $py -m lfsim.cli preprocess $base -o $zoom --zoom 16 --empty-below 12 \
+        stage store_zoom16 ${ZOOM_LIMIT:-480} $py -m lfsim.cli preprocess $base -o $zoom --zoom 16 --empty-below 12 \
           --no-level0 --json --force ;;
     render_small)
       stage render_small 300 $py benchmarks/render.py --store $small --repeats 10 --compare-atlas ;;
     render)
       stage render_zoom16 400 $py benchmarks/render.py --store $zoom --repeats 10 ;;
+    profile)
+      stage render_profile 300 $py benchmarks/render_profile.py --store $zoom ;;
     kernel)
       stage render_kernel 200 $py benchmarks/render_kernel.py ;;
     lightfield)
       stage lightfield 300 $py benchmarks/lightfield.py --store $zoom --full --single 0,35,71 ;;
     observer)
-      stage observer 200 $py benchmarks/observer.py --repeats 3 ;;
+      stage observer 200 $py benchmarks/observer.py --repeats 10 --batch 16 ;;
     illustrative)
       stage illustrative 300 $py benchmarks/illustrative.py --store $zoom ;;
+    tests)    # the CUDA run of the kernel tests (pytest wheels in .whl, small volumes in .gpu)
+      LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
+        stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer ;;
     *) echo "unknown stage $s" >&2 ;;
   esac
 done

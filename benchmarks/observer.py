@@ -1,11 +1,13 @@
 """Observer prediction time per eye view: Mitsuba + all_projectors integrator vs the analytic
 predictor, on the default display (holovizio72: 72 projectors, 800x600 synthetic images).
 
-Measures, on this machine's CPU (LLVM backend, all cores), the best of ``--repeats`` runs after
-one warm-up (which also compiles the kernels; scene loading and the analytic predictor's
-one-off image upload are reported apart) at the eye resolution ``--width`` x ``--height``
-(default 1920x1080), plus the analytic predictor with ``--batch`` eyes in one kernel, and the
-agreement of the two (PSNR, SSIM). Writes JSON to ``--out`` (default stdout)::
+Measures, on the selected backend (``--backend``; LLVM uses all cores), the median of ``--repeats``
+runs after one warm-up (which also compiles the kernels; scene loading and the analytic
+predictor's one-off image upload are reported apart) at the eye resolution ``--width`` x
+``--height`` (default 1920x1080): each predictor with its image left on the device (evaluated and
+synchronised) and with the read-back to a NumPy image; plus the analytic predictor with
+``--batch`` eyes in one kernel, and the agreement of the two (PSNR, SSIM). Writes JSON to
+``--out`` (default stdout)::
 
     .venv/bin/python benchmarks/observer.py --out benchmarks/observer.json
 """
@@ -16,6 +18,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import time
 
 import numpy as np
@@ -32,14 +35,15 @@ def _images(display) -> np.ndarray:
     return out
 
 
-def _best(fn, repeats: int) -> float:
+def _median(fn, repeats: int) -> float:
+    """Median wall time of ``fn`` (which must synchronise) over ``repeats`` runs after a warm-up."""
     fn()
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return min(times)
+    return statistics.median(times)
 
 
 def main() -> None:
@@ -59,8 +63,9 @@ def main() -> None:
     mi.set_variant(backend.mitsuba_variant())
 
     from lfsim.display_model import Display
-    from lfsim.observer import EyeCamera, predict_views, prepare_images, psnr, ssim
-    from lfsim.observer.scene import build_scene, render_eye_view
+    from lfsim.observer import (EyeCamera, predict_radiance, predict_views, prepare_images, psnr,
+                                ssim)
+    from lfsim.observer.scene import build_scene, eye_radiance, render_eye_view
 
     display = Display.preset("holovizio72")
     images = _images(display)
@@ -75,7 +80,12 @@ def main() -> None:
     def run_mitsuba():
         mitsuba_img["v"] = render_eye_view(scene)
 
-    mitsuba_s = _best(run_mitsuba, args.repeats)
+    def run_mitsuba_device():
+        eye_radiance(scene)
+        dr.sync_thread()
+
+    mitsuba_s = _median(run_mitsuba, args.repeats)
+    mitsuba_dev_s = _median(run_mitsuba_device, args.repeats)
     t = time.perf_counter()
     uploaded = prepare_images(images, display)
     dr.eval(uploaded.texels)
@@ -85,10 +95,15 @@ def main() -> None:
     def run_analytic():
         analytic_img["v"] = predict_views(display, uploaded, [cam])[0]
 
-    analytic_s = _best(run_analytic, args.repeats)
+    def run_analytic_device(cams):
+        predict_radiance(display, uploaded, cams)
+        dr.sync_thread()
+
+    analytic_s = _median(run_analytic, args.repeats)
+    analytic_dev_s = _median(lambda: run_analytic_device([cam]), args.repeats)
     eyes = [EyeCamera((x, 0.05, 2.0), resolution=res)
             for x in np.linspace(-0.6, 0.6, args.batch)]
-    batch_s = _best(lambda: predict_views(display, uploaded, eyes), max(1, args.repeats - 1))
+    batch_s = _median(lambda: run_analytic_device(eyes), max(1, args.repeats - 1))
 
     a, m = analytic_img["v"], mitsuba_img["v"]
     report = {
@@ -99,10 +114,14 @@ def main() -> None:
                     "cores": len(os.sched_getaffinity(0)), "drjit_threads": dr.thread_count(),
                     "backend": backend.current()},
         "scene_load_s": round(load_s, 3),
-        "mitsuba_all_projectors_1spp_s": round(mitsuba_s, 3),
+        "repeats": args.repeats, "statistic": "median",
+        "mitsuba_all_projectors_1spp_ms": {"on_device": round(mitsuba_dev_s * 1e3, 2),
+                                           "with_readback": round(mitsuba_s * 1e3, 2)},
         "analytic_image_upload_s": round(upload_s, 3),
-        "analytic_s": round(analytic_s, 3),
-        "analytic_batched_s_per_view": round(batch_s / args.batch, 3),
+        "analytic_ms": {"on_device": round(analytic_dev_s * 1e3, 2),
+                        "with_readback": round(analytic_s * 1e3, 2)},
+        "analytic_batched_ms_per_view": round(batch_s / args.batch * 1e3, 3),
+        "analytic_batched_views_per_s": round(args.batch / batch_s, 1),
         "analytic_batch": args.batch,
         "agreement": {"psnr_db": round(psnr(a, m), 2), "ssim": round(ssim(a, m), 5)},
     }

@@ -54,6 +54,11 @@ def converged_stats(store, tf, camera, m, *, culling: bool, traversal: str, repe
             "converge_s": round(converge_s, 2),
             "frame_ms_median": round(statistics.median(total), 2),
             "kernel_ms_median": round(statistics.median(kernel), 2),
+            "working_set_ms_median": round(statistics.median(
+                f.timings_ms["working_set"] for f in steady), 2),
+            "working_set_stages_ms": {k: round(statistics.median(f.stats.timings_ms.get(k, 0.0)
+                                                                 for f in steady), 3)
+                                      for k in last.stats.timings_ms},
             "hz": round(1e3 / statistics.median(total), 1),
             "working_set_bricks": last.stats.working_set_bricks,
             "visible_bricks": last.stats.visible_bricks, "nodes": last.stats.nodes,

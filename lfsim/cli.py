@@ -139,7 +139,8 @@ def _add_render(sub) -> None:
     g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
     g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
-    g.add_argument("--step", type=float, default=0.5, help="sample step in voxels of the level")
+    g.add_argument("--step", type=float, default=1.0,
+                   help="sample step in voxels of the level (RenderSettings.step)")
     g.add_argument("--atlas", choices=("auto", "array", "texture"), default="auto",
                    help="brick atlas layout (auto: hardware texture on CUDA, gathers on LLVM)")
     g.add_argument("--stats", help="write per-frame stats to this JSON file")

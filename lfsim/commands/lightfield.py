@@ -61,7 +61,8 @@ def add_parser(sub) -> None:
     g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
     g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
-    g.add_argument("--step", type=float, default=0.5, help="sample step in voxels of the level")
+    g.add_argument("--step", type=float, default=1.0,
+                   help="sample step in voxels of the level (RenderSettings.step)")
     p.set_defaults(run=run)
 
 

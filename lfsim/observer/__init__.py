@@ -13,7 +13,7 @@ display shows), :func:`perceived_views` (the prediction in image units), :func:`
 
 from .diffuser import Diffuser, lobe, slope_density
 from .eye import EyeCamera, check_eye_positions
-from .analytic import ProjectorImages, predict_view, predict_views, prepare_images
+from .analytic import ProjectorImages, predict_radiance, predict_view, predict_views, prepare_images
 from .metrics import flip, psnr, ssim
 from .ideal import eye_rays, ideal_views, screen_mask
 from .quality import (QualityReport, QualityThresholds, compare_views, miscalibrate,
@@ -22,7 +22,7 @@ from .error_maps import difference_map, flip_map, write_error_maps
 from .zones import ZoneMap, plot_zone_map, viewing_zone_map
 
 __all__ = ["Diffuser", "lobe", "slope_density", "EyeCamera", "check_eye_positions",
-           "predict_view", "predict_views", "prepare_images", "ProjectorImages", "psnr", "ssim",
+           "predict_view", "predict_views", "predict_radiance", "prepare_images", "ProjectorImages", "psnr", "ssim",
            "flip", "build_scene", "render_eye_view",
            "eye_rays", "ideal_views", "screen_mask", "QualityReport", "QualityThresholds",
            "compare_views", "miscalibrate", "perceived_views", "quality_check", "difference_map",

@@ -56,10 +56,23 @@ def prepare_images(images, display, module=None) -> ProjectorImages:
     return ProjectorImages(texels=module.Float(stack.ravel()), shape=stack.shape)
 
 
-def predict_views(display, images, cameras: Sequence[EyeCamera], *,
-                  diffuser: Diffuser | None = None, ambient: float = 0.0,
-                  ambient_reflectance: float = 0.0, module=None) -> np.ndarray:
+def predict_views(display, images, cameras: Sequence[EyeCamera], **kwargs) -> np.ndarray:
     """What each pinhole eye in ``cameras`` sees, ``(K, H, W, 3)`` float32 linear radiance.
+
+    :func:`predict_radiance` read back to NumPy; the same parameters.
+    """
+    cams = list(cameras)
+    L = predict_radiance(display, images, cams, **kwargs)
+    (W, H) = cams[0].resolution
+    out = np.stack([np.asarray(L.x), np.asarray(L.y), np.asarray(L.z)], axis=-1)
+    return out.reshape(len(cams), H, W, 3).astype(np.float32)
+
+
+def predict_radiance(display, images, cameras: Sequence[EyeCamera], *,
+                     diffuser: Diffuser | None = None, ambient: float = 0.0,
+                     ambient_reflectance: float = 0.0, module=None):
+    """What each pinhole eye sees, left on the device: an evaluated Dr.Jit ``Array3f`` with one
+    lane per (eye, row, column), eyes outermost — for callers that keep working on the device.
 
     Parameters
     ----------
@@ -179,8 +192,7 @@ def predict_views(display, images, cameras: Sequence[EyeCamera], *,
     if ambient > 0:
         L = dr.select(on, L + ambient_reflectance * ambient, m.Array3f(ambient))
     dr.eval(L)
-    out = np.stack([np.asarray(L.x), np.asarray(L.y), np.asarray(L.z)], axis=-1)
-    return out.reshape(len(cams), H, W, 3).astype(np.float32)
+    return L
 
 
 def predict_view(display, images, camera: EyeCamera, **kwargs) -> np.ndarray:

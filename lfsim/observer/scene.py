@@ -153,6 +153,16 @@ def render_eye_view(scene, *, spp: int = 1, seed: int = 0, integrator=None,
     integrator makes (``integrator``: default the scene's). Returns float32 ``(H, W, 3)`` linear
     radiance, or every sample, ``(H, W, spp, 3)``, with ``per_sample`` (for statistics).
     """
+    w, h = scene.sensors()[0].film().crop_size()
+    L = eye_radiance(scene, spp=spp, seed=seed, integrator=integrator)
+    arr = np.stack([np.asarray(L.x), np.asarray(L.y), np.asarray(L.z)], axis=-1)
+    arr = arr.reshape(h, w, spp, 3).astype(np.float32)
+    return arr if per_sample else arr.mean(axis=2)
+
+
+def eye_radiance(scene, *, spp: int = 1, seed: int = 0, integrator=None):
+    """:func:`render_eye_view` left on the device: an evaluated ``Color3f``, one lane per
+    (row, column, sample)."""
     import drjit as dr
     import mitsuba as mi
 
@@ -163,14 +173,13 @@ def render_eye_view(scene, *, spp: int = 1, seed: int = 0, integrator=None,
     idx = dr.arange(mi.UInt32, n * spp)
     pix = idx // spp
     pos = mi.Point2f((mi.Float(pix % w) + 0.5) / w, (mi.Float(pix // w) + 0.5) / h)
-    sampler = scene.sensors()[0].sampler().clone()
+    sampler = sensor.sampler().clone()
     sampler.seed(seed, n * spp)
     ray, weight = sensor.sample_ray(0.0, 0.5, pos, sampler.next_2d())
     L, valid, _, _ = _sample(integrator, scene, sampler, ray)
     L = mi.Color3f(L) * weight
-    arr = np.stack([np.asarray(L.x), np.asarray(L.y), np.asarray(L.z)], axis=-1)
-    arr = arr.reshape(h, w, spp, 3).astype(np.float32)
-    return arr if per_sample else arr.mean(axis=2)
+    dr.eval(L)  # one kernel for all three channels (each np.asarray would launch its own)
+    return L
 
 
 def _sample(integrator, scene, sampler, ray):

@@ -208,7 +208,7 @@ def test_t_max_clips_like_the_reference(m, neghip_store):
                                  t_max=t_max)[0])
     full = image(RayCaster(settings).render(rays, cut.index, cut.atlas, tf, geometry).rgba)
     assert psnr(got, ref) >= 40 and psnr(got, full) < 40
-    assert (got[:, 3] <= full[:, 3] + 1e-6).all()
+    assert (got[:, 3] <= full[:, 3] + 1e-5).all()                 # float32 round-off
 
 
 # =============================================================================================
