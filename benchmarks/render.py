@@ -7,7 +7,8 @@ function (moderately opaque, transparent), the renderer converges on a 1024×576
 - median frame time (working-set update + kernel) and kernel-only time, in ms and Hz;
 - working-set bricks with and without visibility culling (the seed at 1024×576: 4553 → 1554 bricks
   almost opaque, 4620 → 3290 more transparent);
-- stackless vs kd-restart traversal, measured on the same converged cut in the same run.
+- stackless vs kd-restart traversal, measured on the same converged cut in the same run;
+- the frame with the working-set update overlapping the kernel (``VolumeRenderer(overlap=True)``).
 
 Usage::
 
@@ -31,7 +32,7 @@ sys.path.insert(0, str(REPO))
 
 
 def converged_stats(store, tf, camera, m, *, culling: bool, traversal: str, repeats: int,
-                    cache_mb: float, atlas: str = "auto") -> dict:
+                    cache_mb: float, atlas: str = "auto", overlap: bool = False) -> dict:
     from lfsim.renderer.cut import View
     from lfsim.renderer.raycaster import RenderSettings
     from lfsim.renderer.renderer import VolumeRenderer
@@ -39,15 +40,24 @@ def converged_stats(store, tf, camera, m, *, culling: bool, traversal: str, repe
 
     ws = WorkingSetSettings(cache_bytes=int(cache_mb * 2**20), atlas=atlas)
     with VolumeRenderer(store, tf, settings=RenderSettings(traversal=traversal), working_set=ws,
-                        culling=culling, module=m) as r:
+                        culling=culling, module=m, overlap=overlap) as r:
         rays, views = camera.rays(m), [View.of_camera(camera)]
         t0 = time.perf_counter()
         frames = r.converge(rays, views, max_frames=200)
         converge_s = time.perf_counter() - t0
         steady = [r.frame(rays, views) for _ in range(repeats)]
     total = [f.timings_ms["total"] for f in steady]
-    kernel = [f.timings_ms["render"] for f in steady]
     last = steady[-1]
+    if overlap:          # the working-set update runs beside the kernel: no kernel-only time
+        med = lambda k: round(statistics.median(f.timings_ms[k] for f in steady), 2)  # noqa: E731
+        return {"culling": culling, "traversal": traversal, "atlas": atlas, "overlap": True,
+                "frames_to_converge": len(frames), "converge_s": round(converge_s, 2),
+                "frame_ms_median": round(statistics.median(total), 2),
+                "hz": round(1e3 / statistics.median(total), 1),
+                "launch_ms_median": med("launch"), "working_set_ms_median": med("working_set"),
+                "wait_ms_median": med("wait"), "working_set_bricks": last.stats.working_set_bricks,
+                "nodes": last.stats.nodes}
+    kernel = [f.timings_ms["render"] for f in steady]
     samples = int(np.asarray(last.output.samples, np.int64).sum())
     return {"culling": culling, "traversal": traversal, "atlas": atlas,
             "frames_to_converge": len(frames),
@@ -96,6 +106,8 @@ def main() -> None:
             runs = [converged_stats(store, tf, camera, m, culling=c, traversal=t,
                                     repeats=args.repeats, cache_mb=args.cache_mb)
                     for c, t in ((True, "stackless"), (False, "stackless"), (True, "kd_restart"))]
+            runs.append(converged_stats(store, tf, camera, m, culling=True, traversal="stackless",
+                                        repeats=args.repeats, cache_mb=args.cache_mb, overlap=True))
             if args.compare_atlas:
                 runs.append(converged_stats(store, tf, camera, m, culling=True,
                                             traversal="stackless", repeats=args.repeats,

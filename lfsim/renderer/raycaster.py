@@ -233,6 +233,7 @@ class RayState:
     enhancers: Any       # tuple of enhancer states
     contributed: Any     # Bool: the current leaf has had a segment with alpha > 0
     samples: Any         # UInt32: samples taken
+    codes: Any = None      # (leaf, parent) BrickCodes of the current leaf, read at its entry
     direction: Any = None  # Array3f world direction for the next step (refraction only)
     n_prev: Any = None     # Float refraction index of the last segment, 0 before it (refraction only)
 
@@ -266,7 +267,11 @@ class _Integrator:
 
         # ---- sampling: scalar at the new point, gradient at the segment midpoint -------------
         lod = k.lod(ray, t_next)
-        bricks = self.sampler.bricks_of(leaf.node, leaf.level, lod, live)
+        # the index entries of the leaf's (and parent's) brick: read once, at the leaf's entry
+        codes = dr.if_stmt(args=(state.codes,), cond=live & leaf.entered,
+                           true_fn=lambda c: self.sampler.leaf_codes(leaf.node, live),
+                           false_fn=lambda c: c, label="leaf_codes")
+        bricks = self.sampler.bricks_in(codes, leaf.level, leaf.lo, leaf.size, lod)
         s_cur = self.sampler.value(*bricks, ray.at(t_next))
         c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
                                                                  d * ray.metres * k.model_per_metre)
@@ -318,7 +323,7 @@ class _Integrator:
                         s_prev=dr.select(live, s_cur, state.s_prev), composite=composite,
                         enhancers=enh, contributed=contributed & ~leaving,
                         samples=dr.select(live, state.samples + 1, state.samples),
-                        direction=direction, n_prev=n_prev)
+                        codes=codes, direction=direction, n_prev=n_prev)
 
 
 def _next_on_grid(t0, t, dt, t_out):
@@ -414,6 +419,7 @@ class RayCaster:
                              m, n, max_importance=self.chain.max_importance(tf.max_importance)),
                          enhancers=self.chain.ray_start(m, ray),
                          contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n),
+                         codes=sampler.leaf_codes(dr.zeros(m.UInt32, n), m.Bool(False)),
                          direction=m.Array3f(ray.world_direction) if k.refraction else None,
                          n_prev=dr.zeros(m.Float, n) if k.refraction else None)
         state, leaves = walker.walk(ray, integrator, state)

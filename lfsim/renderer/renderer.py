@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 
 import drjit as dr
+import numpy as np
 
 from .. import backend
 from ..errors import LfsimError
@@ -27,6 +28,7 @@ from .preintegration import PreintegratedTF
 from .raycaster import RayCaster, RenderOutput, RenderSettings
 from .rays import Rays, VolumeGeometry
 from .transfer_function import TransferFunction
+from .visibility import read_back
 from .working_set import FrameStats, WorkingSet, WorkingSetSettings
 
 
@@ -37,6 +39,12 @@ class Frame:
     output: RenderOutput
     stats: FrameStats
     timings_ms: dict = field(default_factory=dict)
+    stale: bool = False      # overlap: the update saw an older tree's visibility (not settled)
+
+    @property
+    def settled(self) -> bool:
+        """Nothing changed and nothing is waiting: the loader only, or nothing, is left."""
+        return not (self.stats.changed or self.stale)
 
     def summary(self) -> dict:
         """JSON-able stats of the frame."""
@@ -62,12 +70,14 @@ class VolumeRenderer:
         view and too coarse is refined (the baseline of the seed's comparison).
     enhancers : enhancer chain of the ray caster (illustrative tools, :mod:`.enhancers`).
     compositor : the ray caster's compositor (default front-to-back; :class:`~.mimda.MImDA`).
+    overlap : update the working set for the next frame while the kernel of this one runs
+        (see :meth:`frame`); the cut then follows the visibility of the frame before the last.
     """
 
     def __init__(self, store, tf: TransferFunction, geometry: VolumeGeometry | None = None, *,
                  settings: RenderSettings = RenderSettings(),
                  working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
-                 enhancers=(), compositor=None, module=None):
+                 enhancers=(), compositor=None, module=None, overlap: bool = False):
         self.store = store if isinstance(store, BrickStore) else BrickStore(store)
         shape = self.store.layout.shape
         spacing = tuple(self.store.manifest["source"]["spacing_xyz"])
@@ -79,7 +89,10 @@ class VolumeRenderer:
                                         float_type=self.module.Float)
         self.caster = RayCaster(settings, compositor=compositor, enhancers=enhancers)
         self.culling = culling
+        self.overlap = bool(overlap)
         self._visibility = None
+        self._seen = None            # overlap: (index keys, visibility) of the last frame, host
+        self._next = None            # overlap: (index, stats) prepared for the next frame
 
     def __repr__(self) -> str:
         return (f"VolumeRenderer[{self.store!r}, tf={self.tf.name!r}, culling={self.culling}, "
@@ -123,6 +136,8 @@ class VolumeRenderer:
         """
         if not views:
             raise LfsimError("a frame needs at least one view")
+        if self.overlap:
+            return self._overlapped_frame(rays, views, t_max)
         t0 = time.perf_counter()
         index, stats = self.ws.update(views, self.tf, self._visibility if self.culling else None)
         t1 = time.perf_counter()
@@ -135,6 +150,36 @@ class VolumeRenderer:
         return Frame(out, stats, {"working_set": (t1 - t0) * 1e3, "render": (t2 - t1) * 1e3,
                                   "total": (t2 - t0) * 1e3})
 
+    def _overlapped_frame(self, rays, views, t_max) -> Frame:
+        """Launch the kernel with the index prepared by the last call, update the working set for
+        the next frame while it runs, then wait for it.
+
+        The update cannot use this frame's visibility (reading it back would wait for the kernel),
+        so it uses the last frame's, carried over by node key to the current tree; nodes that
+        are new since then count as not seen yet and are refined a frame later. Stats are those
+        of that update (the index of the next frame).
+        """
+        t0 = time.perf_counter()
+        if self._next is None:                   # first frame: nothing to overlap with yet
+            self._next = self.ws.update(views, self.tf, None)
+        index, _ = self._next
+        keys = self.ws.arrays.key
+        out = self.caster.render(rays, index, self.ws.cache.atlas, self.ptf, self.geometry,
+                                 t_max=t_max)
+        t1 = time.perf_counter()
+        seen, stale = None, False
+        if self.culling and self._seen is not None:
+            seen = _carry_over(*self._seen, self.ws.arrays.key)
+            stale = not np.array_equal(self._seen[0], self.ws.arrays.key)
+        self._next = self.ws.update(views, self.tf, seen)
+        t2 = time.perf_counter()
+        self._seen = keys, read_back(out.visibility)      # waits for the kernel
+        t3 = time.perf_counter()
+        self._visibility = out.visibility
+        return Frame(out, self._next[1], {"launch": (t1 - t0) * 1e3, "working_set": (t2 - t1) * 1e3,
+                                          "wait": (t3 - t2) * 1e3, "total": (t3 - t0) * 1e3},
+                     stale=stale)
+
     def converge(self, rays: Rays, views: list[View], *, max_frames: int = 100,
                  timeout: float = 30.0, t_max=None) -> list[Frame]:
         """Render frames until the cut stops changing and nothing is left to load."""
@@ -142,8 +187,18 @@ class VolumeRenderer:
         for _ in range(max_frames):
             frames.append(self.frame(rays, views, t_max=t_max))
             stats = frames[-1].stats
-            if not stats.changed:
+            if frames[-1].settled:
                 if stats.pending == 0:
                     break
                 self.ws.loader.wait(timeout)
         return frames
+
+
+def _carry_over(keys, visibility, new_keys) -> np.ndarray:
+    """Per node of the tree ``new_keys``, the visibility its key had in the tree ``keys``; 0 for
+    nodes that tree did not have (not seen yet)."""
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    pos = np.minimum(np.searchsorted(sorted_keys, new_keys), len(keys) - 1)
+    hit = sorted_keys[pos] == new_keys
+    return np.where(hit, visibility[order][pos], 0).astype(np.uint8)

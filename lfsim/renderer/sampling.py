@@ -45,6 +45,18 @@ class Brick:
     scale: Any
 
 
+@dataclass
+class BrickCodes:
+    """The part of a node's :class:`Brick` read from the index (per lane): ``slot`` (0 where not
+    ``valid``), ``valid``, ``offset``, ``scale``. The ray caster gathers it once per leaf, at the
+    leaf's entry, and rebuilds the rest (the brick's origin and voxel size) from the leaf's box."""
+
+    slot: Any
+    valid: Any
+    offset: Any
+    scale: Any
+
+
 class BrickSampler:
     """Trilinear value and central-difference gradient in the brick of one node."""
 
@@ -68,6 +80,23 @@ class BrickSampler:
                      origin=corner * float(idx.brick) - float(idx.apron),
                      offset=dr.gather(m.Float, idx.offset, node, valid),
                      scale=dr.gather(m.Float, idx.scale, node, valid))
+
+    def codes(self, node, active) -> BrickCodes:
+        """The index entries of ``node``'s brick (UInt32; NONE allowed: invalid)."""
+        m, idx = self.m, self.index
+        ok = active & (node != NONE)
+        slot = dr.gather(m.UInt32, idx.slot, node, ok)
+        valid = ok & (slot != NONE)
+        return BrickCodes(slot=dr.select(valid, slot, 0), valid=valid,
+                          offset=dr.gather(m.Float, idx.offset, node, valid),
+                          scale=dr.gather(m.Float, idx.scale, node, valid))
+
+    def in_box(self, codes: BrickCodes, level, lo) -> Brick:
+        """The :class:`Brick` of a node of ``level`` whose box starts at level-0 voxel ``lo``."""
+        inv_size = dr.rcp(self.m.Float(self.m.UInt32(1) << level))
+        return Brick(slot=codes.slot, valid=codes.valid, inv_size=inv_size,
+                     origin=lo * inv_size - float(self.index.apron),     # = corner · B − a
+                     offset=codes.offset, scale=codes.scale)
 
     def value(self, b: Brick, p):
         """Scalar (source units) at level-0 voxel position ``p`` (Array3f)."""
@@ -134,6 +163,26 @@ class MultilevelSampler:
         if not self.multilevel:
             return leaf, None, m.Float(0.0)
         parent = self.bricks.brick(dr.gather(m.UInt32, self.index.parent, node, active), active)
+        w = dr.clip(lod - m.Float(level), 0.0, 1.0)
+        return leaf, parent, dr.select(parent.valid, w, 0.0)
+
+    def leaf_codes(self, node, active):
+        """``(leaf codes, parent codes or None)`` of leaf ``node``: gathered once per leaf."""
+        leaf = self.bricks.codes(node, active)
+        if not self.multilevel:
+            return leaf, None
+        return leaf, self.bricks.codes(dr.gather(self.m.UInt32, self.index.parent, node, active),
+                                       active)
+
+    def bricks_in(self, codes, level, lo, size, lod):
+        """:meth:`bricks_of` from the leaf's :meth:`leaf_codes` and its box (``lo``, edge
+        ``size``, level-0 voxels): no index reads."""
+        m = self.m
+        leaf = self.bricks.in_box(codes[0], level, lo)
+        if codes[1] is None:
+            return leaf, None, m.Float(0.0)
+        up = size * 2.0                                 # the parent's box: lo rounded down
+        parent = self.bricks.in_box(codes[1], level + 1, dr.floor(lo / up) * up)
         w = dr.clip(lod - m.Float(level), 0.0, 1.0)
         return leaf, parent, dr.select(parent.valid, w, 0.0)
 

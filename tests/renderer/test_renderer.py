@@ -34,11 +34,12 @@ def psnr(a, b):
 
 
 def converged(store, tf, *, culling=True, ws=WorkingSetSettings(voxels_per_pixel=4.0),
-              camera=CAMERA):
+              camera=CAMERA, overlap=False):
     from lfsim import backend
 
     m = backend.array_module()
-    with VolumeRenderer(store, tf, culling=culling, working_set=ws, module=m) as r:
+    with VolumeRenderer(store, tf, culling=culling, working_set=ws, module=m,
+                        overlap=overlap) as r:
         frames = r.converge(camera.rays(m), [View.of_camera(camera)])
         return frames, frames[-1].output.image(camera.width, camera.height), r
 
@@ -49,6 +50,18 @@ def test_culling_converges_to_the_same_image_with_fewer_bricks(backend_name, neg
     without, img_n, _ = converged(neghip_store, tf, culling=False)
     assert with_c[-1].stats.working_set_bricks <= without[-1].stats.working_set_bricks
     assert psnr(img_c, img_n) > 40
+
+
+def test_overlapped_updates_converge_to_the_same_cut_and_image(backend_name, neghip_store):
+    """The working set updated while the kernel runs (one frame older visibility) ends where the
+    sequential frame loop does."""
+    tf = TransferFunction.preset("moderately_opaque")
+    seq, img_s, r_s = converged(neghip_store, tf)
+    ovl, img_o, r_o = converged(neghip_store, tf, overlap=True)
+    assert ovl[-1].stats.pending == 0 and ovl[-1].settled
+    assert set(ovl[-1].timings_ms) == {"launch", "working_set", "wait", "total"}
+    np.testing.assert_array_equal(np.sort(r_o.ws.cut.inner), np.sort(r_s.ws.cut.inner))
+    np.testing.assert_array_equal(img_o, img_s)
 
 
 def test_converged_octree_matches_the_dense_reference(backend_name, neghip_store, real_volume):
