@@ -23,6 +23,7 @@ from .spatial_index import NONE
 
 DEFAULT_BUDGET_BYTES = 600 * 2 ** 20       # the seed's cache per graphics board
 DEFAULT_UPLOAD_BUDGET = 256                # bricks per frame
+MEMO_MIN_KEYS, MEMO_SIZE = 64, 8           # lookups remembered until the cache changes
 
 
 @dataclass
@@ -58,6 +59,7 @@ class BrickCache:
         self._clock = 0
         self._resident = 0
         self._sorted: tuple[np.ndarray, np.ndarray] | None = None   # (keys, slots) by key
+        self._memo: dict[int, tuple[np.ndarray, np.ndarray]] = {}   # n -> (keys, slots), see lookup
         self.stats = CacheStats()
 
     @staticmethod
@@ -93,11 +95,22 @@ class BrickCache:
     def lookup(self, keys) -> np.ndarray:
         """Slot of each key (uint32), ``NONE`` where the brick is not resident."""
         keys = np.asarray(keys, np.uint32).ravel()
+        # A steady working set asks for the same few large key arrays every frame (the cut's
+        # bricks: residency, pins, touches) while nothing is inserted: comparing a key array is
+        # much cheaper than its binary searches, so the last answers are kept until insert.
+        memo = self._memo.get(len(keys))
+        if memo is not None and np.array_equal(memo[0], keys):
+            return memo[1].copy()
         skeys, sslots = self._index()
         if len(skeys) == 0:
             return np.full(len(keys), NONE, np.uint32)
         pos = np.minimum(np.searchsorted(skeys, keys), len(skeys) - 1)
-        return np.where(skeys[pos] == keys, sslots[pos], NONE).astype(np.uint32)
+        slots = np.where(skeys[pos] == keys, sslots[pos], NONE).astype(np.uint32)
+        if len(keys) >= MEMO_MIN_KEYS:
+            if len(self._memo) >= MEMO_SIZE:
+                self._memo.pop(next(iter(self._memo)))               # the oldest
+            self._memo[len(keys)] = (keys.copy(), slots.copy())
+        return slots
 
     def contains(self, keys) -> np.ndarray:
         return self.lookup(keys) != NONE
@@ -161,7 +174,7 @@ class BrickCache:
         self.last_use[slots] = self._clock + np.arange(len(slots))
         self._clock += len(slots)
         self.pinned[slots] = False
-        self._sorted = None
+        self._sorted, self._memo = None, {}
         self._resident += len(new) - len(evicted)
         s.uploaded, s.evicted, s.dropped = len(new), len(evicted), len(keys) - len(new)
         s.uploaded_total += len(new)

@@ -34,7 +34,7 @@ from ..errors import LfsimError
 from ..store.bricking import CONSTANT, STORED
 from ..store.reader import BrickStore
 from .rays import Footprint, VolumeGeometry
-from .spatial_index import NONE, pack_keys, unpack_keys
+from .spatial_index import LEVEL_SHIFT, NONE, pack_keys, unpack_keys
 from .tf_emptiness import tf_empty
 
 PRIORITY_VISIBLE = 1000.0         # priority terms: visible ≫ levels too coarse ≫ nearness
@@ -108,22 +108,31 @@ class NodeTable:
         return lo.astype(np.float64), np.maximum(hi, lo).astype(np.float64)
 
 
+# Children and parents in place on the packed keys (no unpack/pack: these run per tree depth).
+_COORDS = np.uint32((1 << LEVEL_SHIFT) - 1)                       # the z, y, x bits of a key
+_LEVEL_ONE = np.uint32(1 << LEVEL_SHIFT)
+_OCTANTS = pack_keys(0, np.arange(8) >> 2, (np.arange(8) >> 1) & 1, np.arange(8) & 1)
+_HALVED = pack_keys(0, 0x1FE, 0x1FE, 0x1FE)          # what survives of z, y, x when halved
+
+
 def children_of(keys) -> np.ndarray:
-    """(n, 8) keys of the children of nodes of level >= 1, octant order ``ox + 2 oy + 4 oz``."""
-    level, z, y, x = unpack_keys(keys)
-    o = np.arange(8, dtype=np.uint32)
-    return pack_keys(level[:, None] - 1, 2 * z[:, None] + (o >> 2), 2 * y[:, None] + ((o >> 1) & 1),
-                     2 * x[:, None] + (o & 1))
+    """(n, 8) keys of the children of nodes of level >= 1, octant order ``ox + 2 oy + 4 oz``:
+    every coordinate doubled (its field shifted left by one), plus the octant, one level down."""
+    keys = np.asarray(keys, np.uint32)
+    doubled = ((keys & _COORDS) << 1) | ((keys & ~_COORDS) - _LEVEL_ONE)
+    return doubled[:, None] | _OCTANTS
 
 
 def layout_tree(inner, table: NodeTable) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vectorised :func:`.spatial_index.build_tree`: the same ``(keys, child, parent)`` (breadth
     first, 8 consecutive children per inner node), one NumPy pass per depth instead of per node.
     """
-    inner = np.unique(np.asarray(inner, np.uint32))
+    inner = np.asarray(inner, np.uint32).ravel()
+    if not (inner[1:] > inner[:-1]).all():                  # the cut passes sorted unique keys
+        inner = np.unique(inner)
     level = unpack_keys(inner)[0]
     inside = table.flat(inner)[1]
-    parent_ok = np.isin(parent_of(inner), inner) | (inner == table.root)
+    parent_ok = _member(inner, parent_of(inner)) | (inner == table.root)
     bad = np.flatnonzero((level == 0) | ~inside | ~parent_ok)
     if len(bad):
         lv, z, y, x = (int(v[bad[0]]) for v in unpack_keys(inner))
@@ -135,7 +144,7 @@ def layout_tree(inner, table: NodeTable) -> tuple[np.ndarray, np.ndarray, np.nda
     front, total = np.zeros(1, np.int64), 1                 # indices of the deepest nodes so far
     front_keys = keys[0]
     while len(front):
-        split = np.isin(front_keys, inner)
+        split = _member(inner, front_keys)
         n = int(split.sum())
         firsts = total + 8 * np.arange(n, dtype=np.int64)
         child_of_front = np.zeros(len(front), np.uint32)
@@ -151,8 +160,10 @@ def layout_tree(inner, table: NodeTable) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def parent_of(keys) -> np.ndarray:
-    level, z, y, x = unpack_keys(keys)
-    return pack_keys(level + 1, z >> 1, y >> 1, x >> 1)
+    """Keys of the parents: every coordinate halved (its field, lowest bit dropped, shifted right
+    by one), one level up."""
+    keys = np.asarray(keys, np.uint32)
+    return ((keys & ~_COORDS) + _LEVEL_ONE) | ((keys & _HALVED) >> 1)
 
 
 # -- level of detail ------------------------------------------------------------------------------
@@ -236,10 +247,9 @@ class Cut:
         self.voxels_per_pixel, self.invisible_frames = float(voxels_per_pixel), int(invisible_frames)
         self.inner = np.zeros(0, np.uint32)            # sorted keys of the inner nodes
         self.frame = 0
-        self._seen_keys = np.zeros(0, np.uint32)       # last frame each node was visible, by key
-        self._seen_frame = np.zeros(0, np.int64)
-        self._build()
         self.needs = self.empty = None                 # per node of the tree, after a step
+        self._build()
+        self._seen = np.zeros(1, np.int64)             # per node: last frame it was visible
 
     def __repr__(self) -> str:
         return (f"Cut[{len(self.keys)} nodes, {len(self.inner)} inner, "
@@ -248,8 +258,55 @@ class Cut:
 
     # -- tree and per-node data -------------------------------------------------------------
     def _build(self) -> None:
-        """Lay out the tree of ``self.inner``: ``keys``, ``child``, ``parent`` in index order."""
+        """Lay out the tree of ``self.inner``: ``keys``, ``child``, ``parent`` in index order, and
+        forget what was derived from the previous tree."""
         self.keys, self.child, self.parent = layout_tree(self.inner, self.table)
+        # A converged cut keeps its tree for many frames: what only depends on the tree (and the
+        # mask, the views and the geometry) is computed once per tree, see _shape/_of_mask/_lod.
+        self._memo_shape = self._memo_mask = self._memo_lod = None
+
+    def _shape(self):
+        """Node indices of the tree: ``(leafy, their (n, 8) children, leaves of level >= 1)``;
+        leafy nodes are the inner nodes whose children are all leaves (coarsening candidates)."""
+        if self._memo_shape is None:
+            inner = np.flatnonzero(self.child != 0)
+            kids = self.child[inner].astype(np.int64)[:, None] + np.arange(8)
+            all_leaves = (self.child[kids] == 0).all(axis=1)
+            leaves = np.flatnonzero((self.child == 0) & (unpack_keys(self.keys)[0] > 0))
+            self._memo_shape = inner[all_leaves], kids[all_leaves], leaves
+        return self._memo_shape
+
+    def _of_mask(self, mask: int, known=None):
+        """``(needs, empty, nodes that need a brick, leafy nodes with a non-empty child,
+        non-empty leaves of level >= 1)`` of the tree under the TF mask ``mask``; ``known``:
+        its ``(needs, empty)`` if at hand."""
+        if self._memo_mask is None or self._memo_mask[0] != mask:
+            needs, empty = self.needs_data(self.keys, mask) if known is None else known
+            _, leafy_kids, leaves = self._shape()
+            self._memo_mask = (mask, needs, empty, np.flatnonzero(needs),
+                               (~empty[leafy_kids]).any(axis=1), leaves[~empty[leaves]])
+        return self._memo_mask[1:]
+
+    def _lod(self, nodes: np.ndarray, views, key) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`coarseness` of the tree's ``nodes``, each computed once per tree and ``key``
+        (views, geometry, target: see :meth:`_lod_key`); the visible subset changes per frame."""
+        if self._memo_lod is None or self._memo_lod[0] != key:
+            n = len(self.keys)
+            self._memo_lod = (key, np.zeros(n), np.zeros(n), np.zeros(n, bool))
+        _, c, d, known = self._memo_lod
+        todo = nodes[~known[nodes]]
+        if len(todo):
+            c[todo], d[todo] = self._coarseness(self.keys[todo], views)
+            known[todo] = True
+        return c[nodes], d[nodes]
+
+    def _lod_key(self, views) -> tuple:
+        """What :func:`coarseness` reads, by value: the views' footprints and eyes, the geometry,
+        the target (a renderer passes new but equal objects every frame)."""
+        geometry = np.asarray(self.geometry.voxel_to_world, np.float64).tobytes()
+        return (tuple((v.footprint.s0, v.footprint.slope, v.footprint.depth,
+                       None if v.origin is None else tuple(v.origin)) for v in views),
+                geometry, self.voxels_per_pixel)
 
     def needs_data(self, keys, mask: int) -> tuple[np.ndarray, np.ndarray]:
         """``(needs a brick, empty)`` per node: a stored, TF-non-empty node inside the volume needs
@@ -290,60 +347,75 @@ class Cut:
         if not views:
             raise LfsimError("the working set needs at least one view")
         keys = self.keys
-        visible = np.ones(len(keys), bool) if visible is None else np.asarray(visible, bool)
+        visible = np.ones(len(keys), bool) if visible is None else np.array(visible, bool)
         if len(visible) != len(keys):
             raise LfsimError(f"visibility has {len(visible)} nodes, the cut {len(keys)}")
-        last_seen = _lookup(self._seen_keys, self._seen_frame, keys, self.frame)
+        lod = self._lod_key(views)
+        last_seen = self._seen.copy()
         last_seen[visible] = self.frame
         inner_before = len(self.inner)
-        needs, empty = self.needs_data(keys, mask)
+        needs, empty, need_idx, kids_nonempty, nonempty_leaves = self._of_mask(mask)
 
         # -- holes: needed bricks that are not resident (e.g. after a TF change) ------------------
-        missing = needs & ~resident(keys)
-        missing[0] = False                                   # the working set keeps the root
-        if missing.any():
+        missing = need_idx[~resident(keys[need_idx])]
+        missing = missing[missing != 0]                      # the working set keeps the root
+        if len(missing):
             self._remove_subtrees(parent_of(keys[missing]))
-            in_tree = np.isin(parent_of(keys), self.inner)
+            inner = _member(self.inner, keys)                # per node: (still) inner
+            in_tree = _member(self.inner, parent_of(keys))
             in_tree[0] = True
-            is_leaf = in_tree & ~np.isin(keys, self.inner)
+            is_leaf = in_tree & ~inner
+            inner_idx = np.flatnonzero(in_tree & inner)
+            kids_idx = self.child[inner_idx].astype(np.int64)[:, None] + np.arange(8)
+            all_leaves = is_leaf[kids_idx].all(axis=1)
+            leafy, kids_nonempty = inner_idx[all_leaves], (~empty[kids_idx[all_leaves]]).any(axis=1)
+            nonempty_leaves = np.flatnonzero(is_leaf & ~empty & (unpack_keys(keys)[0] > 0))
         else:
-            in_tree, is_leaf = np.ones(len(keys), bool), self.child == 0
+            inner, leafy = self.child != 0, self._shape()[0]
 
         # -- coarsen: inner nodes with leaf children that nobody needs --------------------------
-        inner_idx = np.flatnonzero(in_tree & ~is_leaf)
-        kids_idx = self.child[inner_idx].astype(np.int64)[:, None] + np.arange(8)
-        all_leaves = is_leaf[kids_idx].all(axis=1)
-        leafy = inner_idx[all_leaves]
         # children that are all empty are not hidden, they are nothing: coarsening would bring
         # back the parent's (coarser, non-empty) data and split it again next frame
         # Hidden subtrees are coarsened only under cache pressure: a parent whose blurred data
         # is visible while its children's is not would otherwise split and merge forever.
-        pressure = int(needs.sum()) > PRESSURE * capacity
-        hidden = (~empty[kids_idx[all_leaves]]).any(axis=1) & pressure & \
+        pressure = len(need_idx) > PRESSURE * capacity
+        hidden = kids_nonempty & pressure & \
             (self.frame - last_seen[leafy] >= self.invisible_frames)
-        c_leafy, _ = self._coarseness(keys[leafy], views)
-        unneeded = (c_leafy <= 0) | hidden
-        self.inner = np.setdiff1d(self.inner, keys[leafy[unneeded]])
+        c_leafy, _ = self._lod(leafy, views, lod)
+        drop = leafy[(c_leafy <= 0) | hidden]
+        inner[drop] = False
 
         # -- refine: visible, too coarse, TF-non-empty leaves whose children are resident --------
-        cand = np.flatnonzero(is_leaf & visible & ~empty & (unpack_keys(keys)[0] > 0))
-        cand = cand[np.isin(parent_of(keys[cand]), self.inner) | (cand == 0)]
-        c, dist = self._coarseness(keys[cand], views)
+        cand = nonempty_leaves[visible[nonempty_leaves]]
+        if len(drop) or len(missing):                        # leaves whose parent is gone
+            cand = cand[(cand == 0) | inner[np.where(cand == 0, 0, self.parent[cand])]]
+        c, dist = self._lod(cand, views, lod)
         cand, c, dist = cand[c > 0], c[c > 0], dist[c > 0]
         kids = children_of(keys[cand])                                     # (n, 8)
         kid_needs = self.needs_data(kids.ravel(), mask)[0].reshape(kids.shape)
-        kid_res = resident(kids.ravel()).reshape(kids.shape) & kid_needs
+        kid_res = np.zeros_like(kid_needs)
+        kid_res[kid_needs] = resident(kids[kid_needs])
         ready = (kid_res == kid_needs).all(axis=1)
-        self.inner = np.union1d(self.inner, keys[cand[ready]]).astype(np.uint32)
-
-        # -- the new tree -------------------------------------------------------------------------
-        by_key = np.argsort(keys)
-        self._seen_keys, self._seen_frame = keys[by_key], last_seen[by_key]
-        self._build()
-        self.frame += 1
         split = int(ready.sum())
-        self.needs, self.empty = self.needs_data(self.keys, mask)
-        room = capacity - 1 - int(self.needs.sum())                             # 1: the root's
+
+        # -- the new tree (unchanged: keep the layout and everything derived from it) ------------
+        if len(missing) or len(drop) or split:
+            self.inner = np.sort(np.concatenate([keys[inner], keys[cand[ready]]]))
+            by_key = np.argsort(keys)
+            self._build()
+            pos = np.minimum(np.searchsorted(keys[by_key], self.keys), len(keys) - 1)
+            old, kept = by_key[pos], keys[by_key[pos]] == self.keys        # node in the old tree
+            self._seen = np.where(kept, last_seen[old], self.frame + 1)    # new: seen "now"
+            visible = kept & visible[old]
+            needs, empty = needs[old], empty[old]                          # per key: carried,
+            new = np.flatnonzero(~kept)                                    # but for new nodes
+            needs[new], empty[new] = self.needs_data(self.keys[new], mask)
+            self._of_mask(mask, (needs, empty))
+        else:
+            self._seen = last_seen
+        self.frame += 1
+        self.needs, self.empty = needs, empty
+        room = capacity - 1 - int(needs.sum())                                  # 1: the root's
 
         # -- requests: missing children of the waiting leaves, most urgent first, as fit ---------
         wait = ~ready
@@ -354,10 +426,9 @@ class Cut:
         sel = order[np.cumsum(kid_needs[order].sum(axis=1)) <= max(room, 0)]
         todo = kid_needs[sel] & ~kid_res[sel]
         return StepResult(
-            split=split, coarsened=inner_before + split - len(self.inner), holes=int(missing.sum()),
+            split=split, coarsened=inner_before + split - len(self.inner), holes=len(missing),
             requests=kids[sel][todo], priority=np.broadcast_to(prio[sel][:, None], todo.shape)[todo],
-            keep=kids[sel][kid_res[sel]],
-            visible=_lookup(keys[by_key], visible[by_key], self.keys, False).astype(bool))
+            keep=kids[sel][kid_res[sel]], visible=visible)
 
     def _coarseness(self, keys, views) -> tuple[np.ndarray, np.ndarray]:
         return coarseness(keys, self.table, self.geometry, views,
@@ -367,20 +438,18 @@ class Cut:
         """Make the nodes ``tops`` leaves: drop them and every inner node below them."""
         tops = np.unique(np.asarray(tops, np.uint32))
         inner = self.inner
-        drop = np.isin(inner, tops)
+        drop = _member(tops, inner)
         anc = inner.copy()
         for _ in range(self.table.levels):
             anc = parent_of(anc)
-            drop |= np.isin(anc, tops)
+            drop |= _member(tops, anc)
         self.inner = inner[~drop]
 
 
-def _lookup(sorted_keys: np.ndarray, values: np.ndarray, keys: np.ndarray, default) -> np.ndarray:
-    """``values`` of ``keys`` in the table ``sorted_keys`` (ascending), ``default`` where absent."""
-    out = np.full(len(keys), default, dtype=np.result_type(values, np.asarray(default)))
+def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """``np.isin(keys, sorted_keys)`` for ascending ``sorted_keys``: a binary search per key
+    (no sort or hash of ``keys``, which are mostly the larger array here)."""
     if len(sorted_keys) == 0:
-        return out
+        return np.zeros(np.shape(keys), bool)
     pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
-    hit = sorted_keys[pos] == keys
-    out[hit] = values[pos[hit]]
-    return out
+    return sorted_keys[pos] == keys

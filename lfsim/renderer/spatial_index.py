@@ -113,20 +113,61 @@ def _parent_key(keys: np.ndarray) -> np.ndarray:
     return pack_keys(level + 1, z >> 1, y >> 1, x >> 1)
 
 
-def face_neighbours(keys: np.ndarray, grids) -> np.ndarray:
-    """(N, 6) index of the deepest tree node across each face of each node (NONE outside)."""
+def face_neighbours(keys: np.ndarray, grids, child: np.ndarray | None = None) -> np.ndarray:
+    """(N, 6) index of the deepest tree node across each face of each node (NONE outside).
+
+    With ``child`` (the tree's first-child array, breadth first with 8 consecutive children as
+    :func:`build_tree` lays it out) the answer is derived top down from the parents' neighbours,
+    a few array operations per tree depth; without it every face searches the keys, level by level.
+    """
+    level, z, y, x = unpack_keys(keys)
+    g = np.array(grids, np.uint32)[level]
+    # the cell across face f is inside its level's grid: inside along the face's axis after the
+    # step, inside along the other two (a node itself may lie outside: an empty leaf)
+    fits = [(c < g[:, 2 - a]) for a, c in enumerate((x, y, z))]
+    inside = np.empty((len(keys), 6), bool)
+    for a, c in enumerate((x, y, z)):
+        others = fits[(a + 1) % 3] & fits[(a + 2) % 3]
+        inside[:, 2 * a] = others & (c >= 1) & (c <= g[:, 2 - a])
+        inside[:, 2 * a + 1] = others & (c + 1 < g[:, 2 - a])
+    if child is None:
+        return _searched_neighbours(keys, len(grids), inside)
+    # The same-level cell across face f of the child in octant o is its sibling in octant o ^ bit
+    # (bit: the face's axis) when o lies on the far side of that axis, else the cell across the
+    # parent's face, mirrored: that is the child o ^ bit of the parent's neighbour when the
+    # neighbour is an inner node of the parent's level, else the neighbour itself (coarser, leaf).
+    child = np.asarray(child, np.uint32)
+    o = np.arange(8, dtype=np.uint32)[:, None]
+    bit = np.array([1, 1, 2, 2, 4, 4], np.uint32)                 # octant bit of each face's axis
+    sibling = np.where(np.arange(6) % 2 == 0, (o & bit) != 0, (o & bit) == 0)   # (8, 6)
+    mirrored = o ^ bit                                             # (8, 6)
+    out = np.full((len(keys), 6), NONE, np.uint32)
+    front = np.zeros(1, np.int64)                                  # the nodes of one tree depth
+    while len(front):
+        parents = front[child[front] != 0]
+        first = child[parents]                                     # (m,)
+        q = out[parents]                                           # (m, 6)
+        qi = np.where(q == NONE, 0, q)
+        q_inner = (q != NONE) & (level[qi] == level[parents][:, None]) & (child[qi] != 0)
+        across = np.where(q_inner[:, None, :], child[qi][:, None, :] + mirrored, q[:, None, :])
+        kids = first[:, None] + np.arange(8, dtype=np.uint32)      # (m, 8)
+        out[kids] = np.where(sibling, first[:, None, None] + mirrored, across)
+        front = kids.ravel()
+    out[~inside] = NONE
+    return out
+
+
+def _searched_neighbours(keys, levels: int, inside) -> np.ndarray:
+    """:func:`face_neighbours` of any node set: each face's cell, then its ancestors, searched."""
     order = np.argsort(keys)
     sorted_keys = keys[order]
-    levels = len(grids)
     level, z, y, x = (v.astype(np.int64) for v in unpack_keys(keys))
     out = np.full((len(keys), 6), NONE, np.uint32)
     for f, (dz, dy, dx) in enumerate(FACES):
         cz, cy, cx = z + dz, y + dy, x + dx
-        g = np.array(grids)[level]
-        inside = (cz >= 0) & (cy >= 0) & (cx >= 0) & (cz < g[:, 0]) & (cy < g[:, 1]) & (cx < g[:, 2])
         found = np.full(len(keys), NONE, np.uint32)
         cl = level.copy()
-        todo = inside.copy()
+        todo = inside[:, f].copy()
         while todo.any():
             probe = pack_keys(cl[todo], cz[todo], cy[todo], cx[todo])
             pos = np.clip(np.searchsorted(sorted_keys, probe), 0, len(keys) - 1)

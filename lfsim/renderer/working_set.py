@@ -188,7 +188,10 @@ class WorkingSet:
         needs = self.cut.needs
         used = np.concatenate([self._root, self.cut.keys[needs]])
         self.cache.pin(used)
-        self.cache.touch(np.concatenate([step.keep, used]))
+        # keep, then used: one touch of both in that order (they are disjoint: keep holds
+        # children of leaves), but used is then the array pin just looked up (no second search)
+        self.cache.touch(step.keep)
+        self.cache.touch(used)
         lap("pin")
         self.loader.want(step.requests, step.priority)
         lap("request")
@@ -216,8 +219,8 @@ class WorkingSet:
         laid out (no second layout)."""
         cut = self.cut
         slot, offset, scale = cut.brick_of(self.cache.lookup, mask)(*unpack_keys(cut.keys))
-        return IndexArrays(child=cut.child, parent=cut.parent,
-                           neighbour=face_neighbours(cut.keys, cut.table.grids), key=cut.keys,
+        return IndexArrays(child=cut.child, parent=cut.parent, key=cut.keys,
+                           neighbour=face_neighbours(cut.keys, cut.table.grids, cut.child),
                            slot=slot, offset=offset, scale=scale)
 
 

@@ -98,3 +98,23 @@ def test_lookup_of_absent_keys(m, neghip_store, stored):
     cache.insert(keys[:2], bricks[:2])
     slots = cache.lookup(keys[[1, 5, 0]])
     assert slots[1] == NONE and set(slots[[0, 2]].tolist()) == {1, 2}
+
+
+def test_repeated_lookups_follow_inserts(m, neghip_store, stored):
+    """Large lookups are remembered until the next insert: the same answers as a fresh search,
+    never stale after an eviction, and callers may modify what they get."""
+    keys, bricks = stored
+    cache = BrickCache(BrickAtlas(31, neghip_store.layout.padded, m))          # 30 bricks
+    many = np.concatenate([keys, keys, keys])[:100]                           # > MEMO_MIN_KEYS
+    cache.insert(keys[:30], bricks[:30])
+    want = cache.lookup(many).copy()
+    for _ in range(2):
+        got = cache.lookup(many.copy())
+        np.testing.assert_array_equal(got, want)
+        got[:] = 0                                                             # the caller's
+    cache.pin(keys[:5])
+    cache.insert(keys[30:], bricks[30:])                                      # evicts 10
+    after = cache.lookup(many)
+    assert (after == NONE).sum() == (~np.isin(many, cache.resident_keys())).sum() > 0
+    slots = dict(zip(cache.slot_key.tolist(), range(cache.atlas.capacity)))
+    np.testing.assert_array_equal(after, [slots.get(int(k), NONE) for k in many])

@@ -297,3 +297,70 @@ def test_coarsens_unneeded_nodes(neghip_store):
         sizes.append(len(cut.inner))
         cut.step(near, mask, leaf_visibility(cut, nothing), everything, capacity=tight)
     assert sizes[-1] < n
+
+
+# -- memoised steps ------------------------------------------------------------------------------
+def test_children_and_parents_bitwise_match_pack_unpack():
+    rng = np.random.default_rng(5)
+    keys = np.concatenate([rng.integers(0, 2 ** 32, 20000, dtype=np.uint64).astype(np.uint32),
+                           np.array([0, 2 ** 32 - 1], np.uint32)])
+    level, z, y, x = unpack_keys(keys)
+    o = np.arange(8, dtype=np.uint32)
+    np.testing.assert_array_equal(children_of(keys), pack_keys(
+        level[:, None] - 1, 2 * z[:, None] + (o >> 2), 2 * y[:, None] + ((o >> 1) & 1),
+        2 * x[:, None] + (o & 1)))
+    np.testing.assert_array_equal(parent_of(keys), pack_keys(level + 1, z >> 1, y >> 1, x >> 1))
+
+
+def fresh_copy(cut: Cut, store, geometry) -> Cut:
+    """A new cut in the state of ``cut`` (inner nodes, frame, last-seen frames) for ``geometry``,
+    nothing derived from its tree kept."""
+    new = Cut(store, geometry, voxels_per_pixel=cut.voxels_per_pixel,
+              invisible_frames=cut.invisible_frames)
+    new.inner, new.frame = cut.inner.copy(), cut.frame
+    new._build()
+    new._seen = cut._seen.copy()
+    return new
+
+
+def test_memoised_steps_match_a_full_recompute(neghip_store):
+    """A cut that reuses its layout and per-tree data while they hold, against a fresh cut in the
+    same state every frame, on the same inputs: visibility, views, geometry, TF mask, residency
+    (deliveries and evictions), cache pressure."""
+    fast, _ = setup_cut(neghip_store, invisible_frames=2)
+    slow = fast                                     # then a fresh copy of itself every frame
+    masks = [tf_mask(TransferFunction.preset(n), neghip_store.value_range)
+             for n in ("transparent", "mri_brain")]
+    rng = np.random.default_rng(2)
+    resident, totals, unchanged = {fast.table.root}, np.zeros(3, int), 0
+    for frame in range(60):
+        eye = (0.1 + 0.02 * (frame // 5), 0.0, 60.0 if 22 <= frame < 26 else 0.8)   # far: coarsen
+        views = [View(Footprint(0.0, 0.002), eye)]
+        if frame % 10 >= 7:
+            views.append(View(Footprint(0.004, 0.02, "screen")))
+        mask = masks[1] if 32 <= frame < 38 else masks[0]            # TF change: holes
+        if frame == 46:                                             # views as in frame 45
+            fast.geometry = VolumeGeometry.centred(neghip_store.layout.shape, (1.0, 1.0, 1.5), 0.05)
+        if frame % 8 < 3:
+            vis = None
+        else:                                    # the same marks for both, changing every 4th
+            hide = 48 <= frame < 54                                  # hidden, under pressure
+            marks = np.random.default_rng(frame // 4).random(len(fast.keys)) < (0 if hide else 0.7)
+            vis = leaf_visibility(fast, lambda lo, hi: marks)
+        if frame in (12, 56):                                        # evictions: holes
+            resident -= set(rng.choice(sorted(resident - {fast.table.root}), 10).tolist())
+        capacity = int(fast.needs.sum()) + 4 if 48 <= frame < 54 else 10 ** 6
+        is_res = lambda keys: np.isin(keys, np.array(sorted(resident), np.uint32))   # noqa: E731
+        slow = fresh_copy(slow, neghip_store, fast.geometry)         # nothing memoised
+        a = fast.step(views, mask, vis, is_res, capacity=capacity)
+        b = slow.step(views, mask, vis, is_res, capacity=capacity)
+        for name in ("keys", "child", "parent", "inner", "needs", "empty"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+        for name in ("split", "coarsened", "holes", "requests", "priority", "keep", "visible"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for got, want in zip((fast.needs, fast.empty), fast.needs_data(fast.keys, mask)):
+            np.testing.assert_array_equal(got, want)                 # carried over by key
+        totals += [a.split, a.coarsened, a.holes]
+        unchanged += not a.changed
+        resident.update(a.requests[rng.random(len(a.requests)) < 0.7].tolist())
+    assert (totals > 0).all() and unchanged > 5, (totals, unchanged)

@@ -46,8 +46,9 @@ def test_tree_layout(neghip_store):
 def test_face_neighbours_match_a_brute_force_search(neghip_store):
     lay = neghip_store.layout
     grids = [lay.grid(lv) for lv in range(lay.levels)]
-    keys, _, _ = build_tree(mixed_cut(lay, 4), lay.levels, grids)
+    keys, child, _ = build_tree(mixed_cut(lay, 4), lay.levels, grids)
     nb = face_neighbours(keys, grids)
+    np.testing.assert_array_equal(face_neighbours(keys, grids, child), nb)   # top down
     level, z, y, x = (v.astype(int) for v in unpack_keys(keys))
     for n in range(0, len(keys), 7):
         for f, (dz, dy, dx) in enumerate(FACES):
@@ -60,6 +61,18 @@ def test_face_neighbours_match_a_brute_force_search(neghip_store):
                      (y == cell[1] >> np.maximum(up, 0)) & (x == cell[2] >> np.maximum(up, 0))
                 want = np.flatnonzero(ok)[np.argmin(level[ok])]
             assert nb[n, f] == want, (n, f)
+
+
+@pytest.mark.parametrize("p", [0.0, 0.3, 0.55, 0.8, 1.0])
+def test_face_neighbours_top_down_match_the_search(neghip_store, ironprot_store, p):
+    for store in (neghip_store, ironprot_store):
+        lay = store.layout
+        grids = [lay.grid(lv) for lv in range(lay.levels)]
+        for seed in range(3):
+            keys, child, _ = build_tree(mixed_cut(lay, seed, p), lay.levels, grids)
+            nb = face_neighbours(keys, grids, child)
+            assert nb.dtype == np.uint32
+            np.testing.assert_array_equal(nb, face_neighbours(keys, grids))
 
 
 def test_atlas_samples_trilinear_like_numpy(m):
