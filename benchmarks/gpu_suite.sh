@@ -4,12 +4,16 @@
 #   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative profile tests
 # Results: JSON files in $OUT (or gpu_out/). Each stage has its own time limit.
 #
-# Set-up here, once: ../shared/tools/device-bundle --deps mitsuba==3.9.1 drjit==1.5.0 tensorstore \
-#   zarr crc32c tqdm OpenEXR   (-> .device/bundle.tar.xz, git-ignored); pytest wheels in .whl/ and
-#   small volumes in .gpu/volumes for the CUDA test run. On the device (carry .device .whl .gpu):
-#   mkdir -p /tmp/site && tar -xJf .device/bundle.tar.xz -C /tmp/site && export PYTHONPATH=/tmp/site:$PWD
-#   LFSIM_SHARED_VOLUMES=$PWD/.gpu/volumes python3 -m pytest -q tests/renderer   # CUDA test run
-#   bash benchmarks/gpu_suite.sh stores render_small ...
+# Set-up here, once (all git-ignored; carry .device .whl .gpu):
+#   ../shared/tools/device-bundle --deps mitsuba==3.9.1 drjit==1.5.0 tensorstore zarr crc32c tqdm \
+#     OpenEXR  -> .device/bundle.tar.xz; to stay under the carry limit, unpack it, drop Mitsuba's
+#     unused variants (*_mono*, *_spectral*, *polarized*) and repack with xz -9;
+#   pytest, pluggy, iniconfig and flip-evaluator wheels (cp312) in .whl/ (pip download -d .whl);
+#   small volumes (npy + info.json) in .gpu/volumes for the CUDA test run.
+# On the device:
+#   mkdir -p /tmp/site && tar -xJf .device/bundle.tar.xz -C /tmp/site &&
+#   python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl/*.whl &&
+#   export PYTHONPATH=/tmp/site:$PWD && OUT=$OUT bash benchmarks/gpu_suite.sh stores render tests
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-gpu_out}

@@ -69,6 +69,15 @@ class BrickAtlas:
         self._uploaded()
         self.uploaded_bricks += len(slots)
 
+    def bricks(self, slots) -> np.ndarray:
+        """Read back the bricks in ``slots``: (n, P, P, P) uint8, ``(z, y, x)`` (tests, tools)."""
+        slots = np.asarray(slots, np.int64).ravel()
+        m, n3 = self.m, self.padded ** 3
+        voxel = dr.arange(m.UInt32, len(slots) * n3)
+        slot = dr.gather(m.UInt32, to_device(m.UInt32, slots), voxel // n3)
+        out = dr.gather(m.UInt8, self.data, self._voxel_index(slot, voxel % n3))
+        return np.asarray(out).reshape(len(slots), *(3 * (self.padded,)))
+
     def _voxel_index(self, slot, local):
         """Storage index of voxel ``local`` ((z P + y) P + x) of the brick in ``slot``."""
         return slot * (self.padded ** 3) + local
@@ -181,6 +190,14 @@ class PagedAtlas:
         page, local = self._split(slots)
         for k in np.unique(page):
             self.pages[k].upload(local[page == k], np.asarray(bricks)[page == k])
+
+    def bricks(self, slots) -> np.ndarray:
+        slots = np.asarray(slots, np.int64).ravel()
+        out = np.zeros((len(slots), *(3 * (self.padded,))), np.uint8)
+        page, local = self._split(np.maximum(slots, 1))
+        for k in np.unique(page):
+            out[page == k] = self.pages[k].bricks(local[page == k])
+        return out
 
     def sample(self, slot, p):
         m = self.m

@@ -45,6 +45,7 @@ def test_atlas_samples_its_bricks(backend_name, real_volume, cls):
         np.testing.assert_allclose(got, trilinear_reference(brick, p), atol=tol)
     empty = np.asarray(atlas.sample(m.UInt32(0), m.Array3f(1.0, 2.0, 3.0)))
     assert (empty == 0).all()
+    np.testing.assert_array_equal(atlas.bricks([3, 7, 0]), [bricks[1], bricks[0], 0 * bricks[0]])
 
 
 def test_make_atlas_picks_a_layout(backend_name):
@@ -80,3 +81,4 @@ def test_paged_atlas_equals_one_atlas(backend_name, real_volume, kind):
     tol = 1.0 if backend_name == "cuda" and kind == "texture" else 1e-3   # texel-grid rounding
     np.testing.assert_allclose(np.asarray(paged.sample(s, p)), np.asarray(single.sample(s, p)),
                                atol=tol)
+    np.testing.assert_array_equal(paged.bricks(slots[::-1]), bricks[::-1])

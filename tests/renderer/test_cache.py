@@ -25,8 +25,7 @@ def stored(neghip_store):
 
 
 def atlas_brick(cache: BrickCache, slot: int) -> np.ndarray:
-    P = cache.atlas.padded
-    return np.asarray(cache.atlas.data)[slot * P ** 3:(slot + 1) * P ** 3].reshape(P, P, P)
+    return cache.atlas.bricks([slot])[0]
 
 
 def check_consistent(cache: BrickCache, store) -> None:

@@ -61,7 +61,9 @@ def test_overlapped_updates_converge_to_the_same_cut_and_image(backend_name, neg
     assert ovl[-1].stats.pending == 0 and ovl[-1].settled
     assert set(ovl[-1].timings_ms) == {"launch", "working_set", "wait", "total"}
     np.testing.assert_array_equal(np.sort(r_o.ws.cut.inner), np.sort(r_s.ws.cut.inner))
-    np.testing.assert_array_equal(img_o, img_s)
+    # the same bricks, loaded in another order, sit in other atlas slots: hardware filtering
+    # (CUDA textures) then rounds a little differently
+    np.testing.assert_allclose(img_o, img_s, atol=1e-3)
 
 
 def test_converged_octree_matches_the_dense_reference(backend_name, neghip_store, real_volume):

@@ -100,7 +100,7 @@ def test_full_cut_uploads_every_node_brick(m, ironprot_store):
                        and x[n] < store.layout.grid(level[n])[2] for n in range(a.size)])
     assert set(level[a.is_leaf() & inside]) == {1}     # outside the grid: empty leaves, any level
     assert set(level[~a.is_leaf()]) == set(range(2, store.layout.levels))
-    data = np.asarray(cut.atlas.data).reshape(cut.atlas.capacity, *(3 * (store.layout.padded,)))
+    data = cut.atlas.bricks(np.arange(cut.atlas.capacity))
     seen = set()
     for n in range(a.size):
         g = store.layout.grid(level[n])

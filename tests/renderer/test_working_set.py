@@ -36,7 +36,6 @@ def check_index(ws, store, tf, tf_range=None):
     """Every node's slot, offset and scale against the store; bricks in the atlas are the store's."""
     a, P = ws.arrays, store.layout.padded
     mask = tf_mask(tf, store.value_range, tf_range)
-    atlas = np.asarray(ws.cache.atlas.data).reshape(-1, P, P, P)
     level, z, y, x = (v.astype(np.int64) for v in unpack_keys(a.key))
     stored = []
     for n in range(a.size):
@@ -58,7 +57,7 @@ def check_index(ws, store, tf, tf_range=None):
     for lv in np.unique(level[stored]):
         sel = stored[level[stored] == lv]
         bricks = store.read_bricks(int(lv), np.stack([z[sel], y[sel], x[sel]], axis=1))
-        np.testing.assert_array_equal(atlas[a.slot[sel]], bricks)
+        np.testing.assert_array_equal(ws.cache.atlas.bricks(a.slot[sel]), bricks)
     ref = build_index(ws.cut.inner, store.layout.levels, [store.layout.grid(i) for i in
                                                           range(store.layout.levels)],
                       ws.cut.brick_of(ws.cache.lookup, mask))
