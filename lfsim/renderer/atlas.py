@@ -33,6 +33,9 @@ class BrickAtlas:
     module : ``drjit.llvm`` or ``drjit.cuda`` (see :func:`lfsim.backend.array_module`).
     """
 
+    #: the arrays a kernel reads, for Dr.Jit's traversal (a frozen frame takes them as inputs)
+    DRJIT_STRUCT = {"data": object}
+
     def __init__(self, capacity: int, padded: int, module):
         if capacity < 2:
             raise LfsimError(f"brick atlas needs at least 2 slots, got {capacity}")
@@ -113,6 +116,8 @@ class TextureAtlas(BrickAtlas):
     """Slots tiled in a 3D ``Texture3f8u`` of ``(nz P, ny P, nx P)`` voxels, hardware-filtered on
     CUDA. Slot ``s`` sits at tile ``(s % nx, s // nx % ny, s // (nx ny))``."""
 
+    DRJIT_STRUCT = {"data": object, "texture": object}
+
     def _allocate(self) -> None:
         nx = max(1, int(round(self.capacity ** (1 / 3))))
         nz = -(-self.capacity // (nx * nx))
@@ -155,6 +160,8 @@ class PagedAtlas:
     A sample reads every page and keeps its own page's value, so paging costs lookups: it is used
     only where one page cannot hold the cache.
     """
+
+    DRJIT_STRUCT = {"pages": object}
 
     def __init__(self, capacity: int, padded: int, module, page_class=BrickAtlas,
                  page_slots: int | None = None):

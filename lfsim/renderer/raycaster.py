@@ -362,15 +362,18 @@ class RayCaster:
     settings : :class:`RenderSettings`.
     compositor : default :class:`~.compositing.FrontToBack` at ``settings.early_termination``.
     enhancers : sequence of enhancers (see :class:`EnhancerChain`); empty by default.
+    freeze : replay the recorded kernel instead of tracing it again (see :meth:`render`).
     """
 
     def __init__(self, settings: RenderSettings = RenderSettings(), *, compositor=None,
-                 enhancers=()):
+                 enhancers=(), freeze: bool = True):
         if not isinstance(settings, RenderSettings):
             raise LfsimError(f"expected RenderSettings, got {type(settings).__name__}")
         self.settings = settings
         self.compositor = compositor or FrontToBack(settings.early_termination)
         self.chain = EnhancerChain(enhancers)
+        self.freeze = bool(freeze)
+        self._frozen = dr.freeze(_frozen_frame, state_fn=_recording_key, warn_after=1 << 30)
 
     def set_enhancers(self, enhancers) -> None:
         """Replace the chain. Same types in the same order with new parameter values (a moved tool,
@@ -391,65 +394,30 @@ class RayCaster:
         geometry : where the volume sits (its shape must match the index).
         t_max : optional Float per lane (or scalar), world metres; the volume is cut beyond it.
         trace : ``(rays, capacity)`` to record the leaves visited by the first lanes (debugging).
+
+        The kernel is traced once per configuration and then replayed (``dr.freeze``): a frame
+        whose inputs differ only in array contents (camera, transfer function, cut content, tool
+        poses as data) skips Python tracing. Sizes, types and Python-side parameters are part of
+        the recording's key (:func:`_recording_key`), so changing any of them traces anew.
         """
         self._check(index, atlas, geometry)
         if self.settings.refraction and t_max is not None:
             raise LfsimError("t_max (overlay depth) does not apply to refracted rays; "
                              "render with refraction=False or without t_max")
         m = module_of(rays.direction.x)
-        n = dr.width(rays.direction)
-        k = self._constants(m, rays, geometry, tf)
-        to_voxel = affine_coefficients(m, geometry.world_to_voxel)
-        shape = tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz)
-        ray = voxel_rays(rays, to_voxel, shape, t_max)
         visibility = dr.zeros(m.UInt8, dr.width(index.key))
-        dr.make_opaque(visibility)
-        gradients = k.shaded or k.refraction or self.chain.needs("gradient") \
-            or self.chain.needs("level_gradients")
-        sampler = MultilevelSampler(index, atlas, multilevel=self.settings.multilevel,
-                                    gradients=gradients)
-        integrator = _Integrator(k, sampler, tf, self.compositor, self.chain, visibility)
-        if k.refraction:
-            walker = RefractingWalker(index, to_voxel, shape, step=self.settings.step, trace=trace)
+        dr.make_opaque(visibility)                        # the kernel's scatter target
+        args = (self.settings, self.compositor, self.chain.enhancers, rays, index, atlas, tf,
+                geometry, visibility, t_max)
+        if trace is not None or not self.freeze:
+            rgba, samples, leaves, walker_trace = _frame(*args, trace=trace)
         else:
-            walker = OctreeWalker(index, self.settings.traversal, trace=trace)
-
-        state = RayState(t=m.Float(ray.t_near), s_prev=dr.zeros(m.Float, n),
-                         composite=self.compositor.init(
-                             m, n, max_importance=self.chain.max_importance(tf.max_importance)),
-                         enhancers=self.chain.ray_start(m, ray),
-                         contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n),
-                         codes=sampler.leaf_codes(dr.zeros(m.UInt32, n), m.Bool(False)),
-                         direction=m.Array3f(ray.world_direction) if k.refraction else None,
-                         n_prev=dr.zeros(m.Float, n) if k.refraction else None)
-        state, leaves = walker.walk(ray, integrator, state)
-        rgba = self.chain.ray_end(self.compositor.finish(state.composite, k.background),
-                                  state.enhancers)
-        out = RenderOutput(rgba=rgba, visibility=visibility, samples=state.samples, leaves=leaves,
-                           trace=walker.trace)
-        dr.eval(out.rgba, out.visibility, out.samples, out.leaves,
-                *(() if walker.trace is None else (walker.trace.node, walker.trace.t_in,
-                                                   walker.trace.t_out)))
-        return out
+            rgba, samples, leaves = self._frozen(*args)
+            walker_trace = None
+        return RenderOutput(rgba=rgba, visibility=visibility, samples=samples, leaves=leaves,
+                            trace=walker_trace)
 
     # -- helpers ------------------------------------------------------------------------------
-    def _constants(self, m, rays: Rays, geometry: VolumeGeometry, tf) -> _FrameConstants:
-        s = self.settings
-        op = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
-        a = np.asarray(geometry.world_to_voxel, np.float64)[:3, :3]
-        edges = np.linalg.norm(geometry.voxel_to_world[:3, :3], axis=0) * np.array(geometry.shape_xyz)
-        light = None
-        if s.light is not None:
-            light = m.Array3f(*(op(c) for c in np.asarray(s.light) / np.linalg.norm(s.light)))
-        return _FrameConstants(
-            m=m, step=op(s.step), lod=LevelOfDetail(m, rays.footprint, geometry.voxel_size, s.lod_bias),
-            model_per_metre=op(1.0 / edges.max()),
-            gradient_to_world=tuple(op(v) for v in np.concatenate(
-                [a.T, np.zeros((3, 1))], axis=1).ravel()),
-            material=Material(op(s.ambient), op(s.diffuse), op(s.specular), op(s.shininess)),
-            light=light, flat=flat_threshold(tf.scale, op(geometry.voxel_size)), shaded=s.shaded,
-            refraction=s.refraction, background=m.Array3f(*(op(c) for c in s.background)))
-
     @staticmethod
     def _check(index: SpatialIndex, atlas: BrickAtlas, geometry: VolumeGeometry) -> None:
         if atlas.padded != index.brick + 2 * index.apron:
@@ -458,3 +426,85 @@ class RayCaster:
         if tuple(geometry.shape_xyz) != tuple(index.shape_xyz):
             raise LfsimError(f"volume geometry shape {geometry.shape_xyz} (x, y, z) differs from "
                              f"the index's {index.shape_xyz}; use the store's shape")
+
+
+# =============================================================================================
+# The traced frame (dr.freeze replays it)
+# =============================================================================================
+def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: SpatialIndex,
+           atlas: BrickAtlas, tf: PreintegratedTF, geometry: VolumeGeometry, visibility, t_max,
+           *, trace=None):
+    """One frame's kernel from its arguments alone (nothing else may enter a frozen recording):
+    ``(rgba, samples, leaves, walker trace)``, evaluated."""
+    m = module_of(rays.direction.x)
+    n = dr.width(rays.direction)
+    chain = EnhancerChain(enhancers)
+    k = _constants(settings, m, rays, geometry, tf)
+    to_voxel = affine_coefficients(m, geometry.world_to_voxel)
+    shape = tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz)
+    ray = voxel_rays(rays, to_voxel, shape, t_max)
+    gradients = k.shaded or k.refraction or chain.needs("gradient") \
+        or chain.needs("level_gradients")
+    sampler = MultilevelSampler(index, atlas, multilevel=settings.multilevel, gradients=gradients)
+    integrator = _Integrator(k, sampler, tf, compositor, chain, visibility)
+    if k.refraction:
+        walker = RefractingWalker(index, to_voxel, shape, step=settings.step, trace=trace)
+    else:
+        walker = OctreeWalker(index, settings.traversal, trace=trace)
+
+    state = RayState(t=m.Float(ray.t_near), s_prev=dr.zeros(m.Float, n),
+                     composite=compositor.init(
+                         m, n, max_importance=chain.max_importance(tf.max_importance)),
+                     enhancers=chain.ray_start(m, ray),
+                     contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n),
+                     codes=sampler.leaf_codes(dr.zeros(m.UInt32, n), m.Bool(False)),
+                     direction=m.Array3f(ray.world_direction) if k.refraction else None,
+                     n_prev=dr.zeros(m.Float, n) if k.refraction else None)
+    state, leaves = walker.walk(ray, integrator, state)
+    rgba = chain.ray_end(compositor.finish(state.composite, k.background), state.enhancers)
+    dr.eval(rgba, visibility, state.samples, leaves,
+            *(() if walker.trace is None else (walker.trace.node, walker.trace.t_in,
+                                               walker.trace.t_out)))
+    return rgba, state.samples, leaves, walker.trace
+
+
+def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf) -> _FrameConstants:
+    op = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
+    a = np.asarray(geometry.world_to_voxel, np.float64)[:3, :3]
+    edges = np.linalg.norm(geometry.voxel_to_world[:3, :3], axis=0) * np.array(geometry.shape_xyz)
+    light = None
+    if s.light is not None:
+        light = m.Array3f(*(op(c) for c in np.asarray(s.light) / np.linalg.norm(s.light)))
+    return _FrameConstants(
+        m=m, step=op(s.step), lod=LevelOfDetail(m, rays.footprint, geometry.voxel_size, s.lod_bias),
+        model_per_metre=op(1.0 / edges.max()),
+        gradient_to_world=tuple(op(v) for v in np.concatenate(
+            [a.T, np.zeros((3, 1))], axis=1).ravel()),
+        material=Material(op(s.ambient), op(s.diffuse), op(s.specular), op(s.shininess)),
+        light=light, flat=flat_threshold(tf.scale, op(geometry.voxel_size)), shaded=s.shaded,
+        refraction=s.refraction, background=m.Array3f(*(op(c) for c in s.background)))
+
+
+def _frozen_frame(*args):
+    rgba, samples, leaves, _ = _frame(*args)
+    return rgba, samples, leaves
+
+
+def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geometry, visibility,
+                   t_max):
+    """What a recording depends on beyond its arrays' contents: lane and node counts (sizes are
+    literals in a recording), the index's and atlas's layout, the geometry (its matrices become
+    constants) and the objects whose Python attributes shape the kernel."""
+    return (dr.width(rays.direction), dr.width(index.key), index.brick, index.apron, index.levels,
+            tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
+            getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())), id(geometry),
+            _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),
+            tf.value_range, tf.resolution)
+
+
+def _python_state(obj) -> tuple:
+    """An object's type and public plain-value attributes: a compositor or enhancer changed in
+    place (not only replaced) must still trace anew."""
+    items = [(k, v) for k, v in sorted(vars(obj).items()) if not k.startswith("_")
+             and isinstance(v, (bool, int, float, str, tuple, type(None)))]
+    return (type(obj).__qualname__, id(obj), tuple(items))

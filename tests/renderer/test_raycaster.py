@@ -237,6 +237,47 @@ def test_new_camera_tf_and_cut_do_not_recompile(m, neghip_store):
     assert {k["hash"] for k in second} == {k["hash"] for k in first}
 
 
+def test_frozen_frames_follow_every_change(m, neghip_store):
+    """A replayed recording sees new array contents (camera, TF tables, atlas bricks), and any
+    Python-side change (TF, compositor, enhancer parameters, sizes) records anew: frozen and
+    traced frames agree throughout."""
+    from lfsim.renderer.enhancers import ClipPlane
+    from lfsim.renderer.mimda import MImDA
+
+    store = neghip_store
+    geometry = VolumeGeometry.centred(store.layout.shape)
+    cut = load_cut(store, full_cut_keys(store.layout, 1), m)
+    tf = bind(store, "moderately_opaque")
+    frozen, traced = RayCaster(), RayCaster(freeze=False)
+    opacity = _Opacity(1.0)
+    steps = [
+        ("first", lambda: None),
+        ("replay", lambda: None),
+        ("camera", lambda: None),
+        ("tf", lambda: tf.update(TransferFunction.preset("transparent"))),
+        ("bricks", lambda: cut.atlas.upload([1], 255 - cut.atlas.bricks([1]))),
+        ("mimda", lambda: [setattr(c, "compositor", MImDA()) for c in (frozen, traced)]),
+        ("clip", lambda: [c.set_enhancers([ClipPlane(point=(0, 0, 0.05))]) for c in (frozen, traced)]),
+        ("clip moved", lambda: [c.set_enhancers([ClipPlane(point=(0, 0, -0.1))])
+                                for c in (frozen, traced)]),
+        ("in place", lambda: ([c.set_enhancers([opacity]) for c in (frozen, traced)],
+                              setattr(opacity, "factor", 0.5))),
+        ("in place again", lambda: setattr(opacity, "factor", 0.25)),
+        ("size", lambda: None),
+    ]
+    images = []
+    for k, (name, change) in enumerate(steps):
+        change()
+        cam = PinholeCamera(position=(0.35, 0.45, 1.9) if k < 2 else (-0.4, 0.3, 1.7),
+                            width=W + 8 if name == "size" else W, height=H, fov_deg=35.0)
+        a, b = (c.render(cam.rays(m), cut.index, cut.atlas, tf, geometry) for c in (frozen, traced))
+        np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(a.visibility), np.asarray(b.visibility))
+        images.append(image(a.rgba))
+    assert all(not np.array_equal(x, y) for x, y in zip(images[2:-1], images[3:]))
+    assert frozen._frozen.n_recordings < len(steps)
+
+
 # =============================================================================================
 # The enhancer seam
 # =============================================================================================
