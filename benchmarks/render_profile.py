@@ -7,8 +7,9 @@ On one converged cut (1024×576, 1 voxel/pixel, culling on) this separates
   (Dr.Jit's kernel history),
 
 and re-renders the same cut with one setting changed at a time — no shading (no gradient
-lookups), no multilevel blending, a step of one voxel, earlier termination — so the cost of each
-part of the kernel shows as the difference, with the image's PSNR against the default settings.
+lookups), no multilevel blending, a step of one voxel, earlier termination, tracing every frame
+instead of replaying the frozen kernel — so the cost of each part shows as the difference, with
+the image's PSNR against the default settings.
 
 Usage::
 
@@ -37,6 +38,7 @@ VARIANTS = {
     "step_1": {"step": 1.0},
     "terminate_0.95": {"early_termination": 0.95},
     "step_1_single_level": {"step": 1.0, "multilevel": False},
+    "traced_every_frame": {"freeze": False},      # the default kernel, without dr.freeze
 }
 
 
@@ -101,7 +103,9 @@ def main() -> None:
             index, atlas = r.ws.index, r.ws.cache.atlas
             variants, reference = {}, None
             for name, change in VARIANTS.items():
-                caster = RayCaster(replace(RenderSettings(), **change))
+                change = dict(change)
+                freeze = change.pop("freeze", True)
+                caster = RayCaster(replace(RenderSettings(), **change), freeze=freeze)
                 t = kernel_times(lambda: caster.render(rays, index, atlas, r.ptf, r.geometry),
                                  args.repeats)
                 out = t.pop("output")
