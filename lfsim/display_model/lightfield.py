@@ -185,7 +185,8 @@ class LightFieldRenderer:
         self.views = (list(range(display.projector_count)) if views is None
                       else [int(v) for v in views])         # generate_rays validated them
         self.footprint = display_footprint(display)
-        self.rays = Rays(self.batch.origin, self.batch.direction, self.footprint)
+        self.rays = Rays(self.batch.origin, self.batch.direction, self.footprint,
+                         width=self.batch.resolution[0])
         # s(z) is the same for every projector: one View states the need of all of them
         self.cut_views = [View(self.footprint)]
         self.renderer = VolumeRenderer(self.store, tf, placement_geometry(self.store, self.placement),

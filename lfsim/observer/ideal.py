@@ -65,7 +65,7 @@ def eye_rays(cameras: Sequence[EyeCamera], screen_size: tuple[float, float], mod
     origin = module.Array3f(*(to_device(module.Float, o[:, a]) for a in range(3)))
     direction = module.Array3f(*(to_device(module.Float, d[:, a]) for a in range(3)))
     views = [View(footprint, c.position) for c in cams]
-    return Rays(origin, direction, footprint), views
+    return Rays(origin, direction, footprint, width=W), views
 
 
 def ideal_views(renderer, cameras: Sequence[EyeCamera], screen_size: tuple[float, float], *,

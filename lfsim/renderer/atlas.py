@@ -93,13 +93,21 @@ class BrickAtlas:
         """Trilinear sample of the bricks in ``slot`` (UInt32) at padded-brick voxel coordinates
         ``p`` (Array3f, ``(x, y, z)``, voxel ``i``'s centre at ``i + 0.5``), clamped to the brick.
 
-        Returns the code as a Float in [0, 255].
+        Returns the code as a Float in [0, 255]. ``sample_at(locate(slot), p)``: a caller that
+        samples one brick many times locates it once.
         """
+        return self.sample_at(self.locate(slot), p)
+
+    def locate(self, slot):
+        """Where ``slot``'s brick starts in the storage (what :meth:`sample_at` needs)."""
+        return self.m.UInt32(slot) * (self.padded ** 3)
+
+    def sample_at(self, where, p):
         m, P = self.m, self.padded
         q = p - 0.5
         i0 = dr.clip(m.Array3i(dr.floor(q)), 0, P - 2)
         f = dr.clip(q - m.Array3f(i0), 0.0, 1.0)
-        base = m.UInt32(slot) * (P ** 3) + m.UInt32((i0.z * P + i0.y) * P + i0.x)
+        base = where + m.UInt32((i0.z * P + i0.y) * P + i0.x)
         out = m.Float(0)
         for dz in (0, 1):
             wz = f.z if dz else 1.0 - f.z
@@ -143,12 +151,16 @@ class TextureAtlas(BrickAtlas):
     def _uploaded(self) -> None:
         self.texture.set_value(self.data)      # one copy per upload call (the cache: per frame)
 
-    def sample(self, slot, p):
-        m, P, (nx, ny, nz) = self.m, self.padded, self.tiles
+    def locate(self, slot):
+        """The tile's corner in texels (Array3f)."""
+        m, P, (nx, ny, _) = self.m, self.padded, self.tiles
         s = m.UInt32(slot)
-        tile = m.Array3f(m.Float(s % nx), m.Float(s // nx % ny), m.Float(s // (nx * ny)))
+        return m.Array3f(m.Float(s % nx), m.Float(s // nx % ny), m.Float(s // (nx * ny))) * P
+
+    def sample_at(self, where, p):
+        m, P, (nx, ny, nz) = self.m, self.padded, self.tiles
         q = dr.clip(p, 0.5, P - 0.5)                      # never filter across into a neighbour
-        coord = (tile * P + q) * m.Array3f(1.0 / (nx * P), 1.0 / (ny * P), 1.0 / (nz * P))
+        coord = (where + q) * m.Array3f(1.0 / (nx * P), 1.0 / (ny * P), 1.0 / (nz * P))
         return self.texture.eval(coord)[0] * 255.0
 
 
@@ -205,6 +217,12 @@ class PagedAtlas:
         for k in np.unique(page):
             out[page == k] = self.pages[k].bricks(local[page == k])
         return out
+
+    def locate(self, slot):
+        return self.m.UInt32(slot)
+
+    def sample_at(self, where, p):
+        return self.sample(where, p)
 
     def sample(self, slot, p):
         m = self.m

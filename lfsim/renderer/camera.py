@@ -78,4 +78,4 @@ class PinholeCamera:
         d = dr.normalize(r * x + u * y + f)
         o = m.Array3f(*(dr.opaque(m.Float, float(c)) for c in self.position))
         return Rays(origin=dr.zeros(m.Array3f, dr.width(d)) + o, direction=d,
-                    footprint=self.footprint)
+                    footprint=self.footprint, width=self.width)

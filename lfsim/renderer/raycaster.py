@@ -437,12 +437,22 @@ def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: S
     """One frame's kernel from its arguments alone (nothing else may enter a frozen recording):
     ``(rgba, samples, leaves, walker trace)``, evaluated."""
     m = module_of(rays.direction.x)
+    n_pixels = dr.width(rays.direction)
+    pixel, in_image = None, None
+    if trace is None and _tiles(rays) is not None:      # walk the lanes tile by tile
+        pixel, in_image = _tile_order(m, rays.width, n_pixels // rays.width)
+        rays = Rays(dr.gather(m.Array3f, rays.origin, pixel),
+                    dr.gather(m.Array3f, rays.direction, pixel), rays.footprint)
+        if t_max is not None and not isinstance(t_max, (int, float)) and dr.width(t_max) > 1:
+            t_max = dr.gather(m.Float, t_max, pixel)
     n = dr.width(rays.direction)
     chain = EnhancerChain(enhancers)
     k = _constants(settings, m, rays, geometry, tf)
     to_voxel = affine_coefficients(m, geometry.world_to_voxel)
     shape = tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz)
     ray = voxel_rays(rays, to_voxel, shape, t_max)
+    if in_image is not None:                              # lanes of the last tiles' padding
+        ray.t_far = dr.select(in_image, ray.t_far, ray.t_near - 1.0)
     gradients = k.shaded or k.refraction or chain.needs("gradient") \
         or chain.needs("level_gradients")
     sampler = MultilevelSampler(index, atlas, multilevel=settings.multilevel, gradients=gradients)
@@ -462,10 +472,46 @@ def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: S
                      n_prev=dr.zeros(m.Float, n) if k.refraction else None)
     state, leaves = walker.walk(ray, integrator, state)
     rgba = chain.ray_end(compositor.finish(state.composite, k.background), state.enhancers)
-    dr.eval(rgba, visibility, state.samples, leaves,
+    samples = state.samples
+    if pixel is not None:                                 # back to the caller's lane order
+        rgba, samples, leaves = (_unpermute(m, v, pixel, in_image, n_pixels)
+                                 for v in (rgba, samples, leaves))
+    dr.eval(rgba, visibility, samples, leaves,
             *(() if walker.trace is None else (walker.trace.node, walker.trace.t_in,
                                                walker.trace.t_out)))
-    return rgba, state.samples, leaves, walker.trace
+    return rgba, samples, leaves, walker.trace
+
+
+TILE = (8, 4)     # pixels per tile: one GPU warp (32 lanes), four 8-wide CPU packets
+
+
+def _tiles(rays: Rays):
+    """``(tiles across, tiles down)`` when the lanes are images of ``rays.width`` pixels per row
+    (large enough to be worth it), else None."""
+    w, n = int(rays.width), dr.width(rays.direction)
+    if w < TILE[0] or n % w or n // w < TILE[1]:
+        return None
+    return -(-w // TILE[0]), -(-(n // w) // TILE[1])
+
+
+def _tile_order(m, width: int, rows: int):
+    """Lane ``l`` of the tiled walk → ``(pixel, inside)``: tiles row by row, pixels in a tile
+    row by row; lanes past the image's right or bottom edge are ``inside = False`` (pixel 0)."""
+    tx, ty = TILE
+    across = -(-width // tx)
+    lane = dr.arange(m.UInt32, across * -(-rows // ty) * tx * ty)
+    tile, within = lane // (tx * ty), lane % (tx * ty)
+    x = tile % across * tx + within % tx
+    y = tile // across * ty + within // tx
+    inside = (x < width) & (y < rows)
+    return dr.select(inside, y * width + x, 0), inside
+
+
+def _unpermute(m, value, pixel, inside, n: int):
+    """The tiled lanes' ``value`` at their pixels: an array of ``n`` lanes."""
+    out = dr.zeros(type(value), n)
+    dr.scatter(out, value, pixel, inside)
+    return out
 
 
 def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf) -> _FrameConstants:
@@ -495,7 +541,8 @@ def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geom
     """What a recording depends on beyond its arrays' contents: lane and node counts (sizes are
     literals in a recording), the index's and atlas's layout, the geometry (its matrices become
     constants) and the objects whose Python attributes shape the kernel."""
-    return (dr.width(rays.direction), dr.width(index.key), index.brick, index.apron, index.levels,
+    return (dr.width(rays.direction), int(rays.width), dr.width(index.key), index.brick,
+            index.apron, index.levels,
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
             getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())), id(geometry),
             _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),

@@ -50,11 +50,15 @@ class Rays:
 
     origin : Array3f, metres. direction : Array3f, unit length.
     footprint : how large a pixel is along the rays (shared by the batch).
+    width : when the lanes are images stored row by row, their width in pixels (0: unknown). The
+        ray caster then walks the lanes in tiles of 8×4 pixels, so that the rays of one SIMD
+        group or GPU warp stay close (same leaves, same bricks, similar length).
     """
 
     origin: Any
     direction: Any
     footprint: Footprint
+    width: int = 0
 
     def __len__(self) -> int:
         import drjit as dr

@@ -32,12 +32,13 @@ from .traversal import VoxelRay, module_of
 class Brick:
     """Where one node's brick is and how to decode it (per lane).
 
-    slot : UInt32 atlas slot (0, the zero slot, for a missing brick); valid : Bool.
+    where : the atlas's handle of the brick's slot (:meth:`~.atlas.BrickAtlas.locate`; the zero
+    slot's for a missing brick); valid : Bool.
     inv_size : Float ``2^-L``; origin : Array3f ``x B − a`` per axis (level-``L`` voxels);
     offset, scale : Float dequantisation (source units).
     """
 
-    slot: Any
+    where: Any
     valid: Any
     inv_size: Any
     origin: Any
@@ -47,11 +48,12 @@ class Brick:
 
 @dataclass
 class BrickCodes:
-    """The part of a node's :class:`Brick` read from the index (per lane): ``slot`` (0 where not
-    ``valid``), ``valid``, ``offset``, ``scale``. The ray caster gathers it once per leaf, at the
-    leaf's entry, and rebuilds the rest (the brick's origin and voxel size) from the leaf's box."""
+    """The part of a node's :class:`Brick` read from the index (per lane): ``where`` (the atlas's
+    handle of its slot, the zero slot's where not ``valid``), ``valid``, ``offset``, ``scale``.
+    The ray caster gathers it once per leaf, at the leaf's entry, and rebuilds the rest (the
+    brick's origin and voxel size) from the leaf's box."""
 
-    slot: Any
+    where: Any
     valid: Any
     offset: Any
     scale: Any
@@ -75,7 +77,7 @@ class BrickSampler:
         mask = (1 << 9) - 1
         corner = m.Array3f(m.Float(key & mask), m.Float((key >> 9) & mask),
                            m.Float((key >> 18) & mask))
-        return Brick(slot=dr.select(valid, slot, 0), valid=valid,
+        return Brick(where=self.atlas.locate(dr.select(valid, slot, 0)), valid=valid,
                      inv_size=dr.rcp(m.Float(m.UInt32(1) << level)),
                      origin=corner * float(idx.brick) - float(idx.apron),
                      offset=dr.gather(m.Float, idx.offset, node, valid),
@@ -87,20 +89,20 @@ class BrickSampler:
         ok = active & (node != NONE)
         slot = dr.gather(m.UInt32, idx.slot, node, ok)
         valid = ok & (slot != NONE)
-        return BrickCodes(slot=dr.select(valid, slot, 0), valid=valid,
+        return BrickCodes(where=self.atlas.locate(dr.select(valid, slot, 0)), valid=valid,
                           offset=dr.gather(m.Float, idx.offset, node, valid),
                           scale=dr.gather(m.Float, idx.scale, node, valid))
 
     def in_box(self, codes: BrickCodes, level, lo) -> Brick:
         """The :class:`Brick` of a node of ``level`` whose box starts at level-0 voxel ``lo``."""
         inv_size = dr.rcp(self.m.Float(self.m.UInt32(1) << level))
-        return Brick(slot=codes.slot, valid=codes.valid, inv_size=inv_size,
+        return Brick(where=codes.where, valid=codes.valid, inv_size=inv_size,
                      origin=lo * inv_size - float(self.index.apron),     # = corner · B − a
                      offset=codes.offset, scale=codes.scale)
 
     def value(self, b: Brick, p):
         """Scalar (source units) at level-0 voxel position ``p`` (Array3f)."""
-        code = self.atlas.sample(b.slot, dr.fma(p, b.inv_size, -b.origin))
+        code = self.atlas.sample_at(b.where, dr.fma(p, b.inv_size, -b.origin))
         return dr.fma(code, b.scale, b.offset)
 
     def gradient(self, b: Brick, p):
@@ -109,7 +111,8 @@ class BrickSampler:
         m = self.m
         q = dr.fma(p, b.inv_size, -b.origin)
         axes = (m.Array3f(1, 0, 0), m.Array3f(0, 1, 0), m.Array3f(0, 0, 1))
-        diff = [self.atlas.sample(b.slot, q + e) - self.atlas.sample(b.slot, q - e) for e in axes]
+        diff = [self.atlas.sample_at(b.where, q + e) - self.atlas.sample_at(b.where, q - e)
+                for e in axes]
         return m.Array3f(*diff) * (0.5 * b.scale * b.inv_size)
 
 

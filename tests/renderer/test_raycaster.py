@@ -237,6 +237,28 @@ def test_new_camera_tf_and_cut_do_not_recompile(m, neghip_store):
     assert {k["hash"] for k in second} == {k["hash"] for k in first}
 
 
+def test_tiled_lane_order_changes_nothing_but_the_order(m, neghip_store):
+    """Lanes walked in 8×4 tiles (rays of a row-major image) give the untiled result, also where
+    the tiles overhang the image."""
+    import dataclasses
+
+    cut = load_cut(neghip_store, full_cut_keys(neghip_store.layout, 0), m)
+    geometry = VolumeGeometry.centred(neghip_store.layout.shape)
+    tf = bind(neghip_store, "moderately_opaque")
+    rays = PinholeCamera(position=(0.35, 0.45, 1.9), width=45, height=30, fov_deg=35.0).rays(m)
+    assert rays.width == 45
+    t_max = m.Float(np.linspace(1.7, 2.3, 45 * 30).astype(np.float32))
+    for kw in ({}, {"t_max": t_max}):
+        tiled = RayCaster().render(rays, cut.index, cut.atlas, tf, geometry, **kw)
+        flat = RayCaster().render(dataclasses.replace(rays, width=0), cut.index, cut.atlas, tf,
+                                  geometry, **kw)
+        for name in ("samples", "leaves", "visibility"):
+            np.testing.assert_array_equal(np.asarray(getattr(tiled, name)),
+                                          np.asarray(getattr(flat, name)))
+        np.testing.assert_array_equal(image(tiled.rgba), image(flat.rgba))
+        assert image(flat.rgba)[:, 3].max() > 0.5
+
+
 def test_frozen_frames_follow_every_change(m, neghip_store):
     """A replayed recording sees new array contents (camera, TF tables, atlas bricks), and any
     Python-side change (TF, compositor, enhancer parameters, sizes) records anew: frozen and
