@@ -22,6 +22,12 @@ opaque scalars. Kernels differ per traversal mode, multilevel on/off, shading on
 and no specular: no gradient lookups), footprint depth mode, brick/apron size, enhancer chain and
 compositor.
 
+Replay and lane order. The frame's kernel is traced once per configuration and then replayed by
+``dr.freeze`` (:func:`_frame` reads nothing but its arguments; :func:`_recording_key` lists what
+a recording depends on besides array contents). Rays of a row-major image (``Rays.width``) are
+walked in 8×4-pixel tiles, so that a GPU warp's rays share leaves and bricks. The results go back
+to the caller's lane order.
+
 Refraction (``RenderSettings.refraction``). After each segment the ray's direction (the record's,
 so an enhancer may steer it too) is bent by Snell's law (:mod:`.refraction`), and the walker
 re-aims the straight ray it follows from the current point: the current leaf stays, only its exit
