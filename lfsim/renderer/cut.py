@@ -401,10 +401,8 @@ class Cut:
         # -- the new tree (unchanged: keep the layout and everything derived from it) ------------
         if len(missing) or len(drop) or split:
             self.inner = np.sort(np.concatenate([keys[inner], keys[cand[ready]]]))
-            by_key = np.argsort(keys)
             self._build()
-            pos = np.minimum(np.searchsorted(keys[by_key], self.keys), len(keys) - 1)
-            old, kept = by_key[pos], keys[by_key[pos]] == self.keys        # node in the old tree
+            old, kept = find_keys(keys, self.keys)                         # node in the old tree
             self._seen = np.where(kept, last_seen[old], self.frame + 1)    # new: seen "now"
             visible = kept & visible[old]
             needs, empty = needs[old], empty[old]                          # per key: carried,
@@ -444,6 +442,18 @@ class Cut:
             anc = parent_of(anc)
             drop |= _member(tops, anc)
         self.inner = inner[~drop]
+
+
+def find_keys(keys: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(index, found)``: where each ``wanted`` key sits in ``keys`` (unique, any order), and
+    whether it is there at all (index 0 where not) — to carry per-node data from one tree to
+    the next by key."""
+    if len(keys) == 0:
+        return np.zeros(len(wanted), np.int64), np.zeros(len(wanted), bool)
+    order = np.argsort(keys)
+    at = order[np.minimum(np.searchsorted(keys[order], wanted), len(keys) - 1)]
+    found = keys[at] == wanted
+    return np.where(found, at, 0), found
 
 
 def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from .. import backend
 from ..errors import LfsimError
 from ..store.reader import BrickStore
 from .compositing import FrontToBack
-from .cut import View
+from .cut import View, find_keys
 from .preintegration import PreintegratedTF
 from .raycaster import RayCaster, RenderOutput, RenderSettings
 from .rays import Rays, VolumeGeometry
@@ -197,8 +197,5 @@ class VolumeRenderer:
 def _carry_over(keys, visibility, new_keys) -> np.ndarray:
     """Per node of the tree ``new_keys``, the visibility its key had in the tree ``keys``; 0 for
     nodes that tree did not have (not seen yet)."""
-    order = np.argsort(keys)
-    sorted_keys = keys[order]
-    pos = np.minimum(np.searchsorted(sorted_keys, new_keys), len(keys) - 1)
-    hit = sorted_keys[pos] == new_keys
-    return np.where(hit, visibility[order][pos], 0).astype(np.uint8)
+    at, found = find_keys(keys, new_keys)
+    return np.where(found, visibility[at], 0).astype(np.uint8)

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from lfsim.errors import LfsimError
-from lfsim.renderer.cut import Cut, NodeTable, View, children_of, coarseness, layout_tree, parent_of
+from lfsim.renderer.cut import (Cut, NodeTable, View, children_of, coarseness, find_keys, layout_tree,
+                                parent_of)
 from lfsim.renderer.rays import Footprint, VolumeGeometry
 from lfsim.renderer.spatial_index import IndexArrays, build_tree, pack_keys, unpack_keys
 from lfsim.renderer.tf_emptiness import tf_empty, tf_mask
@@ -364,3 +365,16 @@ def test_memoised_steps_match_a_full_recompute(neghip_store):
         unchanged += not a.changed
         resident.update(a.requests[rng.random(len(a.requests)) < 0.7].tolist())
     assert (totals > 0).all() and unchanged > 5, (totals, unchanged)
+
+
+def test_find_keys_is_a_lookup_by_key():
+    rng = np.random.default_rng(5)
+    keys = rng.choice(1 << 20, 300, replace=False).astype(np.uint32)
+    wanted = np.concatenate([keys[rng.integers(0, 300, 50)],
+                             rng.choice(1 << 20, 50).astype(np.uint32)])
+    at, found = find_keys(keys, wanted)
+    where = {int(k): i for i, k in enumerate(keys)}
+    assert found.tolist() == [int(k) in where for k in wanted]
+    assert at[found].tolist() == [where[int(k)] for k in wanted[found]]
+    assert (at[~found] == 0).all()
+    assert find_keys(keys[:0], wanted)[1].sum() == 0

@@ -66,7 +66,7 @@ def test_straight_at_the_tool_only_the_band_shows(core):
     along = core.render(orbit(0), enhancers=[tool])
     plain = core.render(orbit(0))
     # green only from segments that end in the band but were pre-integrated across the edge
-    # (a leak that grows with the step: 3.6 % at 0.5 voxel, 5.4 % at 1)
+    # (a leak that grows with the step: 3.3 % at 0.5 voxel, 7.5 % at 1)
     assert along[c, c, 0] > 0.3 and along[..., 1].max() < 0.08 * along[..., 0].max()
     assert plain[c, c, 1] > 0.3                              # the shell hides the core without it
     # the core alone, as the TF would draw it without the shell: 0.4 m at τ = 4
