@@ -1,12 +1,22 @@
-"""The observer's eye: where it may stand, and the camera it looks through.
+"""The observer's eye: where it may stand, the pinhole it looks through, and the eye model.
 
-An eye is a pinhole (or, optionally, a thin lens of the pupil's diameter) at ``position`` looking
-at ``target`` (default the screen centre) with ``y`` up. Its image follows Mitsuba's
-``perspective`` sensor exactly: pixel ``(x, y)`` (column from the left, row from the top, centres
-at ``+ 1/2``) looks along ``left * (1 - 2u) t_x + up * (1 - 2v) t_y + forward`` with
-``u = (x + 1/2) / W``, ``v = (y + 1/2) / H``, ``t_x = tan(fov_x / 2)`` and ``t_y = t_x H / W``, where
+Pinhole (:class:`EyeCamera`). An eye is a pinhole at ``position`` looking at ``target`` (default
+the screen centre) with ``y`` up. Its field of view ``fov_deg`` is **horizontal** (the vertical one
+follows from the image aspect). Its image follows Mitsuba's ``perspective`` sensor exactly: pixel
+``(x, y)`` (column from the left, row from the top, centres at ``+ 1/2``) looks along
+``left * (1 - 2u) t_x + up * (1 - 2v) t_y + forward`` with ``u = (x + 1/2) / W``,
+``v = (y + 1/2) / H``, ``t_x = tan(fov_x / 2)`` and ``t_y = t_x H / W``, where
 ``left = normalize(up x forward)``; so the analytic predictor and the Mitsuba scene see the same
-rays.
+rays. :meth:`EyeCamera.at_acuity` sizes the image so that a pixel at the image centre subtends
+one arcminute (the resolving power of a normal eye).
+
+Eye model (:class:`Eye`, :class:`EyePair`). A thin-lens eye with a pupil of diameter ``A``
+(default 4 mm), focused on a plane perpendicular to its axis (at the screen, or through a given
+depth), built from pinholes so that it works with any per-pinhole predictor (analytic, Mitsuba,
+ideal): the eye's image is the average of the pinhole images from ``n`` points on the pupil disc,
+each shifted so that the focus plane maps to the same image point. See :class:`Eye` for the
+derivation and the circle of confusion, ``c = A |1/f - 1/d|`` radians. :class:`EyePair` places
+two such eyes an interocular distance apart (default 63 mm), both converging on the target.
 """
 
 from __future__ import annotations
@@ -110,19 +120,52 @@ class EyeCamera:
         left /= np.linalg.norm(left)
         return left, np.cross(fwd, left), fwd
 
-    def auto_fov_deg(self, screen_size: tuple[float, float], margin: float = 1.05) -> float:
-        """Horizontal FOV (deg) that shows the whole screen of ``screen_size`` (m), ``margin``
-        times the tightest one."""
+    def screen_tangents(self, screen_size: tuple[float, float]) -> tuple[float, float]:
+        """Largest ``|tangent|`` of the screen corners along ``left`` and ``up`` (the half-widths
+        of the image plane at unit distance that the whole screen of ``screen_size`` m needs)."""
         left, up, fwd = self.frame()
-        (w, h), (W, H) = screen_size, self.resolution
+        (w, h) = screen_size
         corners = np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
         rel = corners - np.asarray(self.position)
         z = rel @ fwd
         if np.any(z <= 0):
             raise LfsimError("the screen is not entirely in front of the eye; look at the screen "
                              "centre or give fov_deg")
-        tx = max(np.abs(rel @ left / z).max(), np.abs(rel @ up / z).max() * W / H) * margin
-        return math.degrees(2 * math.atan(tx))
+        return float(np.abs(rel @ left / z).max()), float(np.abs(rel @ up / z).max())
+
+    def auto_fov_deg(self, screen_size: tuple[float, float], margin: float = 1.05) -> float:
+        """Horizontal FOV (deg) that shows the whole screen of ``screen_size`` (m), ``margin``
+        times the tightest one."""
+        (W, H) = self.resolution
+        tx, ty = self.screen_tangents(screen_size)
+        return math.degrees(2 * math.atan(max(tx, ty * W / H) * margin))
+
+    @classmethod
+    def at_acuity(cls, position, screen_size: tuple[float, float], *,
+                  target=(0.0, 0.0, 0.0), fov_deg: float | None = None,
+                  arcmin_per_pixel: float = 1.0, margin: float = 1.05,
+                  pupil_diameter: float = 0.0) -> EyeCamera:
+        """A pinhole whose central pixel subtends ``arcmin_per_pixel`` (default 1 arcmin, the
+        acuity of a normal eye), wide enough for the whole screen.
+
+        The pixel pitch on the image plane at unit distance is ``theta = arcmin_per_pixel``
+        (radians), so ``W = ceil(2 t_x / theta)`` and ``H = ceil(2 t_y / theta)``, where ``t_x``,
+        ``t_y`` are ``margin`` times the screen's :meth:`screen_tangents` (or ``t_x`` from the
+        horizontal ``fov_deg``); then ``fov_deg`` is reset to ``2 atan(W theta / 2)`` so the pitch
+        is exactly ``theta`` (pixels away from the centre subtend less, by ``cos^2`` of their
+        angle: never coarser than acuity). For the ``holovizio72`` virtual observer
+        ``V = (0, 0, 2)`` m this gives 2888 x 1625 px and a 45.6 deg horizontal FOV; for an eye
+        at 1.5 m on the axis 3851 x 2166 px (58.5 deg).
+        """
+        if not (isinstance(arcmin_per_pixel, (int, float)) and 0.05 <= arcmin_per_pixel <= 60):
+            raise LfsimError(f"arcmin_per_pixel must be in [0.05, 60] (got {arcmin_per_pixel!r})")
+        theta = math.radians(arcmin_per_pixel / 60.0)
+        probe = cls(position, target=target, fov_deg=fov_deg)
+        tx, ty = probe.screen_tangents(screen_size)
+        tx = math.tan(math.radians(fov_deg) / 2) if fov_deg is not None else tx * margin
+        W, H = math.ceil(2 * tx / theta - 1e-9), math.ceil(2 * ty * margin / theta - 1e-9)
+        return cls(position, resolution=(W, H), fov_deg=math.degrees(2 * math.atan(W * theta / 2)),
+                   target=target, pupil_diameter=pupil_diameter)
 
     def fov_for(self, screen_size: tuple[float, float]) -> float:
         """The horizontal FOV in degrees used for this eye on a screen of ``screen_size``."""
@@ -146,3 +189,260 @@ class EyeCamera:
         pupil = "pinhole" if self.pupil_diameter == 0 else f"pupil {self.pupil_diameter * 1e3:g} mm"
         return (f"EyeCamera(at ({x:g}, {y:g}, {z:g}) m looking at {self.target}, "
                 f"{self.resolution[0]}x{self.resolution[1]} px, fov {fov}, {pupil})")
+
+
+# -- the eye model: a thin-lens pupil built from pinholes ------------------------------------------
+#: pupil diameter of a light-adapted eye looking at a bright display (m)
+PUPIL_DIAMETER = 0.004
+#: interocular distance of an adult (m), the median of Dodgson (2004)
+IPD = 0.063
+#: pinholes on the pupil disc by default
+PUPIL_SAMPLES = 32
+_GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
+
+
+def pupil_disc(samples: int) -> np.ndarray:
+    """``(n, 2)`` points of the unit disc, equal-area (Vogel's sunflower / Fibonacci disc):
+    ``r_k = sqrt((k + 1/2) / n)``, ``phi_k = k * golden angle``. Deterministic; every point stands
+    for the same area ``pi / n``, so an unweighted mean over them is the uniform disc's mean."""
+    k = np.arange(samples) + 0.5
+    r, phi = np.sqrt(k / samples), (k - 0.5) * _GOLDEN_ANGLE
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+
+
+@dataclass(frozen=True)
+class Eye:
+    """A thin-lens eye: pupil of diameter ``pupil_diameter`` focused on a plane, as pinholes.
+
+    Parameters
+    ----------
+    position : (x, y, z)
+        Centre of the pupil, metres (``z > 0``).
+    resolution, fov_deg, target :
+        The image of the pupil centre's pinhole (:attr:`camera`): ``(W, H)`` pixels, the
+        **horizontal** field of view in degrees (``None``: the whole screen) and the point looked
+        at (the eye's axis runs from ``position`` to ``target``).
+    pupil_diameter : float
+        ``A`` in metres, default 4 mm; 0 is the pinhole :attr:`camera` itself.
+    focus : "screen" or float
+        The focus plane is perpendicular to the axis. ``"screen"``: through the point where the
+        axis meets the screen plane ``z = 0`` (for an eye looking at the screen centre, the
+        screen centre); a number: through the point of the axis at display depth ``z = focus``
+        metres (``> 0`` in front of the screen, ``< 0`` behind it). :meth:`focus_distance` is the
+        distance ``f`` from the pupil to that plane along the axis.
+    samples : int
+        ``n`` pinholes on the pupil (:func:`pupil_disc`, default 32).
+
+    Model
+    -----
+    A thin lens images the focus plane sharply, and a point at axial distance ``d`` onto a disc
+    whose angular diameter is the circle of confusion ``c = A |1/f - 1/d|`` radians (``1/f - 1/d``
+    is the defocus in dioptres). Built from pinholes: the pinhole at ``p`` on the pupil (a vector
+    perpendicular to the axis) keeps the centre camera's axes, so a point of the focus plane seen
+    by the centre at tangent ``a`` is seen by it at ``a - p / f``; its image, translated by
+    ``p / f`` (``W p / (2 t_x f)`` pixels along ``left`` and ``up``), puts every focus-plane point
+    back where the centre sees it, and a point at distance ``d`` at ``a + p (1/f - 1/d)``. The
+    mean over an equal-area pupil disc is thus the uniform disc of diameter ``c`` (in tangent
+    units, so exact across the image, not only near the axis). The pinhole images are rendered
+    ``pad`` pixels larger on every side (same pitch), translated with bilinear interpolation
+    (``scipy.ndimage.shift``, order 1: it adds at most half a pixel of blur to in-focus detail)
+    and cropped. ``n`` points draw a defocused point as ``n`` dots once ``c`` exceeds a few
+    pixels; raise ``samples`` when ``c`` spans many pixels. Diffraction (Airy disc 0.6 arcmin
+    for 4 mm at 550 nm) and the eye's aberrations are not modelled.
+    """
+
+    position: tuple[float, float, float]
+    resolution: tuple[int, int] = (320, 180)
+    fov_deg: float | None = None
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pupil_diameter: float = PUPIL_DIAMETER
+    focus: str | float = "screen"
+    samples: int = PUPIL_SAMPLES
+
+    def __post_init__(self) -> None:
+        cam = self.camera                                           # validates the pinhole
+        object.__setattr__(self, "position", cam.position)
+        object.__setattr__(self, "target", cam.target)
+        object.__setattr__(self, "resolution", cam.resolution)
+        if not (isinstance(self.pupil_diameter, (int, float)) and 0 <= self.pupil_diameter < 0.05):
+            raise LfsimError(f"pupil_diameter must be in [0, 0.05) m (got {self.pupil_diameter!r})")
+        if not (isinstance(self.samples, (int, np.integer)) and self.samples >= 1):
+            raise LfsimError(f"pupil samples must be an integer >= 1 (got {self.samples!r})")
+        if self.focus != "screen" and not (isinstance(self.focus, (int, float))
+                                           and math.isfinite(self.focus)):
+            raise LfsimError(f"focus must be 'screen' or a depth z in metres (got {self.focus!r})")
+        self.focus_distance()                                       # the plane is in front
+
+    @classmethod
+    def from_camera(cls, camera: EyeCamera, **kwargs) -> Eye:
+        """An eye whose pupil centre sees exactly ``camera`` (its resolution, FOV and target)."""
+        return cls(camera.position, resolution=camera.resolution, fov_deg=camera.fov_deg,
+                   target=camera.target, **kwargs)
+
+    @classmethod
+    def at_acuity(cls, position, screen_size: tuple[float, float], *, target=(0.0, 0.0, 0.0),
+                  fov_deg: float | None = None, arcmin_per_pixel: float = 1.0, **kwargs) -> Eye:
+        """An eye whose image has one pixel per ``arcmin_per_pixel`` (:meth:`EyeCamera.at_acuity`)."""
+        cam = EyeCamera.at_acuity(position, screen_size, target=target, fov_deg=fov_deg,
+                                  arcmin_per_pixel=arcmin_per_pixel)
+        return cls.from_camera(cam, **kwargs)
+
+    # -- geometry ------------------------------------------------------------------------
+    @property
+    def camera(self) -> EyeCamera:
+        """The pinhole at the centre of the pupil (the pupil -> 0 limit of this eye)."""
+        return EyeCamera(self.position, resolution=self.resolution, fov_deg=self.fov_deg,
+                         target=self.target)
+
+    def focus_distance(self) -> float:
+        """``f``: distance (m) along the axis from the pupil to the focus plane."""
+        _, _, fwd = self.camera.frame()
+        z = 0.0 if self.focus == "screen" else float(self.focus)
+        f = (z - self.position[2]) / fwd[2] if abs(fwd[2]) > 1e-12 else -1.0
+        if not f > 0:
+            raise LfsimError(f"focus plane at depth z = {z:g} m is not in front of the eye at "
+                             f"{self.position}; focus on a depth between the eye and the scene")
+        return float(f)
+
+    def circle_of_confusion(self, distance: float) -> float:
+        """Angular diameter (rad) of the blur disc of a point at axial ``distance`` (m):
+        ``A |1/f - 1/d|`` (exact in tangent units, see the class docstring)."""
+        return self.pupil_diameter * abs(1.0 / self.focus_distance() - 1.0 / float(distance))
+
+    def pupil_points(self) -> np.ndarray:
+        """``(n, 3)`` pinhole positions on the pupil disc, metres (just the centre if ``A = 0``)."""
+        if self.pupil_diameter == 0:
+            return np.asarray([self.position])
+        left, up, _ = self.camera.frame()
+        disc = pupil_disc(self.samples) * (self.pupil_diameter / 2)
+        return np.asarray(self.position) + disc[:, :1] * left + disc[:, 1:] * up
+
+    def image_shifts(self, screen_size: tuple[float, float]) -> np.ndarray:
+        """``(n, 2)`` ``(dx, dy)`` pixels: the pinhole image of pupil point ``k`` shows at
+        ``(x + dx_k, y + dy_k)`` what the eye shows at ``(x, y)`` (``W p / (2 t_x f)``)."""
+        left, up, _ = self.camera.frame()
+        p = self.pupil_points() - np.asarray(self.position)
+        tx = math.tan(math.radians(self.camera.fov_for(screen_size)) / 2)
+        scale = self.resolution[0] / (2 * tx * self.focus_distance())
+        return np.stack([p @ left, p @ up], axis=-1) * scale
+
+    def pad_for(self, screen_size: tuple[float, float]) -> int:
+        """Pixels the pinhole images need on every side for the largest shift."""
+        if self.pupil_diameter == 0:
+            return 0
+        return int(math.ceil(np.abs(self.image_shifts(screen_size)).max())) + 1
+
+    # -- pinholes in, eye image out --------------------------------------------------------
+    def cameras(self, screen_size: tuple[float, float], pad: int | None = None) -> list[EyeCamera]:
+        """The pinhole :class:`EyeCamera` of every pupil point: parallel axes, the centre's
+        pixel pitch, ``(W + 2 pad, H + 2 pad)`` pixels (default :meth:`pad_for`)."""
+        pad = self.pad_for(screen_size) if pad is None else int(pad)
+        if pad == 0 and self.pupil_diameter == 0:
+            return [self.camera]
+        (W, H), cam = self.resolution, self.camera
+        tx = math.tan(math.radians(cam.fov_for(screen_size)) / 2) * (W + 2 * pad) / W
+        aim = np.asarray(self.target) - np.asarray(self.position)    # same axis for every pinhole
+        return [EyeCamera(tuple(p), resolution=(W + 2 * pad, H + 2 * pad),
+                          fov_deg=math.degrees(2 * math.atan(tx)), target=tuple(p + aim))
+                for p in self.pupil_points()]
+
+    def combine(self, images, screen_size: tuple[float, float]) -> np.ndarray:
+        """The eye's image ``(H, W, C)`` from the pinhole images ``(n, H + 2 pad, W + 2 pad, C)``
+        of :meth:`cameras` (in that order): each translated by its :meth:`image_shifts`, cropped
+        and averaged."""
+        from scipy.ndimage import shift
+
+        imgs = np.asarray(images, dtype=np.float64)
+        (W, H) = self.resolution
+        pad = (imgs.shape[2] - W) // 2
+        n = len(self.pupil_points())
+        if imgs.ndim != 4 or imgs.shape[0] != n or imgs.shape[1:3] != (H + 2 * pad, W + 2 * pad):
+            raise LfsimError(f"eye images must be ({n}, {H} + 2 pad, {W} + 2 pad, C), one per "
+                             f"pupil camera (got shape {imgs.shape})")
+        if self.pupil_diameter == 0:
+            return imgs[0, pad:pad + H, pad:pad + W].astype(np.float32)
+        out = np.zeros((H, W, imgs.shape[3]))
+        for img, (dx, dy) in zip(imgs, self.image_shifts(screen_size)):
+            # out(y, x) = img(y + pad + dy, x + pad + dx); ndimage.shift gives in(x - s)
+            moved = shift(img, (-dy, -dx, 0.0), order=1, mode="nearest")
+            out += moved[pad:pad + H, pad:pad + W]
+        return (out / n).astype(np.float32)
+
+    def view(self, render, screen_size: tuple[float, float]) -> np.ndarray:
+        """The eye's image, ``(H, W, C)``: ``render(cameras)`` (any per-pinhole predictor that
+        returns ``(n, H', W', C)``, e.g. ``lambda cams: predict_views(display, images, cams)``)
+        on :meth:`cameras`, then :meth:`combine`."""
+        return eye_views([self], render, screen_size)[0]
+
+    def __repr__(self) -> str:
+        x, y, z = self.position
+        focus = "screen" if self.focus == "screen" else f"z = {self.focus:g} m"
+        fov = "auto" if self.fov_deg is None else f"{self.fov_deg:g} deg (horizontal)"
+        return (f"Eye(at ({x:g}, {y:g}, {z:g}) m looking at {self.target}, "
+                f"{self.resolution[0]}x{self.resolution[1]} px, fov {fov}, "
+                f"pupil {self.pupil_diameter * 1e3:g} mm x {self.samples} pinholes, focus {focus})")
+
+
+def eye_views(eyes, render, screen_size: tuple[float, float]) -> np.ndarray:
+    """The images of several :class:`Eye` s of one resolution, ``(K, H, W, C)``, with all their
+    pinholes rendered in one ``render(cameras)`` call (one shared padding, so one batch)."""
+    eyes = list(eyes)
+    if not eyes or len({e.resolution for e in eyes}) != 1:
+        raise LfsimError("eye_views needs at least one Eye, all of one resolution")
+    pad = max(e.pad_for(screen_size) for e in eyes)
+    cams = [e.cameras(screen_size, pad) for e in eyes]
+    out = np.asarray(render([c for cs in cams for c in cs]))
+    if out.shape[0] != sum(len(c) for c in cams):
+        raise LfsimError(f"render returned {out.shape[0]} images for "
+                         f"{sum(len(c) for c in cams)} cameras; return one per camera")
+    starts = np.cumsum([0] + [len(c) for c in cams])
+    return np.stack([e.combine(out[a:b], screen_size)
+                     for e, a, b in zip(eyes, starts[:-1], starts[1:])])
+
+
+@dataclass(frozen=True)
+class EyePair:
+    """Two :class:`Eye` s ``ipd`` metres apart (default 63 mm), centred on ``centre`` along the
+    interocular axis (the centre eye's ``left``, horizontal and perpendicular to the line of
+    sight), both converging on ``target``. ``eye`` holds the other :class:`Eye` parameters;
+    ``fov_deg=None`` is resolved to one FOV for both (the wider), so both render as one batch.
+    """
+
+    centre: tuple[float, float, float]
+    ipd: float = IPD
+    eye: dict | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.ipd, (int, float)) and 0 < self.ipd < 0.2):
+            raise LfsimError(f"ipd must be in (0, 0.2) m (got {self.ipd!r})")
+        self.left                                                   # validate both eyes
+
+    def _eye(self, side: float, fov_deg=None) -> Eye:
+        kw = dict(self.eye or {})
+        if fov_deg is not None:
+            kw["fov_deg"] = fov_deg
+        centre = Eye(self.centre, **{k: v for k, v in kw.items() if k in ("target", "fov_deg")},
+                     pupil_diameter=0.0)
+        left, _, _ = centre.camera.frame()
+        return Eye(tuple(np.asarray(centre.position) + side * self.ipd / 2 * left), **kw)
+
+    @property
+    def left(self) -> Eye:
+        """The viewer's left eye (``+ ipd/2`` along the frame's ``left``)."""
+        return self._eye(+1.0)
+
+    @property
+    def right(self) -> Eye:
+        return self._eye(-1.0)
+
+    def eyes(self, screen_size: tuple[float, float]) -> tuple[Eye, Eye]:
+        """``(left, right)`` with one resolved horizontal FOV."""
+        l, r = self.left, self.right
+        if l.fov_deg is not None:
+            return l, r
+        fov = max(e.camera.auto_fov_deg(screen_size) for e in (l, r))
+        return self._eye(+1.0, fov), self._eye(-1.0, fov)
+
+    def views(self, render, screen_size: tuple[float, float]) -> np.ndarray:
+        """``(2, H, W, C)``: the left and the right eye's images (:func:`eye_views`)."""
+        return eye_views(self.eyes(screen_size), render, screen_size)

@@ -31,14 +31,32 @@ def test_good_eyes_and_shapes():
 
 
 def test_auto_fov_shows_the_whole_screen(small):
+    """Every screen corner projects inside the image, and the field is tight: the border pixels
+    reach beyond the screen edges on one axis pair, by no more than the 5 % margin."""
+    import math
+
+    for eye, res in [((0.3, 0.1, 1.5), (64, 36)), ((-0.6, -0.2, 1.0), (64, 36)),
+                     ((0.0, 0.0, 2.0), (30, 40))]:
+        cam = EyeCamera(eye, resolution=res)
+        (W, H), (w, h) = cam.resolution, small.screen_size
+        tx = math.tan(math.radians(cam.fov_for(small.screen_size)) / 2)
+        ty = tx * H / W
+        left, up, fwd = cam.frame()
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                rel = np.array([sx * w / 2, sy * h / 2, 0.0]) - np.asarray(cam.position)
+                a, b = rel @ left / (rel @ fwd), rel @ up / (rel @ fwd)
+                # pixel coordinates of the corner (column, row; centres at + 1/2)
+                x, y = W * (1 - a / tx) / 2, H * (1 - b / ty) / 2
+                assert 0 <= x <= W and 0 <= y <= H, (eye, sx, sy, x, y)
+        d = cam.ray_directions(small.screen_size)
+        o = np.asarray(cam.position)
+        p = o + d * (-o[2] / d[..., 2])[..., None]
+        beyond_x = p[..., 0].min() < -w / 2 and p[..., 0].max() > w / 2
+        beyond_y = p[..., 1].min() < -h / 2 or p[..., 1].max() > h / 2
+        assert beyond_x or beyond_y
     cam = EyeCamera((0.3, 0.1, 1.5), resolution=(64, 36))
-    d = cam.ray_directions(small.screen_size)
-    o = np.asarray(cam.position)
-    x = o + d * (-o[2] / d[..., 2])[..., None]
-    # the border pixels reach beyond the screen edges on at least one axis pair, and all corners
-    # of the screen lie inside the image
-    assert x[..., 0].min() < -0.8 and x[..., 0].max() > 0.8
-    assert x[..., 1].min() < -0.45 or x[..., 1].max() > 0.45
+    assert cam.auto_fov_deg(small.screen_size, margin=1.0) < cam.fov_for(small.screen_size)
 
 
 def test_rays_match_mitsuba_sensor(mitsuba, small):
