@@ -10,6 +10,11 @@ screen; ``t`` in metres). With ``h = 1``, ``O``, ``P`` and ``E`` are collinear s
 every point on the ray is drawn exactly where an observer at the height and distance of ``V``
 sees it; ``h = 0`` gives the single perspective view from ``V``.
 
+``E`` is the pixel's own centre of projection (:meth:`.Projector.pixel_centres`): the projector's
+centre where the beam reaches the screen directly, its mirror image where a side mirror folds it;
+``P`` is the folded screen point. So a split projector's image draws its direct part from ``E``
+and its reflected part from ``E'``.
+
 Three entry points: :func:`eq1_origin` / :func:`eq1_ray`, the slow, obvious NumPy reference;
 :func:`generate_rays`, the Dr.Jit generator for all pixels of a set of projectors; and
 :func:`screen_point_h1`, an independent construction of where a projector draws a 3D point.
@@ -17,13 +22,13 @@ Three entry points: :func:`eq1_origin` / :func:`eq1_ray`, the slow, obvious NumP
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from ..errors import LfsimError
-from .projectors import pixel_to_screen
 
 if TYPE_CHECKING:
     from .display import Display
@@ -42,13 +47,15 @@ class RayBatch:
     direction : Array3f
         Unit ``v = (P - O) / |P - O|``.
     screen_point : Array3f
-        ``P``, where the pixel's beam hits the screen (z = 0).
+        ``P``, where the pixel's beam hits the screen (z = 0), after the side mirrors.
     view_index : UInt32
         Projector index of each lane.
     pixel : Array2u
         ``(i, j)``: column from the left, row from the top.
     resolution : tuple of int
         ``(n_x, n_y)`` of each view.
+    centre : Array3f
+        The pixel's centre of projection ``E`` (or mirror image ``E'``) seen from the screen.
     """
 
     origin: Any
@@ -57,6 +64,7 @@ class RayBatch:
     view_index: Any
     pixel: Any
     resolution: tuple[int, int]
+    centre: Any = None
 
     def __len__(self) -> int:
         import drjit as dr
@@ -87,19 +95,22 @@ def reference_rays(display: Display, views: Sequence[int] | None = None, *,
                    resolution: tuple[int, int] | None = None) -> dict[str, np.ndarray]:
     """All pixel rays in float64, in :class:`RayBatch` lane order, one projector at a time.
 
-    Returns a dict of NumPy arrays: ``origin``, ``direction``, ``screen_point`` (M, 3),
-    ``view_index`` (M,), ``pixel`` (M, 2).
+    Returns a dict of NumPy arrays: ``origin``, ``direction``, ``screen_point``, ``centre``
+    (M, 3), ``view_index`` (M,), ``pixel`` (M, 2). Per-pixel centres and screen points come from
+    :meth:`.Projector.pixel_centres` (at the preview resolution, if one is given).
     """
     views = _views(display, views)
     nx, ny = resolution or display.projector_resolution
     jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
-    p = pixel_to_screen(ii.ravel(), jj.ravel(), (nx, ny), display.screen_size)
-    out = {k: [] for k in ("origin", "direction", "screen_point", "view_index", "pixel")}
+    out = {k: [] for k in ("origin", "direction", "screen_point", "centre", "view_index", "pixel")}
     for k in views:
-        o, d = eq1_ray(display.projectors[k].position, p, display.observer, display.h)
+        proj = dataclasses.replace(display.projectors[k], resolution=(nx, ny))
+        e, p = proj.pixel_centres(ii.ravel(), jj.ravel())
+        o, d = eq1_ray(e, p, display.observer, display.h)
         out["origin"].append(o)
         out["direction"].append(d)
         out["screen_point"].append(p)
+        out["centre"].append(e)
         out["view_index"].append(np.full(nx * ny, k))
         out["pixel"].append(np.stack([ii.ravel(), jj.ravel()], axis=-1))
     return {k: np.concatenate(v) for k, v in out.items()}
@@ -161,11 +172,23 @@ def generate_rays(display: Display, views: Sequence[int] | None = None, *,
     i = rest - j * nx
     view = dr.gather(m.UInt32, m.UInt32(np.asarray(views, dtype=np.uint32)), slot)
 
-    # ---- projector position E and screen point P ---------------------------------------------
+    # ---- unfolded centre C and landing point x_u, per view ----------------------------------
     pos = display.projector_positions.T.astype(np.float32)                  # (3, N)
-    e = dr.gather(m.Array3f, m.Array3f(pos), view)
-    p = m.Array3f(-w / 2 + (m.Float(i) + 0.5) * (w / nx),
-                  hgt / 2 - (m.Float(j) + 0.5) * (hgt / ny), 0.0)
+    c = dr.gather(m.Array3f, m.Array3f(pos), view)
+    u = np.array([p.image_range for p in display.projectors], np.float64)   # (N, 2)
+    u0 = dr.gather(m.Float, m.Float(np.ascontiguousarray(u[:, 0], np.float32)), view)
+    du = dr.gather(m.Float, m.Float(np.ascontiguousarray(u[:, 1] - u[:, 0], np.float32)), view)
+    xu = u0 + (m.Float(i) + 0.5) * du * (1.0 / nx)
+
+    # ---- side mirrors: fold x_u onto the screen, the same isometry moves C to E' -------------
+    if display.split:
+        cell = dr.floor((xu + w / 2) * (1.0 / w))                          # signed reflections
+        s = 1.0 - 2.0 * (cell - 2.0 * dr.floor(cell * 0.5))                 # (-1)^cell
+        px, ex = s * (xu - cell * w), s * (c.x - cell * w)
+    else:
+        px, ex = xu, c.x
+    e = m.Array3f(ex, c.y, c.z)
+    p = m.Array3f(px, hgt / 2 - (m.Float(j) + 0.5) * (hgt / ny), 0.0)
 
     # ---- Eq. 1 with Q = P --------------------------------------------------------------------
     vx, vy, vz = (dr.opaque(m.Float, float(c)) for c in display.observer)
@@ -173,7 +196,7 @@ def generate_rays(display: Display, views: Sequence[int] | None = None, *,
     ox = (1 - h) * vx + h * (e.x + (p.x - e.x) / (p.z - e.z) * (vz - e.z))
     o = m.Array3f(ox, vy, vz)
     return RayBatch(origin=o, direction=dr.normalize(p - o), screen_point=p, view_index=view,
-                    pixel=m.Array2u(i, j), resolution=(nx, ny))
+                    pixel=m.Array2u(i, j), resolution=(nx, ny), centre=e)
 
 
 def _views(display: Display, views: Sequence[int] | None) -> list[int]:

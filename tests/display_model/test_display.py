@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lfsim.display_model import Display, available_presets
@@ -15,18 +18,76 @@ def test_holovizio_preset_is_the_seed_display():
     assert (d.projector_count, d.projector_resolution) == (72, (800, 600))
     assert (d.screen_width, d.screen_height) == (1.60, 0.90)
     assert (d.fov_deg, d.pixel_size) == (50.0, 0.0015)
-    # Phi: the seed's 0.8 deg cannot cover the pitch of 72 whole-screen projectors that light the
-    # full FOV from every screen point (presets/holovizio72.toml; tests/display_model/test_coverage.py)
-    assert d.angular_accuracy_deg == 1.34
+    assert d.angular_accuracy_deg == 0.8                           # the seed's Phi, derived
+    assert d.split and d.mirrors and d.layout == "line"
+    # D = W / (2 tan 25 deg), written out: the on-axis lens covers the display's FOV
+    assert d.projector_distance == pytest.approx(0.8 / math.tan(math.radians(25.0)), rel=1e-12)
+    assert d.projector_distance == pytest.approx(1.7156, abs=1e-4)
     assert d.observer_distance > 0 and 0 <= d.h <= 1
     assert d.projector_count * 800 * 600 == 34_560_000           # SPEC §1: ~35 MPixel
     assert Display.preset() == d                                   # the default preset
 
 
+def test_unsplit_preset_keeps_the_old_layout():
+    d = Display.preset("unsplit72")
+    assert not d.split and d.mirrors and d.angular_accuracy_deg == 1.34
+    assert d.projector_distance == 3.40 and d.projector_spacing == 0.066262
+    assert len(d.virtual_centres()) == 72                          # one centre per projector
+
+
+def test_phi_rule_from_the_ripple_formula():
+    """Phi for a pitch: the Poisson ripple 2 exp(-2 pi^2 sigma^2 / p^2) written here from the
+    lobe's FWHM (degrees -> slope by hand) stays <= 4 %, and one step (0.1 deg) less does not."""
+    from lfsim.display_model.display import angular_accuracy_for_pitch
+    for n in (24, 36, 48, 72, 96, 144):
+        p = 1.6 / (n * 0.8 / math.tan(math.radians(25.0)))         # W / (N D)
+        phi = angular_accuracy_for_pitch(p)
+
+        def ripple(phi_deg):
+            sigma = 2 * math.tan(math.radians(phi_deg) / 2) / 2.354820045
+            return 2 * math.exp(-2 * math.pi ** 2 * sigma ** 2 / p ** 2)
+        assert ripple(phi) <= 0.04 < ripple(phi - 0.1), (n, phi)
+    assert angular_accuracy_for_pitch(1.6 / (72 * 1.7156)) == 0.8
+
+
+@pytest.mark.parametrize("n", [24, 36, 48, 72, 96, 144])
+def test_design_sweep_needs_only_the_count(n, tmp_path):
+    d = Display.design(n)
+    w, dist = d.screen_width, d.projector_distance
+    assert d.split and d.projector_count == n
+    x = d.projector_positions[:, 0]
+    np.testing.assert_allclose(np.diff(x), w / n)                   # spans the screen width
+    assert x[0] == pytest.approx(-w / 2 + w / (2 * n))
+    assert d.virtual_pitch == pytest.approx(w / (n * dist), rel=1e-9)
+    assert len(d.virtual_centres()) == 2 * n
+    # the preset TOML with `count` changed and nothing else gives the same display
+    text = (Path(__file__).parents[2] / "lfsim/display_model/presets/holovizio72.toml").read_text()
+    (tmp_path / "d.toml").write_text(text.replace("count = 72", f"count = {n}"))
+    assert dataclasses.replace(Display.from_toml(tmp_path / "d.toml"), name=d.name) == d
+
+
+def test_design_without_mirrors_spans_the_fov_from_every_point():
+    d = Display.design(24, mirrors=False)
+    t = math.tan(math.radians(25.0))
+    assert not d.split and not d.mirrors
+    assert d.projector_spacing == pytest.approx((1.6 + 2 * d.projector_distance * t) / 24)
+
+
+def test_unlit_layouts_are_refused():
+    with pytest.raises(LfsimError, match="unlit from V.*projectors.distance"):
+        Display.design(72, distance=2.5)                 # lens narrower than the FOV
+    with pytest.raises(LfsimError, match="unlit from V.*field of view"):
+        Display.design(72, observer=(0.0, 0.0, 1.2))     # edges seen beyond 25 deg
+    with pytest.raises(LfsimError, match="projectors.split needs projectors.mirrors"):
+        dataclasses.replace(Display.preset(), mirrors=False)
+    with pytest.raises(LfsimError, match="count"):
+        Display.design(0)
+
+
 def test_small_preset_and_listing():
     d = Display.preset("small")
     assert (d.projector_count, d.projector_resolution, d.projector_distance) == (8, (64, 48), 2.0)
-    assert {"holovizio72", "small"} <= set(available_presets())
+    assert {"holovizio72", "unsplit72", "small"} <= set(available_presets())
 
 
 def test_round_trip_through_dict_and_toml(tmp_path):
@@ -46,9 +107,11 @@ def test_round_trip_through_dict_and_toml(tmp_path):
 
 def test_repr_prints_the_configuration():
     text = repr(Display.preset())
-    for part in ("holovizio72", "1.6 x 0.9 m", "s0 = 1.5 mm", "FOV = 50 deg", "Phi = 1.34 deg",
-                 "72 x 800x600", "line", "h = 1"):
+    for part in ("holovizio72", "1.6 x 0.9 m", "s0 = 1.5 mm", "FOV = 50 deg", "Phi = 0.8 deg",
+                 "72 x 800x600", "line", "h = 1", "split into 144 virtual centres",
+                 "pitch 0.742 deg"):
         assert part in text
+    assert "Phi = 1.34 deg" in repr(Display.preset("unsplit72"))
 
 
 def _with(section, key, value):
@@ -84,6 +147,7 @@ BAD = [  # (section, key, value, key the message must name)
     ("projectors", "spacing", -0.1, "projectors.spacing"),
     ("projectors", "layout", "circle", "projectors.layout"),
     ("projectors", "mirrors", "yes", "projectors.mirrors"),
+    ("projectors", "split", 1, "projectors.split"),
     ("observer", "distance", 0.0, "observer.distance"),
     ("observer", "distance", -1.0, "observer.distance"),
     ("observer", "h", -0.1, "observer.h"),

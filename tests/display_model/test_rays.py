@@ -19,7 +19,7 @@ def _small(**changes) -> Display:
 def _numpy(batch) -> dict[str, np.ndarray]:
     return {"origin": batch.origin.numpy().T, "direction": batch.direction.numpy().T,
             "screen_point": batch.screen_point.numpy().T, "view_index": batch.view_index.numpy(),
-            "pixel": batch.pixel.numpy().T}
+            "pixel": batch.pixel.numpy().T, "centre": batch.centre.numpy().T}
 
 
 def test_h0_is_one_perspective_view_from_v(backend_name):
@@ -41,19 +41,24 @@ def test_h0_is_one_perspective_view_from_v(backend_name):
 def test_h1_points_along_a_ray_are_drawn_at_its_pixel(z, backend_name):
     """Sample Q on each pixel ray in front of, on and behind the screen: the independent
     construction says the pixel's projector draws Q exactly at the pixel's screen point."""
-    d = Display.preset("small")
-    e = d.projector_positions
+    for d in (Display.preset("small"), dataclasses.replace(Display.preset(),
+                                                           projector_resolution=(40, 4))):
+        _points_along_rays_are_drawn_at_their_pixel(d, z)
+
+
+def _points_along_rays_are_drawn_at_their_pixel(d, z):
     for rays, tol in ((reference_rays(d), 1e-9), (_numpy(generate_rays(d)), 2e-5)):
         o, v = rays["origin"], rays["direction"]
         q = o + ((z - o[:, 2]) / v[:, 2])[:, None] * v
-        p = screen_point_h1(q, e[rays["view_index"]], d.observer)
+        p = screen_point_h1(q, rays["centre"], d.observer)
         np.testing.assert_allclose(p, rays["screen_point"], atol=tol)
 
 
 def test_h1_drawing_arbitrary_points():
     """Independent screen point of Q -> its (continuous) pixel -> Eq. 1 ray: the ray from O
-    through P passes through Q, for points in front of, on and behind the screen."""
-    d = Display.preset()
+    through P passes through Q, for points in front of, on and behind the screen (the
+    whole-screen layout: every projector draws Q once)."""
+    d = Display.preset("unsplit72")
     rng = np.random.default_rng(7)
     q = rng.uniform([-0.3, -0.2, -0.5], [0.3, 0.2, 0.5], size=(200, 3))
     q[:20, 2] = 0.0
@@ -68,6 +73,49 @@ def test_h1_drawing_arbitrary_points():
         assert np.abs(off).max() < 1e-12
         # Eq. 1 evaluated at Q itself gives the same origin: h = 1 is consistent along the ray
         np.testing.assert_allclose(eq1_origin(proj.position, q, d.observer, 1.0), o, atol=1e-12)
+
+
+def test_h1_split_display_draws_points_from_every_virtual_centre():
+    """Split layout: seen from the screen, Q is drawn once per virtual centre E' whose lit interval
+    holds Q's screen point from E' (built without Eq. 1); that pixel's own centre is E', and its
+    Eq. 1 ray passes through Q."""
+    d = Display.preset()
+    rng = np.random.default_rng(3)
+    q = rng.uniform([-0.3, -0.2, -0.4], [0.3, 0.2, 0.4], size=(100, 3))
+    w = d.screen_width
+    drawn = np.zeros(len(q), int)
+    for c in d.virtual_centres()[::5]:
+        proj = d.projectors[c.projector]
+        p = screen_point_h1(q, c.position, d.observer)
+        ok = (p[:, 0] >= c.screen_range[0]) & (p[:, 0] <= c.screen_range[1])
+        drawn += ok
+        if not ok.any():
+            continue
+        # the unfolded point: a reflection across x = +-W/2 maps x to +-W - x
+        assert c.reflections <= 1
+        xu = p[ok, 0] if c.reflections == 0 else np.sign(c.shift) * w - p[ok, 0]
+        i, j = proj.screen_to_pixel(np.stack([xu, p[ok, 1]], -1))
+        e, p_pix = proj.pixel_centres(i, j)
+        np.testing.assert_allclose(e, np.broadcast_to(c.position, e.shape), atol=1e-12)
+        np.testing.assert_allclose(p_pix, p[ok], atol=1e-12)
+        o, v = eq1_ray(e, p_pix, d.observer, 1.0)
+        off = (q[ok] - o) - np.sum((q[ok] - o) * v, axis=1, keepdims=True) * v
+        assert np.abs(off).max() < 1e-12
+    assert drawn.sum() > 0
+
+
+def test_split_rays_use_the_per_pixel_centre(backend_name):
+    """Dr.Jit rays of the split display against the reference: per-pixel centres and folded
+    screen points (a preview resolution keeps the fold), and both halves of a split image."""
+    d = Display.preset()
+    views = [0, 20, 36, 71]
+    ref = reference_rays(d, views, resolution=(40, 6))
+    got = _numpy(generate_rays(d, views, resolution=(40, 6)))
+    for key in ("origin", "direction", "screen_point", "centre"):
+        np.testing.assert_allclose(got[key], ref[key], atol=3e-6, err_msg=key)
+    assert np.all(np.abs(ref["screen_point"][:, 0]) <= d.screen_width / 2 + 1e-12)
+    mirrored = np.abs(ref["centre"][:, 0]) > d.screen_width / 2
+    assert 0 < mirrored.mean() < 1                          # every image is split
 
 
 def test_h_interpolates_the_origin_linearly():
@@ -89,7 +137,7 @@ def test_drjit_generator_matches_the_reference(layout, h, backend_name):
     got = _numpy(batch)
     for key in ("view_index", "pixel"):
         np.testing.assert_array_equal(got[key], ref[key])
-    for key in ("origin", "direction", "screen_point"):
+    for key in ("origin", "direction", "screen_point", "centre"):
         np.testing.assert_allclose(got[key], ref[key], atol=2e-6, err_msg=key)
 
 
@@ -120,7 +168,10 @@ def test_moving_the_observer_does_not_recompile(backend_name):
         dr.kernel_history()                                        # clear
         for h, vx in [(1.0, 0.0), (0.5, 0.1), (0.2, -0.3)]:
             dr.eval(generate_rays(dataclasses.replace(d, h=h, observer_x=vx)))
-        hashes = {k["hash"] for k in dr.kernel_history() if k["type"] == dr.KernelType.JIT}
+        # the ray kernel itself (debug mode adds small kernels that upload the projector table)
+        n = d.projector_count * d.projector_resolution[0] * d.projector_resolution[1]
+        hashes = {k["hash"] for k in dr.kernel_history()
+                  if k["type"] == dr.KernelType.JIT and k.get("size") == n}
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert len(hashes) == 1
