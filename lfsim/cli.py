@@ -161,8 +161,10 @@ def load_tf(spec: str):
 
     from .renderer.transfer_function import TransferFunction
 
-    if spec.endswith(".toml") or Path(spec).is_file():
-        return TransferFunction.from_toml(spec)
+    if spec.endswith(".toml") or Path(spec).exists():
+        from .volume.source import check_input
+
+        return TransferFunction.from_toml(check_input(spec, "file"))  # a pipe would hang
     return TransferFunction.preset(spec)
 
 
@@ -192,14 +194,19 @@ def _run_render(args) -> None:
     with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
                         culling=not args.no_culling, module=m) as renderer:
         rays, views = camera.rays(m), [View.of_camera(camera)]
-        if args.frames:
-            frames = [renderer.frame(rays, views) for _ in range(args.frames)]
+        if args.frames:  # keep the last frame only (each holds its images) and the summaries
+            summaries = []
+            for _ in range(args.frames):
+                frame = renderer.frame(rays, views)
+                summaries.append(frame.summary())
         else:
             frames = renderer.converge(rays, views)
-        save_image(args.output, frames[-1].output.image(camera.width, camera.height))
-    last = frames[-1].summary()
-    print(f"{args.output}: {len(frames)} frames, {last['working_set_bricks']} bricks in the working "
-          f"set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "
+            frame, summaries = frames[-1], [f.summary() for f in frames]
+            del frames
+        save_image(args.output, frame.output.image(camera.width, camera.height))
+    last = summaries[-1]
+    print(f"{args.output}: {len(summaries)} frames, {last['working_set_bricks']} bricks in the "
+          f"working set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "
           f"on {backend.current()}")
     if args.stats:
         from pathlib import Path
@@ -208,7 +215,7 @@ def _run_render(args) -> None:
 
         write_json_atomic(Path(args.stats), {"backend": backend.current(), "camera": repr(camera),
                                              "renderer": repr(renderer),
-                                             "frames": [f.summary() for f in frames]})
+                                             "frames": summaries})
 
 
 # -- entry point ----------------------------------------------------------------------------------

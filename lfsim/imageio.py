@@ -1,4 +1,8 @@
-"""Writing rendered images: PNG (display-referred, sRGB 8-bit) or EXR (linear float RGBA)."""
+"""Writing rendered images: PNG (display-referred, sRGB 8-bit) or EXR (linear float RGBA).
+
+Both go through :func:`lfsim._atomic.atomic_write`: the file appears whole or not at all, and a
+full disk is one error naming the path and the space needed.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import atomic_write
 from .errors import LfsimError
 
 
@@ -19,14 +24,12 @@ def save_image(path, rgba: np.ndarray) -> Path:
     if suffix == ".png":
         from .display_model.contact_sheet import save_png, to_srgb8
 
-        return save_png(path, to_srgb8(rgba[..., :3]))
+        rgb8 = to_srgb8(rgba[..., :3])
+        return atomic_write(path, lambda tmp: save_png(tmp, rgb8), need_bytes=rgb8.nbytes + 1024)
     if suffix == ".exr":
         import OpenEXR
 
-        from .display_model.exr import atomic_write
-
         header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        atomic_write(path, lambda tmp: OpenEXR.File(header, {"RGBA": np.ascontiguousarray(rgba)})
-                      .write(str(tmp)))
-        return path
+        return atomic_write(path, lambda tmp: OpenEXR.File(header, {
+            "RGBA": np.ascontiguousarray(rgba)}).write(str(tmp)), need_bytes=rgba.nbytes + 4096)
     raise LfsimError(f"{path}: unknown image type {suffix!r}; use .png or .exr")

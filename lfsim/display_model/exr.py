@@ -41,6 +41,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .. import _atomic
 from ..errors import LfsimError
 from .display import Display
 
@@ -92,7 +93,7 @@ def write_lightfield(path: str | Path, images, display: Display, views: Sequence
         name = part_name(view, display.projector_count)
         parts.append(OpenEXR.Part(header, {"RGBA": np.ascontiguousarray(images[k])}, name=name))
     path = Path(path)
-    atomic_write(path, lambda tmp: OpenEXR.File(parts).write(str(tmp)))
+    _atomic.atomic_write(path, lambda t: OpenEXR.File(parts).write(str(t)), need_bytes=images.nbytes)
     return path
 
 

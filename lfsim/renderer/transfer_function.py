@@ -131,6 +131,9 @@ class TransferFunction:
             raise LfsimError(f"transfer function file {path} not found") from None
         except tomllib.TOMLDecodeError as e:
             raise LfsimError(f"transfer function file {path} is not valid TOML: {e}") from None
+        except UnicodeDecodeError:
+            raise LfsimError(f"transfer function file {path} is not text (binary data); give a "
+                             "TOML file or a preset name") from None
         return cls.from_dict(d, name=str(d.get("name", path.stem)))
 
     @classmethod

@@ -9,15 +9,32 @@ workers times one unit (about 0.5 GB each for 32³ bricks), whatever the size of
 
 Crash safety: the completion manifest is written last; ``resume=True`` skips the units whose progress
 file exists and redoes the rest (a unit's writes are idempotent).
+
+Write safety (:mod:`lfsim._atomic`):
+
+* one writer per output: an exclusive lock on ``.NAME.lock`` beside it, held for the whole build;
+* the output may not be, contain or lie inside an input (symlinks resolved);
+* a new store's metadata is written in a temporary sibling that is renamed into place, so a store
+  that exists can always be resumed, whenever the writer was killed;
+* ``force`` builds the new store in a temporary sibling and swaps it in at the end
+  (``renameat2(RENAME_EXCHANGE)``): the old store stays readable until the new one is complete;
+* ``build.json`` records the source's identity (:meth:`VolumeSource.identity`: a digest of the
+  voxels, all of them for small volumes, and the files' sizes and mtimes); a resume against other
+  data is refused, and a build whose source files change under it is not completed;
+* worker processes die with their parent; a full disk is one error naming the space needed.
 """
 
 from __future__ import annotations
 
+import ctypes
+import glob
 import hashlib
 import io
 import json
 import os
 import shutil
+import signal
+import threading
 import time
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -27,8 +44,10 @@ from pathlib import Path
 import numpy as np
 import tensorstore as ts
 
+from .._atomic import OutputLock, check_apart, disk_full_error, exchange, is_space_error, \
+    temp_sibling
 from ..errors import LfsimError
-from ..volume.source import VolumeSource
+from ..volume.source import VolumeSource, file_stats, same_identity
 from . import format as fmt
 from .bricking import CONSTANT, EMPTY, STORED, encode_unit, downsample2, read_padded
 from .layout import OctreeLayout
@@ -77,71 +96,160 @@ class BuildParams:
 # ---------------------------------------------------------------------------------------------
 def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *,
                resume: bool = False, force: bool = False, progress: bool | None = None) -> dict:
-    """Build the store for ``source`` at ``out`` and return its manifest (see :mod:`.format`)."""
+    """Build the store for ``source`` at ``out`` and return its manifest (see :mod:`.format`).
+
+    Safety (module docstring): one writer per output (a lock beside it), an output apart from
+    every input, a new store made visible only once its metadata is whole, a replaced store
+    (``force``) kept readable until the new one is complete, and a resume refused when the
+    source's data differ from the interrupted build's.
+    """
     out = Path(out)
-    layout = OctreeLayout(tuple(source.shape), params.brick, params.apron)
-    t0 = time.perf_counter()
-    created = _check_output(out, resume, force)
-    stats = source.stats()
-    if stats.nonfinite_count:
-        raise LfsimError(
-            f"{source.name}: {stats.nonfinite_count} NaN/Inf voxels, the first at (z, y, x) = "
-            f"{stats.first_nonfinite}; replace them (e.g. --nonfinite zero) or fix the data")
-    if created and out.exists():  # --force, and the input is good: now replace the old store
-        shutil.rmtree(out) if out.is_dir() else out.unlink()
-    try:
-        build = {"format": fmt.FORMAT_VERSION, "source": source.describe(),
-                 "params": params.content(), "layout": layout.describe(),
-                 "value_range": [stats.vmin, stats.vmax], "source_bytes": source.nbytes}
-        if created:
-            _create_arrays(out, layout, source, params, build)
-        else:
-            _check_resumable(out, build)
-        builder = _Builder(out, layout, source, params, (stats.vmin, stats.vmax))
-        builder.run(progress)
-        return _finish(out, layout, source, params, build, builder, time.perf_counter() - t0)
-    except BaseException as e:
-        # Bad input or a failed write: leave nothing half-written (a kill still leaves the
-        # progress files, and an interrupted --resume keeps what was there).
-        if created and not isinstance(e, KeyboardInterrupt):
-            shutil.rmtree(out, ignore_errors=True)
-        raise
-
-
-def _check_output(out: Path, resume: bool, force: bool) -> bool:
-    """Return True if a new store is to be created at ``out`` (replacing one with ``force``)."""
     if resume and force:
         raise LfsimError("--resume and --force exclude each other")
+    check_apart(out, source.inputs(), "store")
+    layout = OctreeLayout(tuple(source.shape), params.brick, params.apron)
+    _check_size(layout, source, params)
+    t0 = time.perf_counter()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        mode = _check_output(out, resume, force)
+        _remove_leftovers(out)
+        stats = source.stats()
+        if stats.nonfinite_count:
+            raise LfsimError(
+                f"{source.name}: {stats.nonfinite_count} NaN/Inf voxels, the first at (z, y, x) = "
+                f"{stats.first_nonfinite}; replace them (e.g. --nonfinite zero) or fix the data")
+        build = {"format": fmt.FORMAT_VERSION, "source": source.describe(),
+                 "params": params.content(), "layout": layout.describe(),
+                 "value_range": [stats.vmin, stats.vmax], "source_bytes": source.nbytes,
+                 "source_identity": source.identity()}
+        target = out if mode == "resume" else temp_sibling(out, "build")
+        try:
+            if mode == "resume":
+                _check_resumable(out, build)
+            _write_metadata(target, layout, source, params, build)
+            if mode == "new":  # visible, hence resumable, only once its metadata is whole
+                os.rename(target, out)
+                target = out
+            builder = _Builder(target, layout, source, params, (stats.vmin, stats.vmax))
+            builder.run(progress)
+            _check_unchanged(source, build)
+            manifest = _finish(target, layout, source, params, build, builder,
+                               time.perf_counter() - t0)
+            if mode == "replace":  # one atomic swap; the old store goes only now
+                exchange(target, out)
+                shutil.rmtree(target, ignore_errors=True)
+            return manifest
+        except BaseException as e:
+            # Leave nothing half-written: a failed new build is removed (a kill or Ctrl-C keeps
+            # its progress for --resume), a failed replacement too (the old store is untouched),
+            # an interrupted --resume keeps what was there.
+            if target != out or (mode == "new" and not isinstance(e, KeyboardInterrupt)):
+                shutil.rmtree(target, ignore_errors=True)
+            if isinstance(e, Exception) and is_space_error(e):
+                raise disk_full_error(out, _store_bytes_bound(layout, source, params)) from None
+            raise
+
+
+def _check_output(out: Path, resume: bool, force: bool) -> str:
+    """``'new'``, ``'replace'`` (``force``) or ``'resume'``: what is to be done at ``out``."""
     if not out.exists():
         if resume:
             raise LfsimError(f"{out}: nothing to resume (no such store); drop --resume")
-        return True
+        return "new"
     is_store = (out / fmt.BUILD).is_file() or (out / "zarr.json").is_file()
     if resume:
         if not (out / fmt.BUILD).is_file():
             raise LfsimError(f"{out}: not an lfsim store build (no {fmt.BUILD}); cannot resume")
         if (out / fmt.MANIFEST).is_file():
             raise LfsimError(f"{out}: store is already complete; nothing to resume")
-        return False
+        return "resume"
     if not force:
         raise LfsimError(f"{out} already exists; pass --resume to finish an interrupted build "
                          "or --force to replace it")
     if not is_store and (not out.is_dir() or any(out.iterdir())):
         raise LfsimError(f"{out} exists and is not an lfsim store; refusing to delete it with --force")
-    return True
+    return "replace"
+
+
+def _remove_leftovers(out: Path) -> None:
+    """Remove the temporary builds of writers that were killed (we hold the lock: none runs)."""
+    for p in out.parent.glob(f".{glob.escape(out.name)}.*.build"):
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _check_size(layout: OctreeLayout, source: VolumeSource, params: BuildParams) -> None:
+    """Refuse a brick larger than the volume needs, and a build that cannot fit in memory.
+
+    A brick may exceed the volume up to the default 32 (tiny test volumes), never beyond the
+    smallest power of two that holds the whole volume: a larger one only pads with copies.
+    Memory: each worker holds one unit, its ``side³`` voxels of region (source dtype), about three
+    float32 working copies and the uint8 codes.
+    """
+    whole = 1 << max(2, int(np.ceil(np.log2(max(source.shape)))))
+    if params.brick > max(whole, BuildParams.brick):
+        z, y, x = source.shape
+        raise LfsimError(f"brick {params.brick} is larger than the volume ({x}x{y}x{z}); one brick "
+                         f"of {whole} already holds it (use --brick {min(whole, 32)})")
+    nb = [s.stop - s.start for s in layout.unit_bricks(0, (0, 0, 0))]
+    voxels = int(np.prod([n * layout.brick + 2 * layout.apron for n in nb], dtype=np.int64))
+    workers = params.workers or len(os.sched_getaffinity(0))
+    need = workers * voxels * (source.dtype.itemsize + 13)
+    avail = _available_memory()
+    if avail is not None and need > avail:
+        raise LfsimError(f"{workers} workers of --brick {params.brick} need about "
+                         f"{need / 2**30:.1f} GiB, {avail / 2**30:.1f} GiB is available; use a "
+                         "smaller --brick or fewer --workers")
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _store_bytes_bound(layout: OctreeLayout, source: VolumeSource, params: BuildParams) -> int:
+    """Uncompressed size of the store: the lossless pyramid plus every brick stored (bytes)."""
+    item = source.dtype.itemsize
+    levels = range(0 if params.keep_level0 else 1, layout.levels)
+    pyramid = sum(int(np.prod(layout.level_shape(lv), dtype=np.int64)) * item for lv in levels)
+    atlas = sum(layout.brick_count(lv) * layout.padded ** 3 for lv in range(layout.levels))
+    return pyramid + atlas
 
 
 def _check_resumable(out: Path, build: dict) -> None:
-    old = json.loads((out / fmt.BUILD).read_text())
+    try:
+        old = json.loads((out / fmt.BUILD).read_text())
+    except ValueError:
+        raise LfsimError(f"{out}: its {fmt.BUILD} is not valid JSON; use --force to "
+                         "rebuild") from None
     for key in ("format", "source", "params", "layout"):
         if old.get(key) != build[key]:
             raise LfsimError(f"{out}: cannot resume, its build {key} differs from this one "
                              f"({old.get(key)} vs {build[key]}); use --force to rebuild")
+    why = same_identity(old.get("source_identity") or {}, build["source_identity"])
+    if why:
+        raise LfsimError(f"{out}: cannot resume, the source is not the one the build started "
+                         f"from ({why}); use --force to rebuild")
 
 
-def _create_arrays(out: Path, layout: OctreeLayout, source: VolumeSource, params: BuildParams,
-                   build: dict) -> None:
-    out.mkdir(parents=True)
+def _check_unchanged(source: VolumeSource, build: dict) -> None:
+    """Refuse to complete a store whose source files changed while it was built."""
+    if file_stats(source.inputs()) != build["source_identity"]["files"]:
+        raise LfsimError(f"{source.name}: the source files changed during the build (size or "
+                         "modification time); the store was not completed: run it again once "
+                         "they are final")
+
+
+def _write_metadata(out: Path, layout: OctreeLayout, source: VolumeSource, params: BuildParams,
+                    build: dict) -> None:
+    """Write the build record and every array's metadata (idempotent: a resume rewrites them)."""
+    out.mkdir(parents=True, exist_ok=True)
     fmt.write_json_atomic(out / fmt.BUILD, build)
     fmt.write_json_atomic(out / "lfsim" / "zarr.json", fmt.group_metadata())
     fmt.write_json_atomic(out / "lfsim" / "levels" / "zarr.json", fmt.group_metadata())
@@ -194,7 +302,7 @@ class _Builder:
         processes = self.params.parallel == "processes" or (
             self.params.parallel == "auto" and workers > 2)
         pool = (ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=_init_worker, initargs=(self,))
+                                    initializer=_init_worker, initargs=(self, os.getpid()))
                 if processes else ThreadPoolExecutor(workers))
         with tqdm(total=total, unit="unit", desc="preprocess", disable=None if progress is None
                   else not progress, leave=False) as bar, pool:
@@ -289,9 +397,32 @@ class _Builder:
 _WORKER: "_Builder | None" = None
 
 
-def _init_worker(builder: _Builder) -> None:
+def _init_worker(builder: _Builder, parent: int) -> None:
     global _WORKER
     _WORKER = builder
+    _die_with_parent(parent)
+
+
+def _die_with_parent(parent: int) -> None:
+    """End this worker process when the ``parent`` process dies (even of SIGKILL).
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGKILL)``; elsewhere (and for a parent already gone) a
+    daemon thread polls the parent pid once a second. A worker holds nothing that needs cleaning
+    up: its writes are idempotent and the unit is redone on ``--resume``.
+    """
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=watch, name="lfsim-parent-watch", daemon=True).start()
 
 
 def _run_unit(level: int, unit) -> None:

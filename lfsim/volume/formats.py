@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import bz2
+import contextlib
 import functools
 import gzip
 import lzma
@@ -31,9 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from .raw import ArraySource, FileSource, RawSource, check_spacing, default_name, file_errors, \
-    settle_dtype
-from .source import check_shape
+from .raw import ArraySource, FileArray, FileSource, RawSource, check_spacing, default_name, \
+    file_errors, settle_dtype
+from .source import check_input, check_shape
 
 _CACHE_BYTES = 64 << 20  # decoded slices/blocks kept per source
 
@@ -124,7 +125,7 @@ class CompressedNrrdSource(FileSource):
     """A gzip/bzip2-compressed NRRD payload, decompressed as a stream on each read."""
 
     def __init__(self, path, data, start, skip, enc, shape, stored, spacing):
-        self._data, self._start, self._skip = Path(data), start, skip
+        self._data, self._start, self._skip = check_input(data, "file"), start, skip
         self._opener = gzip.GzipFile if enc.startswith("g") else bz2.BZ2File
         self._fh, self._lock = None, threading.Lock()  # one stream, one reader at a time
         _setup(self, path, "nrrd", shape, stored, spacing, None)
@@ -177,7 +178,7 @@ class TiffSource(FileSource):
 
     def __init__(self, path, *, spacing=None):
         import tifffile
-        with file_errors(path, "TIFF"):
+        with file_errors(path, "TIFF"), _tifffile_complaints() as complaints:
             self._tif = tif = tifffile.TiffFile(str(path))
             pages = [tif.pages[i] for i in range(len(tif.pages))]
             first = pages[0]
@@ -186,6 +187,7 @@ class TiffSource(FileSource):
                     raise LfsimError(f"{path}: TIFF pages differ: page 0 is {first.shape} "
                                      f"{first.dtype}, page {i} is {p.shape} {p.dtype}; every slice "
                                      "of a stack must have the same size and dtype")
+            _check_tiff_complete(path, tif, pages, complaints)
             if first.ndim != 2:
                 raise LfsimError(f"{path}: TIFF pages have shape {first.shape}; lfsim reads "
                                  "single-channel 2D slices (one page per z)")
@@ -194,8 +196,7 @@ class TiffSource(FileSource):
             self._mm, self._lock = None, threading.Lock()  # tifffile's handle seeks
             if len(tif.series) == 1 and series.dataoffset is not None and series.size == \
                     len(pages) * first.size:
-                self._mm = np.memmap(path, stored, "r", series.dataoffset,
-                                     (len(pages),) + first.shape)
+                self._mm = FileArray(path, stored, (len(pages),) + first.shape, series.dataoffset)
         _setup(self, path, "tiff", (len(pages),) + first.shape, stored, (1.0, 1.0, 1.0), spacing)
 
     def _read(self, z, y, x):
@@ -205,6 +206,44 @@ class TiffSource(FileSource):
             with self._lock:
                 pages = [self._pages[k].asarray() for k in range(z.start, z.stop)]
             return np.stack([p[y, x] for p in pages])
+
+
+@contextlib.contextmanager
+def _tifffile_complaints():
+    """Collect what tifffile logs while a file is opened (it logs a broken page chain instead of
+    raising, and would hand out the pages before the break as if they were the whole stack)."""
+    import logging
+
+    got: list[str] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = lambda record: got.append(record.getMessage())
+    log = logging.getLogger("tifffile")
+    log.addHandler(handler)
+    try:
+        yield got
+    finally:
+        log.removeHandler(handler)
+
+
+def _check_tiff_complete(path, tif, pages, complaints) -> None:
+    """Refuse a TIFF whose page chain is broken, whose pages are fewer than its metadata declares
+    (tifffile's ``shape`` or ImageJ's ``images``), or whose pixel data runs past the file's end."""
+    broken = [c for c in complaints if "invalid page offset" in c or "corrupt" in c]
+    declared = None
+    if tif.shaped_metadata and all("shape" in m for m in tif.shaped_metadata):
+        plane = max(1, int(np.prod(pages[0].shape)))  # one series per shaped block of pages
+        declared = sum(int(np.prod(m["shape"])) // plane for m in tif.shaped_metadata)
+    elif tif.imagej_metadata and "images" in tif.imagej_metadata:
+        declared = int(tif.imagej_metadata["images"])
+    size = tif.filehandle.size
+    short = [i for i, p in enumerate(pages)
+             if any(o + n > size for o, n in zip(p.dataoffsets, p.databytecounts))]
+    if broken or (declared is not None and declared != len(pages)) or short:
+        why = (f"its metadata declares {declared} slices but {len(pages)} are readable"
+               if declared is not None and declared != len(pages) else
+               f"page {short[0]}'s pixels run past the end of the file ({size} bytes)" if short
+               else f"its page chain is broken ({broken[0]})")
+        raise LfsimError(f"{path}: TIFF stack is truncated or corrupt: {why}; copy the file again")
 
 
 # -- legacy VTK ------------------------------------------------------------------------------
@@ -235,8 +274,10 @@ def open_vtk(path, *, spacing=None) -> FileSource:
             or scalars[2:] not in ([], ["1"]) or scalars[1] not in _VTK_TYPES:
         raise LfsimError(f"{path}: VTK file needs DIMENSIONS and one-component POINT_DATA SCALARS "
                          f"of a numeric type (got SCALARS {f.get('SCALARS')})")
-    nx, ny, nz = (int(v) for v in f["DIMENSIONS"])
-    sp = tuple(float(v) for v in f.get("SPACING", f.get("ASPECT_RATIO", [1, 1, 1])))
+    nx, ny, nz = _numbers(path, "DIMENSIONS", f["DIMENSIONS"], int)
+    sp = check_spacing(_numbers(path, "SPACING", f.get("SPACING", f.get("ASPECT_RATIO", [1, 1, 1])),
+                                float), str(path))
+    check_shape((nz, ny, nx), str(path))
     stored = np.dtype(">" + _VTK_TYPES[f["SCALARS"][1]])
     if f.get("BINARY"):  # legacy binary is always big-endian
         src = RawSource(path, (nz, ny, nx), stored.newbyteorder("="), byte_order="big",
@@ -251,6 +292,18 @@ def open_vtk(path, *, spacing=None) -> FileSource:
     src = ArraySource(values.reshape(nz, ny, nx), spacing=override_or(spacing, sp),
                       name=default_name(path), path=path)
     return _retag(src, "vtk")
+
+
+def _numbers(path, key: str, words, kind) -> tuple:
+    """Three header numbers, or a one-line error naming the key."""
+    try:
+        values = tuple(kind(w) for w in words)
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise LfsimError(f"{path}: VTK {key} {' '.join(map(str, words))!r} is not three "
+                         f"{'integers' if kind is int else 'numbers'}; fix the header")
+    return values
 
 
 def _ascii_values(text: bytes, dtype: np.dtype) -> np.ndarray:
@@ -437,6 +490,7 @@ class SlcSource(FileSource):
             raise LfsimError(f"{path}: not an SLC file (no '11111' header with sizes, spacing, "
                              "compression and icon)")
         nx, ny, nz, bits = (int(v) for v in m.groups()[:4])
+        check_shape((nz, ny, nx), str(path))
         if bits != 8:
             raise LfsimError(f"{path}: SLC with {bits} bits per voxel; only 8-bit SLC is defined")
         self._rle, iw, ih = (int(v) for v in m.groups()[7:])
@@ -445,7 +499,7 @@ class SlcSource(FileSource):
         self.path, self._plane = Path(path), nx * ny
         self._slices = self._index(m.end() + 3 * iw * ih, nz)
         self._slice = functools.lru_cache(max(1, _CACHE_BYTES // self._plane))(self._decode)
-        sp = tuple(float(v) for v in m.groups()[4:7])
+        sp = check_spacing(m.groups()[4:7], str(path))
         _setup(self, path, "slc", (nz, ny, nx), np.uint8, sp, spacing)
 
     def _index(self, pos: int, nz: int) -> list[tuple[int, int]]:

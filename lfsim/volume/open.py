@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import LfsimError
 from .formats import NiftiSource, SlcSource, TiffSource, VtiSource, open_nrrd, open_vtk
 from .raw import NpySource, RawSource, check_spacing
-from .source import ValueStats, VolumeSource
+from .source import ValueStats, VolumeSource, check_input
 from .zarr_source import ZarrSource
 
 _SUFFIXES = {".raw": "raw", ".bin": "raw", ".dat": "raw", ".npy": "npy", ".nrrd": "nrrd",
@@ -61,9 +61,9 @@ def open_volume(path, *, shape=None, dtype=None, byte_order=None, spacing=None, 
     path = Path(path)
     if nonfinite not in POLICIES:
         raise LfsimError(f"nonfinite={nonfinite!r} is not one of {', '.join(POLICIES)}")
-    if not path.exists():
-        raise LfsimError(f"{path}: file not found; check the path")
+    check_input(path, "any")  # a pipe or device would hang the format guess or the reader
     fmt = format or _guess(path, shape)
+    check_input(path, "dir" if fmt == "zarr" else "file")
     if spacing is not None:
         spacing = check_spacing(spacing, str(path))
     if fmt == "raw":
@@ -139,6 +139,12 @@ class NonFiniteFilter(VolumeSource):
     @property
     def format(self):
         return getattr(self.inner, "format", None)
+
+    def inputs(self):
+        return self.inner.inputs()
+
+    def identity(self, *args, **kwargs) -> dict:
+        return self.inner.identity(*args, **kwargs)  # the policy is part of describe()
 
     def _read(self, z, y, x):
         a = self.inner.read(z, y, x)

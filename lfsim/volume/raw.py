@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from .source import SUPPORTED_DTYPES, VolumeSource, check_dtype, check_shape
+from .source import SUPPORTED_DTYPES, VolumeSource, check_dtype, check_input, check_shape
 
 _WIDE_INTS = tuple(np.dtype(t) for t in ("int32", "uint32", "int64", "uint64"))
 _NARROW_INTS = tuple(np.dtype(t) for t in ("uint8", "int8", "uint16", "int16"))
@@ -51,6 +51,15 @@ class FileSource(VolumeSource):
         if "_init" in self.__dict__:
             return (_construct, (type(self), *self._init))
         return super().__reduce_ex__(protocol)
+
+    def inputs(self) -> list[Path]:
+        """The header/data files this source reads (existing ones; an array has none)."""
+        paths = [self.path, *getattr(self, "files", ()), getattr(self, "_data", None)]
+        out = []
+        for p in paths:
+            if p is not None and Path(p) not in out and Path(p).exists():
+                out.append(Path(p))
+        return out
 
     def describe(self) -> dict:
         return {**super().describe(), "path": str(self.path), "format": self.format,
@@ -119,6 +128,48 @@ def settle_dtype(source: VolumeSource, stored, what: str) -> np.dtype:
                      "supported dtype holds exactly; rescale the volume to 16 bit or float32")
 
 
+class FileArray:
+    """A C-order ``(z, y, x)`` array stored at ``offset`` in a file, read with ``os.pread``.
+
+    Not a memory map on purpose: a file truncated while it is read makes a memory map die of
+    SIGBUS (no message, no cleanup); a short ``pread`` is an :class:`LfsimError` instead. Each z
+    plane costs one read of the rows ``y`` covers (all of them at once when a region spans whole
+    planes), which is what a memory map pages in anyway.
+    """
+
+    def __init__(self, path, dtype, shape, offset: int = 0):
+        self.path, self.dtype = Path(path), np.dtype(dtype)
+        self.shape, self.offset = tuple(int(n) for n in shape), int(offset)
+        self.ndim = len(self.shape)
+        self._fd = os.open(self.path, os.O_RDONLY)
+
+    def __getitem__(self, key) -> np.ndarray:
+        z, y, x = (slice(*s.indices(n)[:2]) for s, n in zip(key, self.shape))
+        nz, ny, nx = self.shape
+        isz = self.dtype.itemsize
+        if y.start == 0 and y.stop == ny:  # whole planes: one read
+            runs = [(z.start, z.stop - z.start, ny)]
+        else:
+            runs = [(k, 1, y.stop - y.start) for k in range(z.start, z.stop)]
+        parts = []
+        for k, planes, rows in runs:
+            off = self.offset + ((k * ny + y.start) * nx) * isz
+            n = planes * rows * nx * isz
+            buf = os.pread(self._fd, n, off) if n else b""
+            if len(buf) != n:
+                raise LfsimError(f"{self.path}: file ends at byte {off + len(buf)} but the volume "
+                                 f"needs {self.offset + nz * ny * nx * isz}; it was truncated "
+                                 "(while being read?)")
+            parts.append(np.frombuffer(buf, self.dtype).reshape(planes, rows, nx))
+        a = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        return a[:, :, x]
+
+    def __del__(self):
+        fd = getattr(self, "_fd", None)
+        if fd is not None:
+            os.close(fd)
+
+
 # -- in-memory and .npy ----------------------------------------------------------------------
 class ArraySource(FileSource):
     """A source over an array-like ``(z, y, x)`` (an ndarray, a memmap); reads slice it.
@@ -151,8 +202,11 @@ class NpySource(ArraySource):
     def __init__(self, path, *, spacing=None):
         self._init = ((path,), {"spacing": spacing})
         path = Path(path)
+        check_input(path, "file")
         with file_errors(path, ".npy"):
             a = np.load(path, mmap_mode="r", allow_pickle=False)
+            if a.ndim == 3 and a.flags.c_contiguous:  # read with pread, not the memory map
+                a = FileArray(path, a.dtype, a.shape, a.offset)
         if a.ndim != 3:
             raise LfsimError(f"{path}: .npy array has shape {a.shape}; expected a 3D (z, y, x) "
                              "volume")
@@ -201,9 +255,8 @@ class RawSource(FileSource):
         self._per = per[0]
         self.dtype = settle_dtype(self, self.stored_dtype, what)
 
-    def _map(self, path: Path, shape, trailing_ok: bool) -> np.memmap:
-        if not path.is_file():
-            raise LfsimError(f"{path}: file not found; check the path")
+    def _map(self, path: Path, shape, trailing_ok: bool) -> FileArray:
+        check_input(path, "file")
         size = path.stat().st_size
         need = int(np.prod(shape, dtype=np.int64)) * self.stored_dtype.itemsize
         have = size - self.offset
@@ -214,8 +267,7 @@ class RawSource(FileSource):
                              f"of {self.stored_dtype.name} needs {need} bytes; check shape, dtype "
                              "and offset (a short file is truncated)")
         with file_errors(path, "raw"):
-            return np.memmap(path, dtype=self.stored_dtype, mode="r", offset=self.offset,
-                             shape=shape)
+            return FileArray(path, self.stored_dtype, shape, self.offset)
 
     def _read(self, z, y, x):
         parts = []

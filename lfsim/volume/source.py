@@ -7,8 +7,12 @@ the source's own unit (millimetres for medical data, 1.0 when unknown).
 
 from __future__ import annotations
 
+import hashlib
+import os
+import stat
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -85,6 +89,30 @@ class VolumeSource(ABC):
             vmin = vmax = 0.0
         return ValueStats(vmin, vmax, bad, first)
 
+    # -- identity --------------------------------------------------------------------------
+    def inputs(self) -> list[Path]:
+        """The files or folders this source reads (an output must lie apart from them)."""
+        return []
+
+    def identity(self, full_bytes: int = 64 << 20, samples: int = 16) -> dict:
+        """What tells this source's data from other data of the same shape (for ``--resume``).
+
+        ``files``: size and mtime of each input file. ``digest``: SHA-256 of the voxels, all of
+        them if the volume holds at most ``full_bytes``, else of ``samples`` z-slices spread evenly
+        (first and last included); ``full`` says which. Two identities describe the same data if
+        the digests agree and, for a sampled digest, the files' sizes and mtimes too
+        (:func:`same_identity`).
+        """
+        nz, ny, nx = self.shape
+        full = self.nbytes <= full_bytes
+        step = 64 if full else 1
+        zs = range(0, nz, 64) if full else \
+            sorted({round(i * (nz - 1) / (samples - 1)) for i in range(samples)})
+        h = hashlib.sha256()
+        for z0 in zs:
+            h.update(self.read(slice(z0, z0 + step), slice(0, ny), slice(0, nx)))
+        return {"digest": h.hexdigest(), "full": full, "files": file_stats(self.inputs())}
+
     # -- description -----------------------------------------------------------------------
     @property
     def nbytes(self) -> int:
@@ -118,6 +146,50 @@ def check_shape(shape, what: str) -> tuple[int, int, int]:
         raise LfsimError(f"{what}: shape {tuple(shape)} is not a 3D shape of positive sizes "
                          "(expected (z, y, x))")
     return tuple(int(n) for n in shape)
+
+
+def same_identity(a: dict, b: dict) -> str | None:
+    """``None`` if two :meth:`VolumeSource.identity` records describe the same data, else what
+    differs (a full digest proves equality by itself: a file merely touched still matches)."""
+    if a.get("digest") != b.get("digest"):
+        return "its voxels differ"
+    if not (a.get("full") and b.get("full")) and a.get("files") != b.get("files"):
+        return "its files' sizes or modification times differ"
+    return None
+
+
+def file_stats(paths) -> list[dict]:
+    """Size and mtime (ns) of every regular file in ``paths`` (folders walked, sorted)."""
+    out = []
+    for p in paths:
+        p = Path(p)
+        files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
+        for f in files:
+            st = f.stat()
+            out.append({"path": str(f), "size": st.st_size, "mtime_ns": st.st_mtime_ns})
+    return out
+
+
+def check_input(path, kind: str = "file") -> Path:
+    """Refuse an input that is missing or not a regular file (``kind='file'``), a folder
+    (``'dir'``) or either (``'any'``): a named pipe, device or socket would hang or never end."""
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise LfsimError(f"{path}: file not found; check the path") from None
+    except OSError as e:
+        raise LfsimError(f"{path}: cannot access ({e.strerror})") from None
+    ok = {"file": stat.S_ISREG(mode), "dir": stat.S_ISDIR(mode),
+          "any": stat.S_ISREG(mode) or stat.S_ISDIR(mode)}[kind]
+    if not ok:
+        what = ("a folder" if stat.S_ISDIR(mode) else "a named pipe" if stat.S_ISFIFO(mode)
+                else "a device" if stat.S_ISBLK(mode) or stat.S_ISCHR(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        want = {"file": "a regular file", "dir": "a folder", "any": "a regular file or a folder"}
+        raise LfsimError(f"{path} is {what}; lfsim reads {want[kind]} here (copy a stream to a "
+                         "file first)")
+    return path
 
 
 def _clip(s: slice, n: int) -> slice:

@@ -180,6 +180,13 @@ class ZoomedSource(VolumeSource):
                 for by in range(0, shape_yx[0], t) for bx in range(0, shape_yx[1], t)
                 for h in [min(t, shape_yx[0] - by)] for w in [min(t, shape_yx[1] - bx)]]
 
+    # -- identity: the base's (the zoom is a pure function of it and of describe()) ----------
+    def inputs(self):
+        return self.base.inputs()
+
+    def identity(self, *args, **kwargs) -> dict:
+        return self.base.identity(*args, **kwargs)
+
     # -- description -----------------------------------------------------------------------
     def describe(self) -> dict:
         return {**super().describe(), "factor": self.factor, "detail": self.detail,
