@@ -9,7 +9,12 @@ Data flow, one sub-package per stage::
     lfsim.observer       Mitsuba 3 prediction of what an eye sees           SPEC §1
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version as _version
+
+try:                                   # the installed distribution's version (pyproject.toml)
+    __version__ = _version("lfsim")
+except PackageNotFoundError:           # a source tree that was never installed
+    __version__ = "0.0.0+unknown"
 
 from .errors import LfsimError
 

@@ -99,14 +99,29 @@ def _check(args) -> None:
         raise LfsimError("--overlay-depth needs an overlay; add --cursor X,Y,Z")
 
 
-def _placement(args, store, display):
+def resolve_placement(store, display, position=None, rotation=None, scale=None):
+    """The placement the command line asks for: ``Placement.fit`` to the workspace (with the
+    given rotation), then the given position and scale replace the fitted ones. ``None`` keeps
+    the default (position at the screen centre, no rotation, fitted scale)."""
     from ..display_model import Placement
 
-    if args.scale is not None:
-        return Placement(args.position, args.rotation, args.scale)
+    rotation = (0.0, 0.0, 0.0) if rotation is None else rotation
     fit = Placement.fit(display, tuple(store.layout.shape),
-                        tuple(store.manifest["source"]["spacing_xyz"]), rotation_deg=args.rotation)
-    return dataclasses.replace(fit, position=args.position)
+                        tuple(store.manifest["source"]["spacing_xyz"]), rotation_deg=rotation)
+    return Placement(fit.position if position is None else position, fit.rotation_deg,
+                     fit.scale if scale is None else scale)
+
+
+def check_output(flag: str, path, suffixes: tuple[str, ...]) -> None:
+    """Fail before any work when ``path`` has the wrong type or its folder does not exist."""
+    if path is None:
+        return
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise LfsimError(f"{flag} {path}: the file must end in {' or '.join(suffixes)} "
+                         f"(got {path.suffix or 'no suffix'!r})")
+    if not path.resolve().parent.is_dir():
+        raise LfsimError(f"{flag} {path}: folder {path.parent} does not exist; create it first")
 
 
 def run(args) -> None:
@@ -116,21 +131,22 @@ def run(args) -> None:
     from ..display_model.exr import write_lightfield
     from ..display_model.lightfield import LightFieldRenderer, parse_views
     from ..display_model.overlays import Overlay, cursor
+    from ..display_model.provenance import RenderRecord
     from ..renderer.raycaster import RenderSettings
     from ..renderer.working_set import WorkingSetSettings
     from ..store.format import write_json_atomic
     from ..store.reader import BrickStore
 
     _check(args)
+    for flag, path, suffixes in (("-o", args.output, (".exr",)), ("--sheet", args.sheet, (".png",)),
+                                 ("--stats", args.stats, (".json",))):
+        check_output(flag, path, suffixes)                  # fail before rendering, not after
     display = load_display(args.display, h=args.h, phi=args.phi, fov=args.fov)
     views = None if args.views is None else parse_views(args.views, display.projector_count)
     tf = load_tf(args.tf)
     store = BrickStore(args.store)
-    placement = _placement(args, store, display)
+    placement = resolve_placement(store, display, args.position, args.rotation, args.scale)
     overlay = None if args.cursor is None else Overlay(cursor(args.cursor, size=args.cursor_size))
-    for path in (args.output, args.sheet, args.stats):         # fail before rendering, not after
-        if path is not None and not Path(path).resolve().parent.is_dir():
-            raise LfsimError(f"folder {Path(path).parent} does not exist; create it first")
     settings = RenderSettings(step=args.step, traversal=args.traversal)
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                             voxels_per_pixel=args.voxels_per_pixel)
@@ -148,9 +164,13 @@ def run(args) -> None:
     if not lf.in_view:
         print(f"lfsim: warning: the model ({placement!r}) is outside every projector's view; "
               "the images are empty (move it with --position/--scale)", file=sys.stderr)
-    extra = {"store": str(args.store), "tf": args.tf, "placement": repr(placement),
-             "backend": backend.current(), "frames": len(lf.frames)}
-    write_lightfield(args.output, lf.images, display, lf.views, extra=extra,
+    cursor_note = None if args.cursor is None else (
+        f"cursor at {tuple(args.cursor)} m, arms {args.cursor_size:g} m"
+        f"{', depth clips the volume' if args.overlay_depth else ''}")
+    record = RenderRecord.of(store, placement, tf, settings, ws, culling=not args.no_culling,
+                             frames=len(lf.frames), overlay=cursor_note)
+    write_lightfield(args.output, lf.images, display, lf.views, render=record,
+                     extra={"backend": backend.current(), "tf_spec": args.tf},
                      dtype="float16" if args.half else "float32")
     if args.sheet:
         save_png(args.sheet, contact_sheet(lf.images, views=lf.views,

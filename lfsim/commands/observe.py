@@ -1,23 +1,35 @@
 """``lfsim observe``: what eyes in front of the display see, against what a perfect display shows.
 
-Two sources of the light field: a light-field EXR (``lfsim observe VIEWS.exr``; the display in its
-header is authoritative, a ``--display`` that differs is an error) or a store rendered here
-(``lfsim observe --store STORE --display small --tf ...``, which also writes ``lightfield.exr``).
+Two sources of the light field: a light-field EXR (``lfsim observe VIEWS.exr [--store STORE]``) or a
+store rendered here (``lfsim observe --store STORE --display small --tf ...``, which also writes
+``lightfield.exr``). The two chains give identical metrics: the EXR's header carries the display,
+placement, transfer function control points, renderer settings and store digest
+(:mod:`lfsim.display_model.provenance`), and the ideal views are rendered from those. A flag that
+contradicts the header (``--display``, ``--tf``, ``--position/--rotation/--scale``, a ``--store``
+of another digest) is an error naming both values, unless ``--override`` says to use the flag
+(a warning then names both, and ``metrics.json`` lists the overrides).
 For each ``--eye X,Y,Z`` it writes into ``-o DIR``:
 
 * ``eye_NN_predicted.{png,exr}``: the perceived view, analytic or Mitsuba
   (:func:`lfsim.observer.quality.perceived_views`);
 * with a store (always in the second form; ``--store`` in the first): ``eye_NN_ideal.{png,exr}``,
   the volume seen directly from the eye, and ``eye_NN_diff.png`` / ``eye_NN_flip.png`` error maps;
-* ``metrics.json``: PSNR, SSIM, FLIP per eye, the display, the settings;
+* ``metrics.json``: PSNR, SSIM, FLIP (at the eye's pixels per degree, ``flip_ppd``) per eye, the
+  display, placement, transfer function, store digest and renderer settings;
 * with ``--zone``: ``zone.png`` and ``zone.json``, the metrics over a grid of eye positions at the
-  virtual observer's height.
+  virtual observer's height, the viewing zone drawn.
+
+Every output path is checked before any work, the files are written into a hidden folder beside
+``-o DIR`` and moved into it at the end, so an error leaves nothing behind.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import shutil
+import sys
+import tempfile
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +47,15 @@ def add_parser(sub) -> None:
     p.add_argument("--store", help="brick store: renders the light field (no EXR given) and the "
                    "ideal views")
     p.add_argument("--display", help="display preset or TOML file (default: the EXR's)")
-    p.add_argument("--tf", default="moderately_opaque",
-                   help="transfer function: a preset name or a TOML file (the light field's)")
+    p.add_argument("--tf", default=None, help="transfer function: a preset name or a TOML file "
+                   "(default: the EXR's, else moderately_opaque)")
+    p.add_argument("--override", action="store_true",
+                   help="let --display/--tf/--position/--rotation/--scale/--store replace what "
+                   "the EXR's header says (default: a contradiction is an error)")
     p.add_argument("--eye", type=_triple(float), action="append", required=True,
                    help="X,Y,Z eye position in metres (z > 0, in front of the screen); repeatable")
-    p.add_argument("-o", "--output", required=True, help="folder to write into (created)")
+    p.add_argument("-o", "--output", required=True,
+                   help="folder to write into (created; its parent must exist)")
     p.add_argument("--method", choices=("analytic", "mitsuba"), default="analytic",
                    help="observer model (default analytic)")
     p.add_argument("--spp", type=int, default=1, help="Mitsuba samples per pixel")
@@ -49,7 +65,8 @@ def add_parser(sub) -> None:
     p.add_argument("--fov", type=float, default=None,
                    help="eye horizontal field of view, degrees (default: fit the screen)")
     p.add_argument("--projector-size", type=_size, default=None,
-                   help="WIDTHxHEIGHT of rendered projector images (default the display's)")
+                   help="WIDTHxHEIGHT of projector images rendered here (default the display's; "
+                   "with an EXR it must match the EXR's)")
     p.add_argument("--no-flip", action="store_true", help="skip FLIP (metric and map)")
     g = p.add_argument_group("placement (default: the EXR's, else fit the workspace)")
     g.add_argument("--position", type=_triple(float), default=None, help="X,Y,Z model centre, m")
@@ -77,45 +94,128 @@ def _span(text: str):
 
 
 # -- inputs ----------------------------------------------------------------------------------------
-def _light_field(args):
-    """``(images (N, H, W, 4) or None, display, extra dict)`` from the EXR and/or ``--display``."""
-    from .lightfield import load_display
+class Inputs:
+    """What the run works from: light-field images (or None: render them), display, placement,
+    transfer function, renderer settings, store; and the overrides taken."""
 
+    def __init__(self):
+        self.images = self.display = self.placement = self.tf = self.store = None
+        self.record = None            # RenderRecord of the EXR, if any
+        self.overrides: list[str] = []
+
+
+def _read_inputs(args) -> Inputs:
+    """Everything from the EXR header and the flags, contradictions settled (module docstring)."""
+    from ..cli import load_tf
+    from ..display_model.exr import read_lightfield, read_render_record
+    from ..store.reader import BrickStore
+    from .lightfield import load_display, resolve_placement
+
+    inp = Inputs()
+    given_display = None if args.display is None else load_display(args.display)
+    given_tf = None if args.tf is None else load_tf(args.tf)
+    inp.store = None if args.store is None else BrickStore(args.store)
     if args.lightfield is None:
         if args.store is None or args.display is None:
             raise LfsimError("give a light-field EXR, or --store and --display to render one")
-        return None, load_display(args.display), {}
-    from ..display_model.exr import read_lightfield
-
+        inp.display, inp.tf = given_display, given_tf or load_tf("moderately_opaque")
+        inp.placement = resolve_placement(inp.store, inp.display, args.position, args.rotation,
+                                          args.scale)
+        return inp
     images, display, views, headers = read_lightfield(args.lightfield)
-    if args.display is not None:
-        given = load_display(args.display)
-        strip = lambda d: {k: v for k, v in d.to_dict().items() if k != "name"}  # noqa: E731
-        if strip(given) != strip(display):
-            raise LfsimError(f"--display {args.display} differs from the display in "
-                             f"{args.lightfield}'s header (the one the light field was rendered "
-                             "for); omit --display to use the header's")
     if sorted(views) != list(range(display.projector_count)):
         raise LfsimError(f"{args.lightfield} holds views {views}; the observer needs every "
                          f"projector 0-{display.projector_count - 1}")
-    order = np.argsort(views)
-    extra = json.loads(headers[0].get("lfsim.extra", "{}"))
-    return np.asarray(images, np.float32)[order], display, extra
+    inp.images = np.asarray(images, np.float32)[np.argsort(views)]
+    inp.display = _settle(args, "--display", args.display, given_display, display,
+                          _display_difference, inp)
+    if args.projector_size is not None and tuple(args.projector_size) != inp.images.shape[2:0:-1]:
+        raise LfsimError(f"--projector-size {args.projector_size[0]}x{args.projector_size[1]} "
+                         f"contradicts the EXR's images of {inp.images.shape[2]}x"
+                         f"{inp.images.shape[1]}; omit it (it sizes light fields rendered here)")
+    if inp.store is None:
+        for flag, v in (("--tf", args.tf), ("--position", args.position),
+                        ("--rotation", args.rotation), ("--scale", args.scale)):
+            if v is not None:
+                raise LfsimError(f"{flag} only matters for ideal views, which need the volume: "
+                                 "add --store (or omit the flag)")
+        return inp
+    inp.record = rec = read_render_record(args.lightfield, headers)
+    digest = inp.store.manifest["content_digest"]
+    if digest != rec.store_digest:
+        _contradiction(args, inp, f"--store {args.store} (content digest {digest[:12]}...) is not "
+                       f"the store the light field was rendered from ({rec.store_path}, digest "
+                       f"{rec.store_digest[:12]}...)", "--store")
+    inp.tf = _settle(args, "--tf", args.tf, given_tf, rec.tf, _tf_difference, inp)
+    inp.placement = _settle_placement(args, rec.placement, inp)
+    return inp
 
 
-def _placement(args, store, display, extra):
+def _settle(args, flag, text, given, recorded, difference, inp):
+    """``recorded`` unless the flag gives something else: then an error, or with --override the
+    flag's value (and a warning)."""
+    if given is None:
+        return recorded
+    diff = difference(given, recorded)
+    if diff is None:
+        return recorded
+    _contradiction(args, inp, f"{flag} {text} ({diff[0]}) contradicts {args.lightfield}'s header "
+                   f"({diff[1]})", flag)
+    return given
+
+
+def _contradiction(args, inp, message: str, flag: str) -> None:
+    if not args.override:
+        raise LfsimError(f"{message}; omit {flag} to use the header's, or pass --override")
+    print(f"lfsim: warning: {message}; using {flag} (--override)", file=sys.stderr)
+    inp.overrides.append(message)
+
+
+def _display_difference(given, recorded):
+    a, b = _flat(given.to_dict()), _flat(recorded.to_dict())
+    keys = [k for k in sorted(set(a) | set(b)) if k != "name" and a.get(k) != b.get(k)]
+    if not keys:
+        return None
+    k = keys[0]
+    more = f" and {len(keys) - 1} more" if len(keys) > 1 else ""
+    return (f"display {given.name!r}: {k} = {a.get(k)!r}{more}",
+            f"display {recorded.name!r}: {k} = {b.get(k)!r}")
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
+
+
+def _tf_difference(given, recorded):
+    if given.same_function(recorded):
+        return None
+    return (f"transfer function {given.name!r}", f"transfer function {recorded.name!r} "
+            "with other control points")
+
+
+def _settle_placement(args, recorded, inp):
     from ..display_model import Placement
 
-    given = {k: v for k, v in (("position", args.position), ("rotation_deg", args.rotation),
-                                ("scale", args.scale)) if v is not None}
-    base = extra.get("placement")
-    if isinstance(base, dict) and not given:
-        return Placement(**base)
-    fit = Placement.fit(display, tuple(store.layout.shape),
-                        tuple(store.manifest["source"]["spacing_xyz"]),
-                        rotation_deg=given.get("rotation_deg", (0.0, 0.0, 0.0)))
-    return Placement(given.get("position", fit.position), fit.rotation_deg,
-                     given.get("scale", fit.scale))
+    values = {"position": recorded.position, "rotation_deg": recorded.rotation_deg,
+              "scale": recorded.scale}
+    for flag, key, v in (("--position", "position", args.position),
+                         ("--rotation", "rotation_deg", args.rotation),
+                         ("--scale", "scale", args.scale)):
+        if v is None:
+            continue
+        v = tuple(float(c) for c in v) if key != "scale" else float(v)
+        if v != values[key]:
+            _contradiction(args, inp, f"{flag} {_fmt(v)} contradicts {args.lightfield}'s header "
+                           f"(placement {key} {_fmt(values[key])})", flag)
+            values[key] = v
+    return Placement(**values)
+
+
+def _fmt(v) -> str:
+    return ",".join(f"{c:g}" for c in v) if isinstance(v, tuple) else f"{v:g}"
 
 
 def _zone_grid(args, display):
@@ -126,6 +226,28 @@ def _zone_grid(args, display):
     return xs, zs
 
 
+def _check_args(args):
+    """Everything that can be checked before reading or rendering anything."""
+    from ..observer import check_eye_positions
+
+    eyes = check_eye_positions(args.eye)
+    if args.spp < 1:
+        raise LfsimError(f"--spp {args.spp} must be >= 1")
+    if args.fov is not None and not 0 < args.fov < 180:
+        raise LfsimError(f"--fov {args.fov:g} must be in (0, 180) degrees")
+    if args.zone and args.store is None:
+        raise LfsimError("--zone compares with ideal views and needs the volume: add --store")
+    if args.override and args.lightfield is None:
+        raise LfsimError("--override settles contradictions with an EXR's header; there is no "
+                         "EXR (drop --override)")
+    out = Path(args.output)
+    if out.exists() and not out.is_dir():
+        raise LfsimError(f"-o {out} is a file; give a folder to write into")
+    if not out.resolve().parent.is_dir():
+        raise LfsimError(f"-o {out}: folder {out.parent} does not exist; create it first")
+    return eyes, out
+
+
 # -- outputs ---------------------------------------------------------------------------------------
 def _save_rgb(out: Path, stem: str, rgb) -> list[str]:
     from ..imageio import save_image
@@ -134,67 +256,93 @@ def _save_rgb(out: Path, stem: str, rgb) -> list[str]:
     return [save_image(out / f"{stem}.{ext}", rgba).name for ext in ("png", "exr")]
 
 
+def _publish(stage: Path, out: Path) -> None:
+    """Move the staged files into ``out`` (created), replacing same-named files."""
+    out.mkdir(exist_ok=True)
+    for f in sorted(stage.iterdir()):
+        f.replace(out / f.name)
+
+
 def run(args) -> None:
-    from .. import backend
-    from ..cli import load_tf
-    from ..observer import EyeCamera, check_eye_positions
+    eyes, out = _check_args(args)                      # bad input fails before any work
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.resolve().parent))
+    try:
+        record = _observe(args, eyes, stage)
+        _publish(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    for k, e in enumerate(record["eyes"]):
+        m = "no ideal view"
+        if "psnr" in e:
+            m = f"PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.4f}"
+            m += f", FLIP {e['flip']:.4f} at {e['flip_ppd']:.3g} px/deg" if "flip" in e else ""
+        print(f"eye {k} at ({', '.join(f'{v:g}' for v in e['eye'])}) m: {m}")
+    print(f"{out}: {len(eyes)} eye(s), metrics.json{' and zone map' if args.zone else ''}")
+
+
+def _observe(args, eyes, out: Path) -> dict:
+    """The work of :func:`run`, writing into ``out``; returns the metrics record."""
+    from .. import __version__, backend
+    from ..display_model.exr import write_lightfield
+    from ..display_model.lightfield import LightFieldRenderer
+    from ..display_model.provenance import RenderRecord
+    from ..observer import EyeCamera
     from ..observer.error_maps import write_error_maps
-    from ..observer.quality import compare_views, perceived_views
+    from ..observer.quality import eye_metrics, eye_ppd, perceived_views
+    from ..renderer.raycaster import RenderSettings
+    from ..renderer.working_set import WorkingSetSettings
     from ..store.format import write_json_atomic
 
-    eyes = check_eye_positions(args.eye)               # bad eyes fail before any rendering
-    if args.spp < 1:
-        raise LfsimError(f"--spp {args.spp} must be >= 1")
-    if args.fov is not None and not 0 < args.fov < 180:
-        raise LfsimError(f"--fov {args.fov:g} must be in (0, 180) degrees")
-    if args.zone and args.store is None:
-        raise LfsimError("--zone compares with ideal views and needs the volume: add --store")
-    images, display, extra = _light_field(args)
+    inp = _read_inputs(args)
+    display, images = inp.display, inp.images
     cams = [EyeCamera(tuple(e), resolution=args.size, fov_deg=args.fov) for e in eyes]
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
     if args.method == "mitsuba":
         import mitsuba as mi
         mi.set_variant(backend.mitsuba_variant())
 
-    record = {"backend": backend.current(), "display": display.to_dict(), "method": args.method,
-              "normalise": args.normalise, "lightfield": args.lightfield, "store": args.store,
-              "tf": args.tf, "eyes": []}
+    record = {"lfsim_version": __version__, "backend": backend.current(),
+              "display": display.to_dict(), "method": args.method, "normalise": args.normalise,
+              "lightfield": args.lightfield, "overrides": inp.overrides, "eyes": []}
     lf_renderer = None
     try:
-        if args.store is not None:
-            from ..display_model.exr import write_lightfield
-            from ..display_model.lightfield import LightFieldRenderer
-            from ..store.reader import BrickStore
-
-            store = BrickStore(args.store)
-            placement = _placement(args, store, display, extra)
-            lf_renderer = LightFieldRenderer(store, display, load_tf(args.tf), placement=placement,
-                                             resolution=args.projector_size)
-            record["placement"] = repr(placement)
+        if inp.store is not None:
+            rec = inp.record
+            settings = rec.render_settings() if rec else RenderSettings()
+            ws = rec.working_set() if rec else WorkingSetSettings()
+            culling = rec.culling if rec else True
+            size = args.projector_size if images is None else tuple(images.shape[2:0:-1])
+            lf_renderer = LightFieldRenderer(inp.store, display, inp.tf, placement=inp.placement,
+                                             resolution=size, settings=settings, working_set=ws,
+                                             culling=culling)
             if images is None:
-                images = lf_renderer.converge().images
-                write_lightfield(out / "lightfield.exr", images, display, extra={
-                    "store": str(args.store), "tf": args.tf,
-                    "placement": {"position": list(placement.position),
-                                  "rotation_deg": list(placement.rotation_deg),
-                                  "scale": placement.scale}})
-                record["lightfield"] = str(out / "lightfield.exr")
+                lf = lf_renderer.converge()
+                images = lf.images
+                rec = RenderRecord.of(inp.store, inp.placement, inp.tf, settings, ws,
+                                      culling=culling, frames=len(lf.frames))
+                write_lightfield(out / "lightfield.exr", images, display, lf.views, render=rec,
+                                 extra={"backend": backend.current()})
+                record["lightfield"] = str(Path(args.output) / "lightfield.exr")
+            record.update(store={"path": str(args.store),
+                                 "content_digest": inp.store.manifest["content_digest"]},
+                          placement=inp.placement.to_dict(), tf=inp.tf.to_dict(),
+                          renderer={"settings": asdict(settings), "working_set": asdict(ws),
+                                    "culling": culling})
         seen = perceived_views(display, images, cams, method=args.method,
                                normalise=args.normalise, spp=args.spp)
         for k, (cam, view) in enumerate(zip(cams, seen)):
             entry = {"eye": list(cam.position), "camera": repr(cam),
                      "files": _save_rgb(out, f"eye_{k:02d}_predicted", view)}
             if lf_renderer is not None:
-                from ..observer.ideal import ideal_views, screen_mask
+                from ..observer.ideal import ideal_views
 
                 ideal = ideal_views(lf_renderer.renderer, [cam], display.screen_size)[0]
                 entry["files"] += _save_rgb(out, f"eye_{k:02d}_ideal", ideal)
                 if ideal.max() > 0:
-                    entry.update(compare_views(view, ideal, with_flip=not args.no_flip,
-                                               mask=screen_mask(cam, display.screen_size)))
+                    entry.update(eye_metrics(view, ideal, cam, display.screen_size,
+                                             with_flip=not args.no_flip))
                     maps = write_error_maps(out, f"eye_{k:02d}", view, ideal,
-                                            with_flip=not args.no_flip)
+                                            with_flip=not args.no_flip,
+                                            ppd=eye_ppd(cam, display.screen_size))
                     entry["files"] += [p.name for p in maps.values()]
                 else:
                     entry["note"] = "the ideal view is black (volume not in view): no metrics"
@@ -208,18 +356,14 @@ def run(args) -> None:
                                     normalise=args.normalise, with_flip=not args.no_flip)
             plot_zone_map(zone, out / "zone.png")
             zone.write_json(out / "zone.json")
-            record["zone"] = {"files": ["zone.png", "zone.json"], "best_ssim": zone.best("ssim")}
+            record["zone"] = {"files": ["zone.png", "zone.json"],
+                              "resolution": list(args.zone_size),
+                              "best_ssim_in_zone": zone.best("ssim")}
     finally:
         if lf_renderer is not None:
             lf_renderer.close()
     write_json_atomic(out / "metrics.json", _jsonable(record))
-    for k, e in enumerate(record["eyes"]):
-        m = "no ideal view"
-        if "psnr" in e:
-            m = f"PSNR {e['psnr']:.2f} dB, SSIM {e['ssim']:.4f}"
-            m += f", FLIP {e['flip']:.4f}" if "flip" in e else ""
-        print(f"eye {k} at ({', '.join(f'{v:g}' for v in e['eye'])}) m: {m}")
-    print(f"{out}: {len(cams)} eye(s), metrics.json{' and zone map' if args.zone else ''}")
+    return record
 
 
 def _jsonable(v):

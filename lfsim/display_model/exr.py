@@ -23,8 +23,14 @@ channels ``R, G, B, A`` (premultiplied, linear, rows top first: pixel ``(i, j)``
 ``lfsim.display.observer``          V3d, the virtual observer ``V`` (m)
 ``lfsim.display.h``                 float, Eq. 1's ``h`` (EXR floats are 32-bit: the exact
                                     value is in the JSON)
+``lfsim.render``                    string, JSON of the :class:`.provenance.RenderRecord`
+                                    (placement, transfer function control points, renderer
+                                    settings, store path and digest, lfsim version), if given
 ``lfsim.extra``                     string, JSON of the caller's ``extra`` dict, if any
 ==================================  =====================================================
+
+A reader gets a one-line :class:`LfsimError` for a file that lacks these attributes, holds JSON
+that does not parse, or a projector index that is not an integer of the display.
 
 Pixels are stored as float32 (``dtype='float32'``, the default: bit-exact round trip) or half
 (``dtype='float16'``: half the size, 11-bit mantissa, values above 65504 are refused). Files are
@@ -44,6 +50,7 @@ import numpy as np
 from .. import _atomic
 from ..errors import LfsimError
 from .display import Display
+from .provenance import HEADER, RenderRecord
 
 _DTYPES = {"float32": np.float32, "float16": np.float16}
 _HALF_MAX = float(np.finfo(np.float16).max)
@@ -55,7 +62,8 @@ def part_name(index: int, count: int) -> str:
 
 
 def write_lightfield(path: str | Path, images, display: Display, views: Sequence[int] | None = None,
-                     *, extra: dict[str, Any] | None = None, dtype: str = "float32") -> Path:
+                     *, render: RenderRecord | None = None, extra: dict[str, Any] | None = None,
+                     dtype: str = "float32") -> Path:
     """Write projector images as a multi-part EXR, atomically.
 
     Parameters
@@ -69,8 +77,11 @@ def write_lightfield(path: str | Path, images, display: Display, views: Sequence
     views : sequence of int, optional
         Projector index of each image (default ``0 .. n_views-1``, which must then equal the
         display's projector count).
+    render : RenderRecord, optional
+        How the images were rendered (:mod:`.provenance`), stored as ``lfsim.render``; what
+        ``lfsim observe`` needs to compare them with ideal views.
     extra : dict, optional
-        JSON-serialisable metadata (renderer settings, volume name) stored in every part.
+        Further JSON-serialisable metadata (backend, frame count) stored in every part.
     dtype : {'float32', 'float16'}
         Pixel type in the file.
 
@@ -90,6 +101,8 @@ def write_lightfield(path: str | Path, images, display: Display, views: Sequence
         header.update(compression=OpenEXR.ZIP_COMPRESSION, type=OpenEXR.scanlineimage)
         if extra_json is not None:
             header["lfsim.extra"] = extra_json
+        if render is not None:
+            header[HEADER] = render.to_json()
         name = part_name(view, display.projector_count)
         parts.append(OpenEXR.Part(header, {"RGBA": np.ascontiguousarray(images[k])}, name=name))
     path = Path(path)
@@ -124,13 +137,41 @@ def read_lightfield(path: str | Path) -> tuple[np.ndarray, Display, list[int], l
     if not headers or any("lfsim.display" not in h for h in headers):
         raise LfsimError(f"{path}: not an lfsim light field (a part lacks 'lfsim.display'); "
                          "write it with lfsim.display_model.exr.write_lightfield")
-    display = Display.from_dict(json.loads(headers[0]["lfsim.display"]), source=str(path))
-    views = [int(h["lfsim.projector.index"]) for h in headers]
+    display = Display.from_dict(_json(headers[0]["lfsim.display"], path, "lfsim.display"),
+                                source=str(path))
+    views = [_index(h, display, path) for h in headers]
     images = np.stack([_rgba(p, path) for p in f.parts])
     return images, display, views, headers
 
 
+def read_render_record(path: str | Path, headers: list[dict]) -> RenderRecord:
+    """The :class:`RenderRecord` in ``headers`` (from :func:`read_lightfield` of ``path``); a file
+    written without one is an :class:`LfsimError`."""
+    if HEADER not in headers[0]:
+        raise LfsimError(f"{path}: no {HEADER} header (placement, transfer function, store): it "
+                         "was not written by lfsim lightfield; re-render it, or give --store "
+                         "and --display to observe and render the light field there")
+    return RenderRecord.from_json(headers[0][HEADER], str(path))
+
+
 # -- helpers ---------------------------------------------------------------------------------
+def _json(text, path: Path, key: str):
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise LfsimError(f"{path}: the {key} header is not valid JSON ({e}); re-write the "
+                         "file with lfsim.display_model.exr.write_lightfield") from None
+
+
+def _index(header: dict, display: Display, path: Path) -> int:
+    v = header.get("lfsim.projector.index")
+    if not isinstance(v, (int, np.integer)) or isinstance(v, bool) \
+            or not 0 <= v < display.projector_count:
+        raise LfsimError(f"{path}: part {header.get('name', '?')!r} has projector index {v!r}; "
+                         f"expected an integer in [0, {display.projector_count - 1}]")
+    return int(v)
+
+
 def _check_images(images, display: Display, views, dtype: str) -> tuple[np.ndarray, list[int]]:
     """Validate shape, view list and values; return the images in the file's dtype."""
     if dtype not in _DTYPES:

@@ -105,6 +105,24 @@ class Placement:
         room = np.array([display.screen_width, display.screen_height, depth])
         return cls(rotation_deg=rotation_deg, scale=float(margin * np.min(room / extent)))
 
+    # -- serialisation ---------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """``{'position': [x, y, z], 'rotation_deg': [rx, ry, rz], 'scale': s}`` (m, deg, m)."""
+        return {"position": list(self.position), "rotation_deg": list(self.rotation_deg),
+                "scale": self.scale}
+
+    @classmethod
+    def from_dict(cls, d, source: str = "placement") -> Placement:
+        """Inverse of :meth:`to_dict`; a missing or unknown key is an :class:`LfsimError`."""
+        keys = ("position", "rotation_deg", "scale")
+        if not isinstance(d, dict) or set(d) != set(keys):
+            raise LfsimError(f"{source}: a placement is a table with exactly the keys "
+                             f"{', '.join(keys)} (got {d!r})")
+        try:
+            return cls(tuple(d["position"]), tuple(d["rotation_deg"]), float(d["scale"]))
+        except (TypeError, ValueError):
+            raise LfsimError(f"{source}: placement values must be numbers (got {d!r})") from None
+
     def __repr__(self) -> str:
         p, r = self.position, self.rotation_deg
         return (f"Placement(position=({p[0]:g}, {p[1]:g}, {p[2]:g}) m, "

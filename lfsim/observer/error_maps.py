@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from .metrics import _pair, flip_map  # noqa: F401  (flip_map: part of this module's interface)
+from .metrics import FLIP_DEFAULT_PPD, _pair, flip_map  # noqa: F401  (flip_map: interface)
 
 
 def difference_map(predicted, ideal) -> np.ndarray:
@@ -49,14 +49,16 @@ def save_map(path, values, *, title: str, label: str, cmap: str = "magma",
     return path
 
 
-def write_error_maps(out_dir, stem: str, predicted, ideal, *, with_flip: bool = True) -> dict:
-    """Write ``STEM_diff.png`` (and ``STEM_flip.png``) into ``out_dir``; returns
-    ``{'diff': path, 'flip': path}``."""
+def write_error_maps(out_dir, stem: str, predicted, ideal, *, with_flip: bool = True,
+                     ppd: float = FLIP_DEFAULT_PPD) -> dict:
+    """Write ``STEM_diff.png`` (and ``STEM_flip.png``, FLIP at ``ppd`` pixels per degree: the
+    eye's, :func:`.quality.eye_ppd`) into ``out_dir``; returns ``{'diff': path, 'flip': path}``."""
     out_dir = Path(out_dir)
     paths = {"diff": save_map(out_dir / f"{stem}_diff.png", difference_map(predicted, ideal),
                               title=f"{stem}: |predicted - ideal| (mean over RGB)",
                               label="absolute difference (linear image units)", cmap="viridis")}
     if with_flip:
-        paths["flip"] = save_map(out_dir / f"{stem}_flip.png", flip_map(predicted, ideal),
-                                 title=f"{stem}: HDR-FLIP error", label="FLIP error", vmax=1.0)
+        paths["flip"] = save_map(out_dir / f"{stem}_flip.png", flip_map(predicted, ideal, ppd=ppd),
+                                 title=f"{stem}: HDR-FLIP error at {ppd:.3g} px/deg",
+                                 label="FLIP error", vmax=1.0)
     return paths

@@ -3,10 +3,17 @@
 All take ``(H, W)`` or ``(H, W, C)`` arrays, the test image first and the reference second, and a
 ``data_range`` (default: the reference's peak, so linear radiance images need no scaling). SSIM is
 scikit-image's (``channel_axis`` for colour, Gaussian-weighted as in Wang et al. 2004); FLIP is
-NVIDIA's ``flip-evaluator`` (HDR mode on linear images), imported lazily.
+NVIDIA's ``flip-evaluator`` (HDR mode on linear images), imported lazily, called as its
+documentation orders the arguments: ``evaluate(reference, test, "HDR")``.
+
+FLIP's spatial filters depend on how many image pixels one degree of visual angle covers
+(``ppd``); :func:`pixels_per_degree` gives it for an eye image, so a 48-pixel-wide eye is not
+judged as if it were a 4K monitor at arm's length (FLIP's default, 67 ppd).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -43,15 +50,41 @@ def ssim(test, reference, data_range: float | None = None) -> float:
     from skimage.metrics import structural_similarity
 
     t, r = _pair(test, reference)
+    if min(t.shape[:2]) < 7:
+        raise LfsimError(f"SSIM needs images of at least 7x7 pixels (its window; got "
+                         f"{t.shape[1]}x{t.shape[0]}, the screen's box in the eye image); use a "
+                         "larger eye resolution or a narrower field of view")
     kw = {"channel_axis": -1} if t.ndim == 3 else {}
     return float(structural_similarity(t, r, data_range=_range(r, data_range),
                                        gaussian_weights=True, sigma=1.5,
                                        use_sample_covariance=False, **kw))
 
 
-def flip_map(test, reference, data_range: float | None = None, ppd: float = 67.0) -> np.ndarray:
+#: FLIP's own default: a 0.7 m wide 4K monitor seen from 0.7 m
+FLIP_DEFAULT_PPD = 67.0
+
+
+def pixels_per_degree(width_px: int, fov_deg: float) -> float:
+    """Pixels per degree of visual angle at the centre of a pinhole image ``width_px`` wide with
+    horizontal field of view ``fov_deg`` (degrees).
+
+    The focal length is ``f = (W / 2) / tan(fov / 2)`` pixels; one degree at the image centre
+    covers ``f tan(1 deg) ~ f pi / 180`` pixels. This is FLIP's ``ppd = d (r / w) pi / 180`` with
+    the image plane as the monitor: at distance ``d = f`` a monitor ``w = 2 f tan(fov / 2)`` wide
+    holds ``r = W`` pixels. (For an eye at distance ``d`` from a screen of width ``w`` that spans
+    ``r`` of its pixels, the same number.)
+    """
+    if not (width_px >= 1 and 0 < fov_deg < 180):
+        raise LfsimError(f"pixels per degree needs width >= 1 px and fov in (0, 180) deg "
+                         f"(got {width_px!r}, {fov_deg!r})")
+    return float(width_px / 2 / math.tan(math.radians(fov_deg) / 2) * math.pi / 180)
+
+
+def flip_map(test, reference, data_range: float | None = None,
+             ppd: float = FLIP_DEFAULT_PPD) -> np.ndarray:
     """Per-pixel HDR-FLIP error ``(H, W)`` of linear RGB ``(H, W, 3)`` images, both divided by
-    ``data_range`` first (default the reference's peak); ``ppd`` is pixels per degree."""
+    ``data_range`` first (default the reference's peak); ``ppd`` is pixels per degree
+    (:func:`pixels_per_degree` for an eye image)."""
     try:
         import flip_evaluator
     except ImportError:
@@ -60,6 +93,8 @@ def flip_map(test, reference, data_range: float | None = None, ppd: float = 67.0
     if t.ndim != 3 or t.shape[-1] != 3:
         raise LfsimError(f"FLIP compares RGB images (H, W, 3) (got shape {t.shape})")
     s = _range(r, data_range)
+    if not (math.isfinite(ppd) and ppd > 0):
+        raise LfsimError(f"FLIP needs pixels per degree > 0 (got {ppd!r})")
     err, _, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),
                                         np.clip(t / s, 0, None).astype(np.float32), "HDR",
                                         inputsRGB=False, applyMagma=False,
@@ -67,6 +102,6 @@ def flip_map(test, reference, data_range: float | None = None, ppd: float = 67.0
     return np.asarray(err, np.float32).reshape(t.shape[:2])
 
 
-def flip(test, reference, data_range: float | None = None, ppd: float = 67.0) -> float:
+def flip(test, reference, data_range: float | None = None, ppd: float = FLIP_DEFAULT_PPD) -> float:
     """Mean HDR-FLIP error (0 identical, larger worse): the mean of :func:`flip_map`."""
     return float(flip_map(test, reference, data_range, ppd).mean())

@@ -44,7 +44,7 @@ import numpy as np
 from ..errors import LfsimError
 from .eye import EyeCamera
 from .ideal import screen_mask
-from .metrics import flip, psnr, ssim
+from .metrics import FLIP_DEFAULT_PPD, flip, pixels_per_degree, psnr, ssim
 
 #: white-view level (fraction of its peak) below which no projector reaches the eye: shown black
 DARK = 1e-3
@@ -95,9 +95,11 @@ def _predict(display, rgb, cams, method, diffuser, spp) -> np.ndarray:
 
 
 def compare_views(predicted, ideal, *, mask=None, with_flip: bool = True,
-                  data_range: float | None = None) -> dict:
+                  data_range: float | None = None, ppd: float = FLIP_DEFAULT_PPD) -> dict:
     """PSNR (dB), SSIM and (optionally) mean FLIP of ``predicted`` against ``ideal``, both
-    ``(H, W, 3)``; ``data_range`` defaults to the ideal's peak (see :mod:`.metrics`).
+    ``(H, W, 3)``; ``data_range`` defaults to the ideal's peak (see :mod:`.metrics`), ``ppd`` is
+    FLIP's pixels per degree. For an eye image use :func:`eye_metrics`, which sets both the mask
+    and ``ppd`` from the camera.
 
     ``mask`` (``(H, W)`` bool, e.g. :func:`.ideal.screen_mask`) crops both to its bounding box
     first, so the black surround of a distant screen does not inflate the scores: eyes at
@@ -111,8 +113,26 @@ def compare_views(predicted, ideal, *, mask=None, with_flip: bool = True,
         predicted, ideal = np.asarray(predicted)[box], np.asarray(ideal)[box]
     out = {"psnr": psnr(predicted, ideal, data_range), "ssim": ssim(predicted, ideal, data_range)}
     if with_flip:
-        out["flip"] = flip(predicted, ideal, data_range)
+        out["flip"] = flip(predicted, ideal, data_range, ppd)
     return out
+
+
+def eye_ppd(camera: EyeCamera, screen_size: tuple[float, float]) -> float:
+    """Pixels per degree of ``camera``'s image (its width and field of view on this screen; an
+    automatic field of view depends on the eye's distance), :func:`.metrics.pixels_per_degree`."""
+    return pixels_per_degree(camera.resolution[0], camera.fov_for(screen_size))
+
+
+def eye_metrics(predicted, ideal, camera: EyeCamera, screen_size: tuple[float, float], *,
+                with_flip: bool = True) -> dict:
+    """The metrics of one eye as every caller reports them (``lfsim observe``, zone maps,
+    :func:`quality_check` with a camera, the demo): :func:`compare_views` over the bounding box of
+    the eye's :func:`.ideal.screen_mask`, FLIP at the eye's own :func:`eye_ppd`. Returns
+    ``{'psnr', 'ssim'[, 'flip'], 'flip_ppd', 'resolution'}``."""
+    ppd = eye_ppd(camera, screen_size)
+    out = compare_views(predicted, ideal, mask=screen_mask(camera, screen_size),
+                        with_flip=with_flip, ppd=ppd)
+    return {**out, "flip_ppd": ppd, "resolution": list(camera.resolution)}
 
 
 # -- mis-calibration -----------------------------------------------------------------------------
@@ -211,10 +231,21 @@ class QualityReport:
 
 
 def quality_check(predicted, ideal, thresholds: QualityThresholds = DEFAULT_THRESHOLDS, *,
-                  with_flip: bool = False) -> QualityReport:
+                  with_flip: bool = False, camera: EyeCamera | None = None,
+                  screen_size: tuple[float, float] | None = None) -> QualityReport:
     """Hold the perceived view ``predicted`` (:func:`perceived_views`) to ``thresholds`` against
-    the ideal view (:func:`.ideal.ideal_views`), both ``(H, W, 3)``."""
-    m = compare_views(predicted, ideal, with_flip=with_flip or thresholds.max_flip is not None)
+    the ideal view (:func:`.ideal.ideal_views`), both ``(H, W, 3)``.
+
+    With the eye's ``camera`` and the display's ``screen_size`` the metrics are exactly those
+    ``lfsim observe`` reports (:func:`eye_metrics`: screen-mask box, FLIP at the eye's ppd).
+    Without them the whole images are compared (FLIP at 67 ppd), as the default thresholds were
+    calibrated (see the module docstring).
+    """
+    flip_too = with_flip or thresholds.max_flip is not None
+    if (camera is None) != (screen_size is None):
+        raise LfsimError("quality_check: give both camera and screen_size (or neither)")
+    m = (compare_views(predicted, ideal, with_flip=flip_too) if camera is None
+         else eye_metrics(predicted, ideal, camera, screen_size, with_flip=flip_too))
     ok = m["psnr"] >= thresholds.min_psnr and m["ssim"] >= thresholds.min_ssim
     if thresholds.max_flip is not None:
         ok = ok and m["flip"] <= thresholds.max_flip

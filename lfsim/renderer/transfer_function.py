@@ -120,6 +120,21 @@ class TransferFunction:
         kwargs = {k: d[k] for k in (*_ATTRIBUTES, "value_range", "description") if k in d}
         return cls(name=label, **kwargs)
 
+    def to_dict(self) -> dict:
+        """Every control point, the value range, name and description as JSON-able lists:
+        ``TransferFunction.from_dict(tf.to_dict()) == tf`` (floats round-trip exactly)."""
+        out = {"type": "piecewise_linear", "name": self.name, "description": self.description}
+        out.update({a: [list(p) for p in getattr(self, a)] for a in _ATTRIBUTES})
+        if self.value_range is not None:
+            out["value_range"] = list(self.value_range)
+        return out
+
+    def same_function(self, other: "TransferFunction") -> bool:
+        """True if ``other`` has the same control points and value range (name and description
+        aside): the two render identical images."""
+        strip = lambda d: {k: v for k, v in d.items() if k not in ("name", "description")}  # noqa: E731
+        return strip(self.to_dict()) == strip(other.to_dict())
+
     @classmethod
     def from_toml(cls, path: str | Path) -> "TransferFunction":
         """Load a TOML file (keys as in the module docstring); ``name`` defaults to the file stem."""

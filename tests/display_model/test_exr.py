@@ -138,3 +138,68 @@ def test_read_errors(tmp_path):
                  {"RGBA": np.zeros((2, 2, 4), np.float32)}).write(str(tmp_path / "plain.exr"))
     with pytest.raises(LfsimError, match="not an lfsim light field"):
         exr.read_lightfield(tmp_path / "plain.exr")
+
+
+# -- the render record (lfsim.render) and malformed headers -----------------------------------
+def _record():
+    from lfsim.display_model import Placement
+    from lfsim.display_model.provenance import RenderRecord
+    from lfsim.renderer.transfer_function import TransferFunction
+
+    return RenderRecord(Placement((0.1, 0.0, -0.02), (0.0, 30.0, 0.0), 0.43),
+                        TransferFunction.preset("ct_bone"), "stores/embryo.lfs", "ab" * 32,
+                        {"settings": {"step": 0.5, "traversal": "kd_restart"},
+                         "working_set": {"voxels_per_pixel": 2.0}, "culling": False,
+                         "frames": 3, "overlay": None}, "9.9.9")
+
+
+def test_render_record_round_trips_every_control_point(tmp_path, small):
+    from lfsim.renderer.transfer_function import TransferFunction
+
+    rec = _record()
+    path = exr.write_lightfield(tmp_path / "lf.exr", _images(1), small, [2], render=rec)
+    _, _, _, headers = exr.read_lightfield(path)
+    got = exr.read_render_record(path, headers)
+    assert got.placement == rec.placement and got.store_digest == "ab" * 32
+    # the full control points, not a preset name: equal to the preset as loaded from its TOML
+    assert got.tf == TransferFunction.preset("ct_bone")
+    assert json.loads(headers[0]["lfsim.render"])["transfer_function"]["extinction"] == \
+        [list(p) for p in TransferFunction.preset("ct_bone").extinction]
+    assert got.version == "9.9.9" and got.culling is False
+    s, ws = got.render_settings(), got.working_set()
+    assert (s.step, s.traversal, ws.voxels_per_pixel) == (0.5, "kd_restart", 2.0)
+
+
+def _rewrite(src, dst, edit):
+    """Copy an EXR, applying ``edit(header)`` to every part's header."""
+    import OpenEXR
+
+    f = OpenEXR.File(str(src))
+    parts = []
+    for p in f.parts:
+        h = dict(p.header)
+        edit(h)
+        parts.append(OpenEXR.Part(h, {"RGBA": p.channels["RGBA"].pixels}, name=p.name()))
+    OpenEXR.File(parts).write(str(dst))
+    return dst
+
+
+@pytest.mark.parametrize("edit, match, record", [
+    (lambda h: h.pop("lfsim.render"), "no lfsim.render header", True),
+    (lambda h: h.update({"lfsim.render": "{not json"}), "lfsim.render header is not valid JSON",
+     True),
+    (lambda h: h.update({"lfsim.render": '{"placement": {}}'}), "exactly the keys", True),
+    (lambda h: h.update({"lfsim.display": "[1, 2"}), "lfsim.display header is not valid JSON",
+     False),
+    (lambda h: h.update({"lfsim.projector.index": "2"}), "projector index '2'", False),
+    (lambda h: h.update({"lfsim.projector.index": 2.5}), "projector index 2.5", False),
+    (lambda h: h.update({"lfsim.projector.index": 99}), "projector index 99", False),
+])
+def test_malformed_headers_are_one_line_errors(tmp_path, small, edit, match, record):
+    good = exr.write_lightfield(tmp_path / "lf.exr", _images(1), small, [2], render=_record())
+    bad = _rewrite(good, tmp_path / "bad.exr", edit)
+    with pytest.raises(LfsimError, match=match) as e:
+        _, _, _, headers = exr.read_lightfield(bad)
+        if record:
+            exr.read_render_record(bad, headers)
+    assert "\n" not in str(e.value) and str(bad) in str(e.value)
