@@ -1,5 +1,10 @@
 """Pre-integration (SPEC Eq. 2): tables against quadrature, the Dr.Jit record against the NumPy
-reference, Beer–Lambert, the τ → 0 limit, and updates without recompiling."""
+reference, Beer–Lambert, the τ → 0 limit, and updates without recompiling.
+
+The switch ε is the SPEC's (Eq. 2), not read from the module, so a changed ε in the code fails the
+quadrature tests here. The Dr.Jit-vs-NumPy comparisons share the tables by design (they test the
+float32 kernel against the float64 reference of the same tables); the kernel's independent check
+against quadrature of the TF is ``test_preintegration_quadrature.py``."""
 
 from __future__ import annotations
 
@@ -10,7 +15,7 @@ from scipy.integrate import quad
 
 from lfsim import backend
 from lfsim.errors import LfsimError
-from lfsim.renderer import EPSILON, PreintegratedTF, TransferFunction, preintegrate, segment_reference
+from lfsim.renderer import PreintegratedTF, TransferFunction, preintegrate, segment_reference
 
 #: control points on the nodes of a 1025-node table, so the table interpolant *is* the TF
 ON_NODES = TransferFunction.from_dict({
@@ -20,6 +25,7 @@ ON_NODES = TransferFunction.from_dict({
     "refraction": [[0.0, 1.0], [0.5, 1.3], [1.0, 1.1]],
 })
 ATTRS = ("extinction", "importance", "refraction")
+SPEC_EPSILON = 1e-4     # SPEC §3, Eq. 2 (the switch the code must implement; not imported from it)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +70,7 @@ def test_segment_averages_equal_quadrature():
     got = {"extinction": -np.log1p(-alpha) / d, "importance": imp, "refraction": ior}
     for k in range(len(u0)):
         for attr in ATTRS:
-            if abs(u1[k] - u0[k]) > EPSILON:
+            if abs(u1[k] - u0[k]) > SPEC_EPSILON:
                 want = _average_quad(ON_NODES, attr, u0[k], u1[k])
             else:                                           # SPEC Eq. 2: the point value
                 want = float(ON_NODES.evaluate(attr, np.clip(u1[k], 0, 1)))
@@ -79,7 +85,7 @@ def test_tiny_segments_approach_the_true_average():
         _, _, imp, _ = segment_reference(tables, u0, u0 + du, np.ones_like(u0))
         want = [_average_quad(ON_NODES, "importance", a, a + du) for a in u0]
         slope = 0.8 / 0.625
-        np.testing.assert_allclose(imp, want, atol=slope * EPSILON / 2 + 1e-12)
+        np.testing.assert_allclose(imp, want, atol=slope * SPEC_EPSILON / 2 + 1e-12)
 
 
 def test_control_points_off_the_nodes_cost_little():
@@ -138,7 +144,7 @@ def _compare_with_reference(m, tf, s0, s1, d, value_range):
     s0, s1 = (np.asarray(m.Float(s), np.float64) for s in (s0, s1))   # compare at float32 inputs
     want = segment_reference(preintegrate(tf), s0, s1, d, value_range=value_range)
     du = np.abs(s1 - s0) / (value_range[1] - value_range[0])
-    keep = np.abs(du / EPSILON - 1) > 1e-3      # float32 and float64 may take different sides of ε
+    keep = np.abs(du / SPEC_EPSILON - 1) > 1e-3      # float32 and float64 may take different sides of ε
     for k, (g, w) in enumerate(zip(got, want)):
         assert np.all(np.isfinite(g))
         np.testing.assert_allclose(g[keep], w[keep], atol=3e-6, rtol=2e-5, err_msg=f"output {k}")

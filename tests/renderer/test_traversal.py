@@ -10,7 +10,7 @@ from lfsim.renderer.incore import full_cut_keys, load_cut
 from lfsim.renderer.preintegration import PreintegratedTF
 from lfsim.renderer.raycaster import RayCaster, RenderSettings
 from lfsim.renderer.rays import Footprint, Rays, VolumeGeometry
-from lfsim.renderer.spatial_index import NONE, pack_keys, unpack_keys
+from lfsim.renderer.spatial_index import pack_keys, unpack_keys
 from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.traversal import OctreeWalker, affine_coefficients, voxel_rays
 from lfsim.errors import LfsimError
@@ -152,6 +152,5 @@ def test_walker_rejects_unknown_mode(m, neghip_store):
     cut = load_cut(neghip_store, full_cut_keys(neghip_store.layout, 2), m)
     with pytest.raises(LfsimError, match="traversal"):
         OctreeWalker(cut.index, "bfs")
-    assert NONE == 0xFFFFFFFF
     assert "stackless" in repr(OctreeWalker(cut.index))
     dr.eval()

@@ -68,18 +68,36 @@ def test_uint8_bricks_reassemble_the_level_exactly(embryo_store):
         np.testing.assert_array_equal(a[~np.isnan(a)], lossless[~np.isnan(a)])
 
 
+def _brick_steps(level: np.ndarray, B: int, a: int, P: int, grid) -> np.ndarray:
+    """The SPEC §5 step of each brick, from the lossless level (not from the store): the span of
+    the brick's window (interior + apron, edge-clamped) over 255, or 1 for an integer span ≤ 255."""
+    lvl = level.astype(np.float64)
+    full = np.pad(lvl, [(a, g * B - n + a) for g, n in zip(grid, lvl.shape)], mode="edge")
+    steps = np.empty(grid)
+    for z, y, x in np.ndindex(*grid):
+        w = full[z * B:z * B + P, y * B:y * B + P, x * B:x * B + P]
+        span = w.max() - w.min()
+        steps[z, y, x] = 1.0 if span <= 255 else span / 255
+    return steps
+
+
 def test_8bit_error_within_half_a_step(headsq_store):
+    """|decoded − lossless| ≤ half of the step computed from the data (a store whose step were
+    span/254 would exceed it by span/508 − span/510, ≈ 0.03 on headsq's wider bricks)."""
     src, store = headsq_store
     lay = store.layout
+    B, a, P = lay.brick, lay.apron, lay.padded
     for level in range(lay.levels):
         lossless = store.read_level(level).astype(np.float64)
-        a = store.assemble_level(level)
-        B = lay.brick
-        scale = np.repeat(np.repeat(np.repeat(store.index[level].scale, B, 0), B, 1), B, 2)
-        scale = scale[tuple(slice(0, n) for n in a.shape)]
-        kept = ~np.isnan(a)
-        err = np.abs(a[kept] - lossless[kept])
-        assert (err <= scale[kept] / 2 + 1e-3 * scale[kept] + 1e-4).all(), f"level {level}"
+        a_lvl = store.assemble_level(level)
+        step = _brick_steps(lossless, B, a, P, lay.grid(level))
+        step = np.repeat(np.repeat(np.repeat(step, B, 0), B, 1), B, 2)
+        step = step[tuple(slice(0, n) for n in a_lvl.shape)]
+        kept = ~np.isnan(a_lvl)
+        err = np.abs(a_lvl[kept] - lossless[kept])
+        # float32 decoding of values ≤ 3926: a few ulps (2.4e-4 each)
+        assert (err <= step[kept] / 2 + 1e-3).all(), f"level {level}: max excess " \
+            f"{(err - step[kept] / 2).max():.4g}"
         assert err.max() > 0  # 16-bit range: the encoding is lossy here, so the test means something
     q = store.manifest["levels"][0]["quantization_error"]
     assert 0 < q["rms"] <= q["max_abs"] <= 3926 / 510 + 1e-3
