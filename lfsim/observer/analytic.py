@@ -1,18 +1,23 @@
 """The analytic observer: the Mitsuba model evaluated directly in plain Dr.Jit (no Mitsuba).
 
-For every eye pixel: the pixel's ray meets the screen at ``X``; every projector ``E`` whose beam
-through ``X`` can reach the eye contributes
+For every eye pixel: the pixel's ray meets the screen at ``X``; every centre of projection ``E'``
+seen from the screen (:meth:`.Display.virtual_centres`: a projector directly, or its mirror image
+through the side mirrors) that lights ``X`` and whose beam through ``X`` can reach the eye
+contributes
 
-    L += img_E(i, j) * lobe(X - E, eye - X)          (lobe: :func:`.diffuser.lobe`)
+    L += img_k(i, j) * lobe(X - E', eye - X)          (lobe: :func:`.diffuser.lobe`)
 
-where ``(i, j)`` are the continuous pixel coordinates of ``X`` (:meth:`Projector.screen_to_pixel`,
-the same for all projectors, whose images all cover the screen) and ``img_E`` is read with
-bilinear filtering, edges clamped, as Mitsuba's ``bitmap`` texture does. Because the horizontal
-lobe is narrow, only a few projectors contribute: the beam slope ``a_E = (X_x - E_x) / (X_z - E_z)``
-falls monotonically along the row, so a binary search finds the first projector within
+where ``k`` is the centre's physical projector and ``(i, j)`` the continuous pixel coordinates of
+``X``'s unfolded point ``x_u = sign * X_x + shift`` in that projector's image
+(:class:`.projectors.VirtualCentre`, :meth:`.Projector.screen_to_pixel`), read with bilinear
+filtering, edges clamped, as Mitsuba's ``bitmap`` texture does. A centre lights ``X`` only inside
+its ``screen_range`` (the projector's frustum, folded). Because the horizontal lobe is narrow,
+only a few centres contribute: the beam slope ``a_E = (X_x - E'_x) / (X_z - E'_z)`` falls
+monotonically along the (sorted) virtual row, so a binary search finds the first centre within
 ``Diffuser.horizontal_reach`` of the eye's slope ``a_eye = (eye_x - X_x) / (eye_z - X_z)``, and the
-loop stops at the last one (exact for a box profile, < 1e-9 of the peak for a Gaussian). Rays
-missing the screen see the ambient radiance; screen points add ``ambient_reflectance * ambient``.
+loop stops at the last one (exact for a box profile, < 1e-9 of the peak for a Gaussian). The
+screen emits only within the display's FOV (:class:`.diffuser.Diffuser`). Rays missing the screen
+see the ambient radiance; screen points add ``ambient_reflectance * ambient``.
 
 All eyes of a batch are evaluated in one kernel (lanes: eye, then row, then column).
 """
@@ -117,12 +122,16 @@ def predict_radiance(display, images, cameras: Sequence[EyeCamera], *,
                          math.tan(math.radians(c.fov_for(display.screen_size)) / 2)]
                         for c in cams], dtype=np.float32)                       # (K, 13)
     eyes = m.Float(per_eye.ravel())
-    pos = display.projector_positions.astype(np.float32)
-    ex, ez = m.Float(pos[:, 0]), m.Float(pos[:, 2])
-    ey = m.Float(pos[:, 1])
     tex = images.texels
-    a_row = (0.0 - pos[:, 0]) / (0.0 - pos[:, 2])
-    monotone = bool(np.all(np.diff(a_row) < 0)) if n_proj > 1 else True
+
+    # ---- the virtual row: centre E', its projector, unfolding and lit screen interval -------
+    row = _centre_table(display)
+    n_c = row.shape[0]
+    ex, ey, ez = (m.Float(row[:, c]) for c in range(3))
+    proj_of = m.UInt32(row[:, 3].astype(np.uint32))
+    sign, shift, lit_lo, lit_hi, u0, du = (m.Float(row[:, c]) for c in range(4, 10))
+    a_row = (0.0 - row[:, 0]) / (0.0 - row[:, 2])
+    monotone = bool(np.all(np.diff(a_row) < 0)) if n_c > 1 else True
 
     # ---- lane -> (eye, pixel) -> ray -> screen point X ------------------------------------
     lane = dr.arange(m.UInt32, len(cams) * W * H)
@@ -142,48 +151,54 @@ def predict_radiance(display, images, cameras: Sequence[EyeCamera], *,
     on = (d.z < 0) & (dr.abs(x.x) <= sw / 2) & (dr.abs(x.y) <= sh / 2)
     to_eye = o - x
 
-    # ---- bilinear footprint of X in every image (the same pixel grid for all projectors) ---
-    fi = dr.clip((x.x + sw / 2) * (nx / sw) - 0.5, -0.5, nx - 0.5)
+    # ---- the image row of X (the same for every projector) ------------------------------
     fj = dr.clip((sh / 2 - x.y) * (ny / sh) - 0.5, -0.5, ny - 0.5)
-    i0f, j0f = dr.floor(fi), dr.floor(fj)
-    wi, wj = fi - i0f, fj - j0f
-    i0 = m.UInt32(dr.maximum(i0f, 0.0))
+    j0f = dr.floor(fj)
+    wj = fj - j0f
     j0 = m.UInt32(dr.maximum(j0f, 0.0))
-    i1 = m.UInt32(dr.minimum(i0f + 1.0, nx - 1.0))
     j1 = m.UInt32(dr.minimum(j0f + 1.0, ny - 1.0))
 
-    # ---- the contributing projectors: binary search on the beam slope --------------------
+    # ---- the contributing centres: binary search on the beam slope -----------------------
     reach = float(diffuser.horizontal_reach)
     a_eye = to_eye.x / to_eye.z
 
-    def slope(k):
-        return (x.x - dr.gather(m.Float, ex, k)) / (x.z - dr.gather(m.Float, ez, k))
+    def slope(c):
+        return (x.x - dr.gather(m.Float, ex, c)) / (x.z - dr.gather(m.Float, ez, c))
 
     lo = dr.zeros(m.UInt32, dr.width(lane))
-    if monotone and n_proj > 1:
-        hi = dr.full(m.UInt32, n_proj, dr.width(lane))
+    if monotone and n_c > 1:
+        hi = dr.full(m.UInt32, n_c, dr.width(lane))
 
         def search(lo, hi):
             mid = (lo + hi) // 2
-            right = slope(dr.minimum(mid, n_proj - 1)) <= a_eye + reach
+            right = slope(dr.minimum(mid, n_c - 1)) <= a_eye + reach
             return dr.select(right, lo, mid + 1), dr.select(right, mid, hi)
 
         lo, hi = dr.while_loop((lo, hi), lambda lo, hi: lo < hi, search, label="find_projector")
 
-    # ---- sum over projectors ------------------------------------------------------------
+    # ---- sum over centres: X's unfolded point in the centre's projector image --------------
     def texel(k, i, j):
         return dr.gather(m.Array3f, tex, (k * ny + j) * nx + i)
 
-    def body(k, L):
-        e = m.Array3f(dr.gather(m.Float, ex, k), dr.gather(m.Float, ey, k), dr.gather(m.Float, ez, k))
-        c = dr.lerp(dr.lerp(texel(k, i0, j0), texel(k, i1, j0), wi),
-                    dr.lerp(texel(k, i0, j1), texel(k, i1, j1), wi), wj)
-        return k + 1, L + c * lobe(diffuser, x - e, to_eye)
+    def body(c, L):
+        e = m.Array3f(dr.gather(m.Float, ex, c), dr.gather(m.Float, ey, c), dr.gather(m.Float, ez, c))
+        k = dr.gather(m.UInt32, proj_of, c)
+        xu = dr.gather(m.Float, sign, c) * x.x + dr.gather(m.Float, shift, c)
+        fi = dr.clip((xu - dr.gather(m.Float, u0, c)) * nx / dr.gather(m.Float, du, c) - 0.5,
+                     -0.5, nx - 0.5)
+        i0f = dr.floor(fi)
+        wi = fi - i0f
+        i0 = m.UInt32(dr.maximum(i0f, 0.0))
+        i1 = m.UInt32(dr.minimum(i0f + 1.0, nx - 1.0))
+        lit = (x.x >= dr.gather(m.Float, lit_lo, c)) & (x.x <= dr.gather(m.Float, lit_hi, c))
+        col = dr.lerp(dr.lerp(texel(k, i0, j0), texel(k, i1, j0), wi),
+                      dr.lerp(texel(k, i0, j1), texel(k, i1, j1), wi), wj)
+        return c + 1, L + dr.select(lit, col * lobe(diffuser, x - e, to_eye), 0.0)
 
-    def more(k, L):
-        inside = on & (k < n_proj)
+    def more(c, L):
+        inside = on & (c < n_c)
         if monotone:
-            inside &= slope(dr.minimum(k, n_proj - 1)) >= a_eye - reach
+            inside &= slope(dr.minimum(c, n_c - 1)) >= a_eye - reach
         return inside
 
     _, L = dr.while_loop((lo, m.Array3f(0.0)), more, body, label="sum_projectors")
@@ -200,26 +215,50 @@ def predict_view(display, images, camera: EyeCamera, **kwargs) -> np.ndarray:
     return predict_views(display, images, [camera], **kwargs)[0]
 
 
+def _centre_table(display) -> np.ndarray:
+    """The virtual row as a float32 table ``(n, 10)``: ``E'`` (3), projector index, sign, shift,
+    lit screen interval (2), and the projector's unfolded image range ``u0``, ``u1 - u0``."""
+    rows = []
+    for c in display.virtual_centres():
+        u0, u1 = display.projectors[c.projector].image_range
+        rows.append([*c.position, c.projector, c.sign, c.shift, *c.screen_range, u0, u1 - u0])
+    return np.array(rows, dtype=np.float64).astype(np.float32)
+
+
 def reference_pixel(display, images, eye, screen_point, diffuser: Diffuser | None = None):
     """Slow NumPy reference of one screen point seen from ``eye`` (both (3,) m): RGB (3,).
 
-    Sums over all projectors with nearest-free bilinear lookups written out by hand.
+    For every projector and every reflection count ``m`` in -3..3, folds the screen point back
+    into the projector's unfolded image (``x_u = s X_x + m W``) and, where it lands inside the
+    image, adds that pixel's light from the mirrored centre ``E' = s (C_x - m W)``; bilinear
+    lookups and the lobe written out by hand.
     """
     diffuser = diffuser or Diffuser.for_display(display)
     stack = as_image_stack(images, display.projector_count).astype(np.float64)
     eye, xp = np.asarray(eye, float), np.asarray(screen_point, float)
     w_h, w_v = diffuser.widths
-    out = np.zeros(3)
-    for p, img in zip(display.projectors, stack):
+    out, w = np.zeros(3), display.screen_width
+    reflections = range(-3, 4) if display.split else (0,)
+    d_out = eye - xp
+    if diffuser.fov_deg is not None and abs(d_out[0] / d_out[2]) > math.tan(
+            math.radians(diffuser.fov_deg) / 2):
+        return out
+    for (p, img), m in ((pi, m) for pi in zip(display.projectors, stack) for m in reflections):
+        s = 1.0 - 2.0 * (m % 2)
+        (u0, u1), xu = p.image_range, s * xp[0] + m * w
+        if not u0 <= xu <= u1:
+            continue
         ny, nx = img.shape[:2]
-        fi = np.clip((xp[0] + display.screen_width / 2) * nx / display.screen_width - 0.5, -0.5, nx - 0.5)
+        fi = np.clip((xu - u0) * nx / (u1 - u0) - 0.5, -0.5, nx - 0.5)
         fj = np.clip((display.screen_height / 2 - xp[1]) * ny / display.screen_height - 0.5, -0.5, ny - 0.5)
         i0, j0 = int(np.floor(fi)), int(np.floor(fj))
         a, b = fi - i0, fj - j0
         c = lambda i, j: img[min(max(j, 0), ny - 1), min(max(i, 0), nx - 1)]  # noqa: E731
         col = ((1 - a) * (1 - b) * c(i0, j0) + a * (1 - b) * c(i0 + 1, j0)
                + (1 - a) * b * c(i0, j0 + 1) + a * b * c(i0 + 1, j0 + 1))
-        d_in, d_out = xp - np.asarray(p.position), eye - xp
+        e = np.array(p.position, float)
+        e[0] = s * (e[0] - m * w)
+        d_in = xp - e
         da = d_out[0] / d_out[2] - d_in[0] / d_in[2]
         db = d_out[1] / d_out[2] - d_in[1] / d_in[2]
         prof = _profile_np(da, w_h, diffuser.profile) * _profile_np(db, w_v, diffuser.profile)

@@ -20,6 +20,11 @@ irradiance ``E`` is
 
     L(d_out) = E · τ · h v / |cos θ_out|^4      (BSDF f = τ h v / |cos θ_out|^4).
 
+Field of view (SPEC §1). The screen emits only within the display's horizontal field of view:
+with ``fov_deg`` set, the lobe is zero where the outgoing direction's horizontal angle from the
+normal exceeds ``fov_deg / 2`` (``|a_out| > tan(FOV/2)``), whatever arrives; an eye beyond it sees
+the dark screen. :meth:`Diffuser.for_display` sets it to the display's FOV.
+
 Horizontal is the local ``x`` (first tangent, ``dp/du``) of the surface the BSDF sits on; the
 scene builder puts it on a rectangle whose ``x`` is the display's ``x``.
 
@@ -59,12 +64,16 @@ class Diffuser:
         ``"gaussian"`` or ``"box"`` (uniform over a slope interval as wide as the FWHM).
     transmittance : float
         Fraction of the incident power transmitted into the lobe, in (0, 1].
+    fov_deg : float or None
+        Horizontal field of view of the screen in degrees, in (0, 180): no emission beyond
+        ``+-fov_deg / 2`` from the normal. ``None``: no cut-off.
     """
 
     horizontal_fwhm_deg: float
     vertical_fwhm_deg: float = DEFAULT_VERTICAL_FWHM_DEG
     profile: str = "gaussian"
     transmittance: float = 1.0
+    fov_deg: float | None = None
 
     def __post_init__(self) -> None:
         _check(self.horizontal_fwhm_deg, "horizontal_fwhm_deg", 0.0, 180.0)
@@ -75,11 +84,16 @@ class Diffuser:
                              f"(got {self.profile!r})")
         for f in ("horizontal_fwhm_deg", "vertical_fwhm_deg", "transmittance"):
             object.__setattr__(self, f, float(getattr(self, f)))
+        if self.fov_deg is not None:
+            _check(self.fov_deg, "fov_deg", 0.0, 180.0)
+            object.__setattr__(self, "fov_deg", float(self.fov_deg))
 
     @classmethod
     def for_display(cls, display, **overrides) -> Diffuser:
-        """The screen of ``display``: horizontal FWHM = ``Phi`` (``angular_accuracy_deg``)."""
+        """The screen of ``display``: horizontal FWHM = ``Phi`` (``angular_accuracy_deg``), field of
+        view = the display's ``fov_deg``."""
         overrides.setdefault("horizontal_fwhm_deg", display.angular_accuracy_deg)
+        overrides.setdefault("fov_deg", display.fov_deg)
         return cls(**overrides)
 
     @property
@@ -97,13 +111,18 @@ class Diffuser:
 
     def to_plugin_dict(self) -> dict:
         """The Mitsuba scene-dict entry of the screen's BSDF (call :func:`register` first)."""
-        return {"type": PLUGIN_NAME, "horizontal_fwhm": self.horizontal_fwhm_deg,
-                "vertical_fwhm": self.vertical_fwhm_deg, "profile": self.profile,
-                "transmittance": self.transmittance}
+        out = {"type": PLUGIN_NAME, "horizontal_fwhm": self.horizontal_fwhm_deg,
+               "vertical_fwhm": self.vertical_fwhm_deg, "profile": self.profile,
+               "transmittance": self.transmittance}
+        if self.fov_deg is not None:
+            out["fov"] = self.fov_deg
+        return out
 
     def __repr__(self) -> str:
+        fov = "" if self.fov_deg is None else f", FOV {self.fov_deg:g} deg"
         return (f"Diffuser({self.profile}, FWHM {self.horizontal_fwhm_deg:g} deg horizontal x "
-                f"{self.vertical_fwhm_deg:g} deg vertical, transmittance {self.transmittance:g})")
+                f"{self.vertical_fwhm_deg:g} deg vertical, transmittance {self.transmittance:g}"
+                f"{fov})")
 
 
 # -- the lobe, backend-generic -----------------------------------------------------------------
@@ -122,13 +141,16 @@ def slope_density(diffuser: Diffuser, d_in, d_out):
 
     ``d_in`` is the direction the beam travels, ``d_out`` the direction it leaves along; Dr.Jit
     ``Array3f``/``Vector3f`` in the screen frame (``z`` the normal), need not be unit. Zero unless
-    both go the same way through the screen.
+    both go the same way through the screen, and zero where ``d_out`` leaves the screen's field of
+    view (``Diffuser.fov_deg``).
     """
     import drjit as dr
 
     w_h, w_v = diffuser.widths
     ok = (d_in.z * d_out.z > 0) & (dr.abs(d_in.z) > 1e-12)
     inv_zi, inv_zo = dr.rcp(d_in.z), dr.rcp(d_out.z)
+    if diffuser.fov_deg is not None:
+        ok &= dr.abs(d_out.x * inv_zo) <= math.tan(math.radians(diffuser.fov_deg) / 2)
     p = (profile_1d(d_out.x * inv_zo - d_in.x * inv_zi, w_h, diffuser.profile)
          * profile_1d(d_out.y * inv_zo - d_in.y * inv_zi, w_v, diffuser.profile))
     return dr.select(ok, p, 0.0)
@@ -174,7 +196,7 @@ def _plugin_class():
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            known = {"horizontal_fwhm", "vertical_fwhm", "profile", "transmittance"}
+            known = {"horizontal_fwhm", "vertical_fwhm", "profile", "transmittance", "fov"}
             unknown = [k for k in props.keys() if k not in known]
             if unknown:
                 raise LfsimError(f"{PLUGIN_NAME}: unknown propert{'y' if len(unknown) == 1 else 'ies'} "
@@ -183,7 +205,8 @@ def _plugin_class():
                 horizontal_fwhm_deg=props.get("horizontal_fwhm", 0.8),
                 vertical_fwhm_deg=props.get("vertical_fwhm", DEFAULT_VERTICAL_FWHM_DEG),
                 profile=props.get("profile", "gaussian"),
-                transmittance=props.get("transmittance", 1.0))
+                transmittance=props.get("transmittance", 1.0),
+                fov_deg=props.get("fov") if "fov" in props.keys() else None)
             flags = (mi.BSDFFlags.GlossyTransmission | mi.BSDFFlags.FrontSide
                      | mi.BSDFFlags.BackSide | mi.BSDFFlags.Anisotropic | mi.BSDFFlags.NonSymmetric)
             self.m_components = [flags]

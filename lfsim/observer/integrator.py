@@ -9,8 +9,20 @@ per iteration, one kernel for all of them), so one sample per pixel is noise-fre
     L(x -> eye) = sum_k f(E_k -> x -> eye) |cos θ_k| I_k(x) / |x - E_k|^2
 
 (``f``: the screen's BSDF; ``I_k / r^2``: what the projector's ``sample_direction`` returns).
-No shadow rays are traced by default: the scene has no occluder between projectors and screen
-(``shadow_rays = true`` traces them anyway).
+No shadow rays are traced for the direct paths by default: nothing stands between a projector
+and the screen (``shadow_rays = true`` traces them anyway).
+
+Side mirrors. The projectors sit at their physical positions, and part of their light reaches the
+screen through the side mirrors (mirror shapes on the planes ``x = x_0`` listed in the property
+``mirrors``, e.g. ``"-0.8, 0.8"``; :mod:`.scene` sets it; Mitsuba merges the two rectangles into
+one mesh, so the planes are not read back from the shapes). BSDF sampling cannot find a delta-position light through a mirror, so for
+every screen point ``x`` and mirror the integrator also connects ``x`` to the projector's mirror
+image: it evaluates the emitter at ``x' = reflect(x)`` (the physical beam towards ``x'`` is the
+one that, reflected, reaches ``x``: same pixel, same path length ``r``), then traces the path in
+the scene: from ``x`` towards the mirror image, the first hit must lie on that mirror's plane
+(so the beam really meets the mirror's rectangle before anything else), and the leg from there to
+the projector must be free. The mirror is perfect
+(reflectance 1), and the light arrives at ``x`` along the reflected direction.
 
 Ambient light (a ``constant`` emitter, if the scene has one) is seen directly where rays miss
 the screen, and reflected by the screen's front with diffuse reflectance ``ambient_reflectance``
@@ -42,11 +54,12 @@ def _plugin_class():
 
     class AllProjectorsIntegrator(mi.SamplingIntegrator):
         """Sum over all delta-position emitters at the first hit (see the module docstring).
-        Properties: ``ambient_reflectance`` (float, default 0), ``shadow_rays`` (bool, false)."""
+        Properties: ``ambient_reflectance`` (float, default 0), ``shadow_rays`` (bool, false),
+        ``mirrors`` (string of plane ``x`` values in metres, comma-separated; default none)."""
 
         def __init__(self, props):
             mi.SamplingIntegrator.__init__(self, props)
-            known = {"ambient_reflectance", "shadow_rays"}
+            known = {"ambient_reflectance", "shadow_rays", "mirrors"}
             unknown = [k for k in props.keys() if k not in known]
             if unknown:
                 raise LfsimError(f"{PLUGIN_NAME}: unknown property {', '.join(unknown)}; "
@@ -56,6 +69,12 @@ def _plugin_class():
                 raise LfsimError(f"{PLUGIN_NAME}: ambient_reflectance must be in [0, 1] "
                                  f"(got {self.rho})")
             self.shadow_rays = bool(props.get("shadow_rays", False))
+            text = str(props.get("mirrors", "")) if "mirrors" in props.keys() else ""
+            try:
+                self.mirrors = [float(v) for v in text.split(",") if v.strip()]
+            except ValueError:
+                raise LfsimError(f"{PLUGIN_NAME}: mirrors must be comma-separated plane x values "
+                                 f"in metres (got {text!r})") from None
             self._cache = {}
 
         def _projectors(self, scene):
@@ -67,16 +86,32 @@ def _plugin_class():
                 self._cache = {key: mi.UInt32(idx)}
             return self._cache[key]
 
+        def _via_mirror(self, scene, em, si, x0, on):
+            """Light of emitter ``em`` reaching ``si`` after a reflection on the mirror at
+            ``x = x0``: (direction towards the mirror image, irradiance term, valid)."""
+            si_m = mi.SurfaceInteraction3f(si)
+            si_m.p = mi.Point3f(2.0 * x0 - si.p.x, si.p.y, si.p.z)       # reflect(x)
+            ds, spec = em.sample_direction(si_m, mi.Point2f(0.5), on)
+            d = mi.Vector3f(-ds.d.x, ds.d.y, ds.d.z)                      # towards the image
+            t_m = (x0 - si.p.x) * dr.rcp(d.x)                             # where it meets the plane
+            ok = on & (ds.pdf > 0) & (t_m > 0) & (t_m < ds.dist)
+            # ---- trace it: the first hit must be on this mirror's plane (not the other one) ---
+            hit = scene.ray_intersect(si.spawn_ray(d), ok)     # (origin offset off the screen)
+            ok &= hit.is_valid() & (dr.abs(hit.p.x - x0) < 1e-5 * (1.0 + abs(x0)))
+            # ---- the leg from the mirror to the projector is free ---------------------------
+            ok &= ~scene.ray_test(hit.spawn_ray_to(ds.p), ok)
+            return d, spec, ok
+
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            # ---- first hit: the screen ---------------------------------------------------
+            # ---- first hit: the screen (normal +-z; the mirrors' normals are +-x) ------------
             si = scene.ray_intersect(ray, active)
-            hit = mi.Bool(active) & si.is_valid()
+            hit = mi.Bool(active) & si.is_valid() & (dr.abs(si.n.z) > 0.5)
             bsdf = si.bsdf(ray)
             ctx = mi.BSDFContext()
             emitters, proj = scene.emitters_dr(), self._projectors(scene)
-            n = dr.width(proj)
+            n, mirrors = dr.width(proj), self.mirrors
 
-            # ---- every projector, in one loop ----------------------------------------------
+            # ---- every projector, in one loop: directly and through each mirror ---------------
             def body(k, L):
                 em = dr.gather(mi.EmitterPtr, emitters, dr.gather(mi.UInt32, proj, k))
                 ds, spec = em.sample_direction(si, mi.Point2f(0.5), hit)
@@ -84,7 +119,12 @@ def _plugin_class():
                 if self.shadow_rays:
                     on &= ~scene.ray_test(si.spawn_ray_to(ds.p), on)
                 f = bsdf.eval(ctx, si, si.to_local(ds.d), on)
-                return k + 1, L + dr.select(on, f * spec, 0.0)
+                L = L + dr.select(on, f * spec, 0.0)
+                for x0 in mirrors:
+                    d, spec_m, ok = self._via_mirror(scene, em, si, x0, hit)
+                    f = bsdf.eval(ctx, si, si.to_local(d), ok)
+                    L = L + dr.select(ok, f * spec_m, 0.0)
+                return k + 1, L
 
             k0 = dr.zeros(mi.UInt32, dr.width(hit))
             _, L = dr.while_loop((k0, mi.Spectrum(0.0)), lambda k, L: k < n, body,
@@ -102,7 +142,7 @@ def _plugin_class():
 
         def to_string(self):
             return (f"AllProjectorsIntegrator[ambient_reflectance = {self.rho:g}, "
-                    f"shadow_rays = {self.shadow_rays}]")
+                    f"shadow_rays = {self.shadow_rays}, mirrors at x = {self.mirrors}]")
 
     _CLASS[mi.variant()] = AllProjectorsIntegrator
     return AllProjectorsIntegrator

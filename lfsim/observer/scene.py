@@ -2,9 +2,16 @@
 
 * **Screen**: a ``rectangle`` spanning the screen (normal ``+z``, local ``x`` = display ``x``)
   carrying the ``holographic_diffuser`` BSDF (:mod:`.diffuser`).
-* **Projectors**: one stock ``projector`` emitter per projector at its centre of projection ``E``
-  (the virtual one for mirrored projectors: seen from the screen, light folded by a side mirror
-  comes from ``E``; its image is given in that unfolded convention).
+* **Projectors**: one stock ``projector`` emitter per projector at its *physical* position
+  (:attr:`Projector.physical_position`), with its physical frustum: the unfolded one of
+  :attr:`Projector.frustum` about :attr:`Projector.position`, reflected across a side mirror where
+  the hardware is that mirror's image of the unfolded centre (whole-screen layouts with mirrors).
+* **Side mirrors** (displays with ``mirrors``): two ``rectangle`` shapes on the planes
+  ``x = +-W/2`` (:attr:`.Display.mirror_planes`) with a perfect-mirror ``conductor`` BSDF. A
+  delta-position projector seen through a mirror cannot be reached by BSDF sampling, so the
+  ``all_projectors`` integrator (:mod:`.integrator`) connects each screen point to each projector
+  directly and through each mirror image, and traces those paths in this scene. So the mirrors'
+  split of each image is found by Mitsuba's ray tracing, independently of the analytic unfolding.
 * **Eye**: a ``perspective`` sensor (pinhole) or a ``thinlens`` (pupil) at the eye, looking at
   the screen centre (:class:`.eye.EyeCamera`).
 * **Room**: optional ``constant`` emitter (ambient light, radiance ``ambient``).
@@ -41,9 +48,21 @@ from .diffuser import Diffuser, register as register_diffuser
 from .eye import EyeCamera
 
 
+def physical_frame(projector) -> np.ndarray:
+    """``(4, 4)`` affine map from the projector's unfolded frame to where the hardware is: the
+    identity, or the reflection across the mirror plane halfway between :attr:`position` and
+    :attr:`physical_position` (a whole-screen projector folded by a side mirror)."""
+    out = np.eye(4)
+    (ux, _, _), (px, _, _) = projector.position, projector.physical_position
+    if ux != px:
+        out[0, 0], out[0, 3] = -1.0, ux + px             # x -> 2 x0 - x, x0 = (ux + px) / 2
+    return out
+
+
 def projector_emitter(projector, image: np.ndarray) -> dict:
     """Scene-dict entry of one projector emitter; ``image`` float32 ``(n_y, n_x, 3)``, linear
-    irradiance on the screen (see the module docstring for the off-axis construction)."""
+    irradiance on the (unfolded) screen plane (see the module docstring for the off-axis
+    construction), placed at the physical position (:func:`physical_frame`)."""
     import mitsuba as mi
 
     ex, ey, ez = projector.position
@@ -51,8 +70,9 @@ def projector_emitter(projector, image: np.ndarray) -> dict:
     ny, nx = image.shape[:2]
     hx, hy, cx, cy = (r - l) / 2, (t - b) / 2, (l + r) / 2, (b + t) / 2
     sy = hy / (hx * ny / nx)
-    to_world = mi.ScalarTransform4f([[-1.0, 0.0, cx, ex], [0.0, sy, cy, ey],
-                                     [0.0, 0.0, 1.0, ez], [0.0, 0.0, 0.0, 1.0]])
+    unfolded = np.array([[-1.0, 0.0, cx, ex], [0.0, sy, cy, ey],
+                         [0.0, 0.0, 1.0, ez], [0.0, 0.0, 0.0, 1.0]])
+    to_world = mi.ScalarTransform4f((physical_frame(projector) @ unfolded).tolist())
     # slopes of each texel centre's beam, and the factor the shear puts into the intensity
     a = l + (np.arange(nx) + 0.5) * (r - l) / nx
     bb = t - (np.arange(ny) + 0.5) * (t - b) / ny
@@ -62,6 +82,20 @@ def projector_emitter(projector, image: np.ndarray) -> dict:
             "fov_axis": "x", "scale": ez * ez / math.pi,
             "irradiance": {"type": "bitmap", "bitmap": mi.Bitmap(tex), "raw": True,
                            "filter_type": "bilinear", "wrap_mode": "clamp"}}
+
+
+def mirror_shape(mirror) -> dict:
+    """Scene-dict entry of a side mirror (:class:`.projectors.MirrorPlane`): a ``rectangle``
+    whose normal points into the cabinet, with a perfect-mirror (``conductor``, ``none``) BSDF."""
+    import mitsuba as mi
+
+    (y0, y1), (z0, z1), n = mirror.y_range, mirror.z_range, mirror.normal[0]
+    hy, hz, yc, zc = (y1 - y0) / 2, (z1 - z0) / 2, (y0 + y1) / 2, (z0 + z1) / 2
+    # local x -> -+z, local y -> y, local z (the normal) -> n x: a proper rotation times a scale
+    to_world = [[0.0, 0.0, n, mirror.x], [0.0, hy, 0.0, yc], [-n * hz, 0.0, 0.0, zc],
+                [0.0, 0.0, 0.0, 1.0]]
+    return {"type": "rectangle", "to_world": mi.ScalarTransform4f(to_world),
+            "bsdf": {"type": "conductor", "material": "none"}}
 
 
 def eye_sensor(camera: EyeCamera, screen_size: tuple[float, float], spp: int = 1) -> dict:
@@ -130,14 +164,17 @@ def build_scene(display, images, camera: EyeCamera, *, diffuser: Diffuser | None
     diffuser = diffuser or Diffuser.for_display(display)
     w, h = display.screen_size
     scene = {"type": "scene",
-             "integrator": integrator or {"type": "all_projectors",
-                                          "ambient_reflectance": float(ambient_reflectance)},
+             "integrator": integrator or {
+                 "type": "all_projectors", "ambient_reflectance": float(ambient_reflectance),
+                 "mirrors": ", ".join(repr(m.x) for m in display.mirror_planes)},
              "eye": eye_sensor(camera, display.screen_size, spp),
              "screen": {"type": "rectangle",
                         "to_world": mi.ScalarTransform4f().scale([w / 2, h / 2, 1.0]),
                         "bsdf": diffuser.to_plugin_dict()}}
     for p, img in zip(display.projectors, stack):
         scene[f"projector_{p.index:03d}"] = projector_emitter(p, img)
+    for side, mirror in zip(("left", "right"), display.mirror_planes):
+        scene[f"mirror_{side}"] = mirror_shape(mirror)
     if ambient > 0:
         scene["room"] = {"type": "constant", "radiance": {"type": "rgb", "value": float(ambient)}}
     return mi.load_dict(scene)

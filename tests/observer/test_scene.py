@@ -9,16 +9,20 @@ import pytest
 from lfsim.display_model import Display
 from lfsim.errors import LfsimError
 from lfsim.observer import Diffuser, EyeCamera
-from lfsim.observer.scene import build_scene, render_eye_view
+from lfsim.observer.analytic import predict_view
+from lfsim.observer.metrics import psnr
+from lfsim.observer.scene import build_scene, physical_frame, render_eye_view
 
 from .conftest import gradient_images
 
 
 def _emitter_hits(mi, scene, display, k, i, j):
-    """(uv, irradiance) the k-th projector emitter delivers at pixel (i, j)'s screen point."""
+    """(uv, irradiance) the k-th (physical) projector emitter delivers at pixel (i, j)'s unfolded
+    point, taken to the hardware's frame (reflected across the mirror for a folded projector)."""
     import drjit as dr
     p = display.projectors[k]
-    pts = p.pixel_to_screen(i, j).reshape(-1, 3)
+    u = p.unfolded_point(i, j).reshape(-1, 3)
+    pts = (physical_frame(p) @ np.c_[u, np.ones(len(u))].T).T[:, :3]
     si = dr.zeros(mi.SurfaceInteraction3f, len(pts))
     si.p = mi.Point3f(pts.T.astype(np.float32))
     em = scene.emitters()[k]
@@ -30,11 +34,11 @@ def _emitter_hits(mi, scene, display, k, i, j):
 
 
 @pytest.mark.parametrize("preset,mirrors", [
-    ("small", False), ("small", True),
-    pytest.param("holovizio72", False, marks=pytest.mark.slow)])
+    ("small", False), ("small", True), pytest.param("holovizio72", False, marks=pytest.mark.slow),
+    pytest.param("unsplit72", False, marks=pytest.mark.slow)])
 def test_projector_pixels_land_on_pixel_to_screen(mitsuba, preset, mirrors):
-    """Each projector's pixel (i, j) is met at Projector.pixel_to_screen(i, j), with the pixel's
-    value as irradiance (the sheared off-axis frustum of scene.py)."""
+    """Each projector's pixel (i, j) is met at its unfolded point (in the hardware's frame), with
+    the pixel's value as irradiance (the sheared off-axis frustum of scene.py)."""
     d = Display.preset(preset)
     if mirrors:
         cfg = d.to_dict()
@@ -100,3 +104,53 @@ def test_bad_images_are_rejected(mitsuba, small):
         build_scene(small, np.zeros((3, 4, 4)), cam)
     with pytest.raises(LfsimError, match="finite"):
         build_scene(small, np.full((8, 4, 4), np.nan), cam)
+
+
+# -- side mirrors: Mitsuba's ray tracing against the unfolded analytic model ----------------------
+def _split(resolution=(100, 12)):
+    d = Display.preset()
+    return d, gradient_images(d, resolution=resolution)
+
+
+@pytest.mark.parametrize("preset", ["holovizio72", "unsplit72"])
+def test_mirrors_traced_by_mitsuba_agree_with_the_unfolded_model(mitsuba, preset):
+    """Projectors at their physical positions, mirrors as geometry, paths traced by Mitsuba vs the
+    analytic virtual row: >= 40 dB on the default display (images reduced to 100x12)."""
+    d = Display.preset(preset)
+    imgs = gradient_images(d, resolution=(100, 12))
+    for eye in [(0.1, 0.05, 2.0), (-0.45, -0.1, 2.6)]:
+        cam = EyeCamera(eye, resolution=(96, 54))
+        a = predict_view(d, imgs, cam)
+        m = render_eye_view(build_scene(d, imgs, cam))
+        assert psnr(a, m) >= 40.0, (preset, eye, psnr(a, m))
+        assert m.mean() > 0.5 * a.max() / 10                  # lit, not two dark images
+
+
+def test_hardware_sits_between_the_mirrors(mitsuba):
+    d, imgs = _split((8, 2))
+    scene = build_scene(d, imgs, EyeCamera((0.0, 0.0, 2.0), resolution=(4, 4)))
+    left, right = d.mirror_planes
+    import drjit as dr
+    si = dr.zeros(mitsuba.SurfaceInteraction3f, 1)
+    for k in (0, 35, 71):
+        ds, _ = scene.emitters()[k].sample_direction(si, mitsuba.Point2f(0.5))
+        np.testing.assert_allclose(np.asarray(ds.p).ravel(), d.projectors[k].physical_position,
+                                   atol=1e-6)
+        assert left.x < d.projectors[k].physical_position[0] < right.x
+    assert "mirrors at x = [-0.8, 0.8]" in str(scene.integrator())
+
+
+def test_reflected_light_needs_the_mirror_geometry(mitsuba):
+    """The integrator accepts a path through a mirror only where Mitsuba's ray really hits that
+    mirror: told the planes are at +-0.7 m (where there is no geometry), the reflected parts of the
+    images are lost and only the direct ones remain, about half the light."""
+    d, imgs = _split()
+    cam = EyeCamera((0.0, 0.0, 2.0), resolution=(48, 27))
+    full = render_eye_view(build_scene(d, imgs, cam))
+    wrong = {"type": "all_projectors", "mirrors": "-0.7, 0.7"}
+    direct = render_eye_view(build_scene(d, imgs, cam, integrator=wrong))
+    assert 0.3 < direct.sum() / full.sum() < 0.7
+    none = render_eye_view(build_scene(d, imgs, cam, integrator={"type": "all_projectors"}))
+    assert np.allclose(none, direct, rtol=1e-5, atol=1e-6)
+    with pytest.raises(Exception, match="mirrors must be"):
+        build_scene(d, imgs, cam, integrator={"type": "all_projectors", "mirrors": "left"})
