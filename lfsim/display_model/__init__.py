@@ -11,10 +11,10 @@ from .placement import Placement, index_to_model, transform_points
 from .projectors import Projector, pixel_to_screen
 from .rays import (RayBatch, eq1_origin, eq1_ray, generate_rays, reference_rays,
                    screen_point_h1)
-from .resolution import level_of_detail, spatial_resolution
+from .resolution import level_of_detail, spatial_resolution, vertical_resolution
 
 __all__ = [
     "Display", "available_presets", "Placement", "index_to_model", "transform_points",
     "Projector", "pixel_to_screen", "RayBatch", "eq1_origin", "eq1_ray", "generate_rays",
-    "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution",
+    "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution", "vertical_resolution",
 ]

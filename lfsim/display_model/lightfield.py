@@ -11,10 +11,11 @@ The frame as a list of stages::
 Level of detail. The display shows, at distance ``|z|`` from the screen, features no finer than
 ``s(z) = s0 + 2 |z| tan(Φ/2)`` (SPEC §1). That footprint, ``Footprint(s0, 2 tan(Φ/2), 'screen')``,
 is both the loader's accuracy criterion (a node of level ``L`` is too coarse where
-``2^L · voxel_size > s(z) / voxels_per_pixel`` at its box's smallest ``|z|``, see
-:mod:`lfsim.renderer.cut`) and the kernel's blend between levels
-(``λ = log2(s(z) / voxel_size)``, :mod:`lfsim.renderer.sampling`). ``s(z)`` does not depend on the
-projector, so every projector asks the cut for the same resolution; the views differ in what
+``L > λ`` at its box's smallest ``|z|``, see :mod:`lfsim.renderer.cut`) and the kernel's blend
+between levels, with one ``λ = log2(s(z) / (voxel_size · voxels_per_pixel)) + lod_bias``
+(:mod:`lfsim.renderer.sampling`). ``lod='anisotropic'`` takes the level from the vertical
+resolution where it is finer (horizontal parallax only: :func:`display_footprint`). Neither
+depends on the projector, so every projector asks the cut for the same resolution; the views differ in what
 they *see*, which the one combined visibility array records (the union over views, as the cut of
 a process must serve all its projectors). A preview resolution (fewer pixels than the display)
 keeps the display's ``s0``: the working set is the one the real display needs.
@@ -50,9 +51,28 @@ from .rays import RayBatch, generate_rays
 
 
 # -- small pieces ------------------------------------------------------------------------------
-def display_footprint(display: Display) -> Footprint:
-    """``s(z) = s0 + 2 |z| tan(Φ/2)`` (SPEC §1) as a ray-caster footprint (depth ``'screen'``)."""
-    return Footprint(display.pixel_size, 2.0 * math.tan(display.phi / 2.0), "screen")
+LOD_MODES = ("isotropic", "anisotropic")
+
+
+def display_footprint(display: Display, lod: str = "isotropic") -> Footprint:
+    """The display's resolution as a ray-caster footprint (depth ``'screen'``).
+
+    ``'isotropic'``: ``s(z) = s0 + 2 |z| tan(Φ/2)`` (SPEC §1) in every direction.
+    ``'anisotropic'``: the display has horizontal parallax only, so ``s(z)`` is its *horizontal*
+    resolution; vertically it resolves the projector rows, ``p_v (V_z − z) / V_z`` with
+    ``p_v = H / rows`` (:func:`.resolution.vertical_resolution`, derived there from Eq. 1). The
+    renderer takes one level per sample, from the smaller size: vertical detail is kept, and the
+    horizontal blur to ``s(z)`` is left to the display, whose lobe of width Φ applies it
+    optically (prefiltering it as well would blur the vertical axis by up to ``s(z)`` for nothing
+    the display could not show). Cost: the working set follows ``p_v``, nearly constant in depth.
+    """
+    if lod not in LOD_MODES:
+        raise LfsimError(f"level of detail {lod!r} is not one of {', '.join(LOD_MODES)}")
+    vertical = None
+    if lod == "anisotropic":
+        vertical = (display.screen_height / display.projector_resolution[1],
+                    display.observer_distance)
+    return Footprint(display.pixel_size, 2.0 * math.tan(display.phi / 2.0), "screen", vertical)
 
 
 def placement_geometry(store: BrickStore, placement: Placement) -> VolumeGeometry:
@@ -166,6 +186,8 @@ class LightFieldRenderer:
     overlay : an :class:`~.overlays.Overlay` drawn over every view (default none).
     overlay_depth : the overlay's depth clips the volume rays (default: it shines through).
     module : Dr.Jit array namespace (default :func:`lfsim.backend.array_module`).
+    lod : level-of-detail footprint, ``'isotropic'`` (``s(z)``) or ``'anisotropic'`` (vertical
+        from the projector rows), see :func:`display_footprint`.
     """
 
     def __init__(self, store, display: Display, tf: TransferFunction, *,
@@ -173,7 +195,7 @@ class LightFieldRenderer:
                  settings: RenderSettings = RenderSettings(),
                  working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
                  enhancers=(), overlay: Overlay | None = None, overlay_depth: bool = False,
-                 module=None):
+                 module=None, lod: str = "isotropic"):
         if not isinstance(display, Display):
             raise LfsimError(f"display must be a Display (got {type(display).__name__})")
         self.store = store if isinstance(store, BrickStore) else BrickStore(store)
@@ -184,7 +206,7 @@ class LightFieldRenderer:
                                              module=self.module)
         self.views = (list(range(display.projector_count)) if views is None
                       else [int(v) for v in views])         # generate_rays validated them
-        self.footprint = display_footprint(display)
+        self.footprint = display_footprint(display, lod)
         self.rays = Rays(self.batch.origin, self.batch.direction, self.footprint,
                          width=self.batch.resolution[0])
         # s(z) is the same for every projector: one View states the need of all of them
@@ -273,7 +295,7 @@ def render_lightfield(store, display: Display, tf: TransferFunction, *,
                       working_set: WorkingSetSettings = WorkingSetSettings(),
                       culling: bool = True, overlay: Overlay | None = None,
                       overlay_depth: bool = False, converge: bool = True, frames: int = 1,
-                      module=None) -> LightFieldFrame:
+                      module=None, lod: str = "isotropic") -> LightFieldFrame:
     """Render a still light field: until converged (``converge=True``), or ``frames`` frames.
 
     See :class:`LightFieldRenderer` for the parameters; the loader thread is closed on return.
@@ -283,7 +305,7 @@ def render_lightfield(store, display: Display, tf: TransferFunction, *,
     with LightFieldRenderer(store, display, tf, placement=placement, views=views,
                             resolution=resolution, settings=settings, working_set=working_set,
                             culling=culling, overlay=overlay, overlay_depth=overlay_depth,
-                            module=module) as r:
+                            module=module, lod=lod) as r:
         if converge:
             return r.converge()
         out = [r.frame() for _ in range(int(frames))]

@@ -17,10 +17,13 @@ partition the volume. Each frame (:meth:`Cut.step`):
    as many as fit beside the cut in the cache.
 
 *Too coarse* (the desktop criterion, "N voxels per pixel"): a node of level ``L`` is too coarse for
-a view if ``2^L · voxel_size > footprint / voxels_per_pixel``, with the view's
-:class:`~.rays.Footprint` taken at the node box's nearest point: distance from the eye for
-``depth='ray'``, ``|z|`` from the screen plane ``z = 0`` for ``depth='screen'``. The finest any view
-needs wins. Node boxes are the world-space bounding boxes of their voxel boxes (clipped to the
+a view if ``L > λ = log2(footprint / (voxel_size · voxels_per_pixel)) + lod_bias``, i.e.
+``2^L · voxel_size > 2^lod_bias · footprint / voxels_per_pixel``, with the view's
+:class:`~.rays.Footprint` at its smallest over the node's box (:meth:`~.rays.Footprint.smallest`:
+distance from the eye for ``depth='ray'``, ``|z|`` from the screen plane ``z = 0`` for
+``depth='screen'``, the largest ``z`` for a vertical part). ``λ`` is the ray caster's level of
+detail (:class:`~.sampling.LevelOfDetail`, same formula), so the blend between a leaf and its
+parent always has the leaf it needs. The finest any view needs wins. Node boxes are the world-space bounding boxes of their voxel boxes (clipped to the
 volume), so for rotated volumes the distance is a lower bound and the test errs on the fine side.
 """
 
@@ -168,12 +171,12 @@ def parent_of(keys) -> np.ndarray:
 
 # -- level of detail ------------------------------------------------------------------------------
 def coarseness(keys, table: NodeTable, geometry: VolumeGeometry, views, *,
-               voxels_per_pixel: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+               voxels_per_pixel: float = 1.0, lod_bias: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """How many levels too coarse each node is for the most demanding view, and its distance.
 
-    Returns ``(c, d)``: ``c = log2(2^L · voxel_size · voxels_per_pixel / footprint)`` at the node's
-    nearest point, maximised over views (``> 0``: too coarse; ``inf`` where the footprint is 0,
-    e.g. the eye inside the box), and ``d``, the smallest depth (metres) that footprint was taken
+    Returns ``(c, d)``: ``c = L − λ = log2(2^L · voxel_size · voxels_per_pixel / footprint) −
+    lod_bias`` with the footprint at its smallest over the node's box, maximised over views
+    (``> 0``: too coarse; ``inf`` where the footprint is 0, e.g. the eye inside the box), and ``d``, the smallest depth (metres) that footprint was taken
     at. Arrays (n,).
     """
     keys = np.asarray(keys, np.uint32)
@@ -193,9 +196,9 @@ def coarseness(keys, table: NodeTable, geometry: VolumeGeometry, views, *,
         else:
             t = np.zeros(len(keys))
         zd = np.maximum(np.maximum(wlo[:, 2], -whi[:, 2]), 0.0)
-        size = fp.size(t, zd)
+        size = fp.smallest(t, wlo[:, 2], whi[:, 2])
         with np.errstate(divide="ignore"):
-            c = np.maximum(c, np.log2(node_size / size))
+            c = np.maximum(c, np.log2(node_size / size) - lod_bias)
         d = np.minimum(d, t if fp.depth == "ray" else zd)
     return c, d
 
@@ -229,14 +232,18 @@ class Cut:
     store : the brick store (its per-brick index; no bricks are read here).
     geometry : where the volume sits in the world.
     voxels_per_pixel : level-of-detail target (1: one level-0-sized voxel per pixel footprint).
+    lod_bias : levels added to the target (negative: finer), the ray caster's
+        ``RenderSettings.lod_bias``: the cut must refine for what the blend asks.
     invisible_frames : an inner node whose children were all invisible this many frames in a row
         is coarsened.
     """
 
     def __init__(self, store: BrickStore, geometry: VolumeGeometry, *, voxels_per_pixel: float = 1.0,
-                 invisible_frames: int = 3):
+                 invisible_frames: int = 3, lod_bias: float = 0.0):
         if not (np.isfinite(voxels_per_pixel) and voxels_per_pixel > 0):
             raise LfsimError(f"voxels_per_pixel {voxels_per_pixel} must be a positive number")
+        if not np.isfinite(lod_bias):
+            raise LfsimError(f"lod_bias {lod_bias} must be a finite number of levels")
         if invisible_frames < 1:
             raise LfsimError(f"invisible_frames {invisible_frames} must be >= 1")
         if tuple(geometry.shape_zyx) != tuple(store.layout.shape):
@@ -245,6 +252,7 @@ class Cut:
         self.table = NodeTable(store)
         self.geometry = geometry
         self.voxels_per_pixel, self.invisible_frames = float(voxels_per_pixel), int(invisible_frames)
+        self.lod_bias = float(lod_bias)
         self.inner = np.zeros(0, np.uint32)            # sorted keys of the inner nodes
         self.frame = 0
         self.needs = self.empty = None                 # per node of the tree, after a step
@@ -253,7 +261,7 @@ class Cut:
 
     def __repr__(self) -> str:
         return (f"Cut[{len(self.keys)} nodes, {len(self.inner)} inner, "
-                f"voxels_per_pixel={self.voxels_per_pixel:g}, "
+                f"voxels_per_pixel={self.voxels_per_pixel:g}, lod_bias={self.lod_bias:g}, "
                 f"invisible_frames={self.invisible_frames}]")
 
     # -- tree and per-node data -------------------------------------------------------------
@@ -304,9 +312,9 @@ class Cut:
         """What :func:`coarseness` reads, by value: the views' footprints and eyes, the geometry,
         the target (a renderer passes new but equal objects every frame)."""
         geometry = np.asarray(self.geometry.voxel_to_world, np.float64).tobytes()
-        return (tuple((v.footprint.s0, v.footprint.slope, v.footprint.depth,
-                       None if v.origin is None else tuple(v.origin)) for v in views),
-                geometry, self.voxels_per_pixel)
+        return (tuple((v.footprint, None if v.origin is None else tuple(v.origin))
+                      for v in views),
+                geometry, self.voxels_per_pixel, self.lod_bias)
 
     def needs_data(self, keys, mask: int) -> tuple[np.ndarray, np.ndarray]:
         """``(needs a brick, empty)`` per node: a stored, TF-non-empty node inside the volume needs
@@ -430,7 +438,7 @@ class Cut:
 
     def _coarseness(self, keys, views) -> tuple[np.ndarray, np.ndarray]:
         return coarseness(keys, self.table, self.geometry, views,
-                          voxels_per_pixel=self.voxels_per_pixel)
+                          voxels_per_pixel=self.voxels_per_pixel, lod_bias=self.lod_bias)
 
     def _remove_subtrees(self, tops: np.ndarray) -> None:
         """Make the nodes ``tops`` leaves: drop them and every inner node below them."""

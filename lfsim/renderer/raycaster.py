@@ -70,7 +70,9 @@ class RenderSettings:
         voxel enough: on the 4K³ store, step 1 is within 57 dB of step 0.5 at half the samples.
     early_termination : stop a ray at accumulated opacity ≥ this, in (0, 1] (1: never early).
     multilevel : blend each sample with the parent level by the fractional LOD.
-    lod_bias : added to ``λ = log2(footprint / voxel_size)`` (levels).
+    lod_bias : added to ``λ = log2(footprint / (voxel_size · voxels_per_pixel))`` (levels;
+        negative: sharper). The cut must refine for it too: :class:`~.renderer.VolumeRenderer`
+        hands it to the working set's cut.
     ambient, diffuse, specular : Blinn–Phong weights ≥ 0; shininess > 0.
     light : direction towards the light (world, x y z), or None for a headlight (−ray direction).
     background : RGB in [0, 1] behind the volume.
@@ -369,13 +371,18 @@ class RayCaster:
     compositor : default :class:`~.compositing.FrontToBack` at ``settings.early_termination``.
     enhancers : sequence of enhancers (see :class:`EnhancerChain`); empty by default.
     freeze : replay the recorded kernel instead of tracing it again (see :meth:`render`).
+    voxels_per_pixel : the level-of-detail target of the cut the kernel samples
+        (:class:`~.working_set.WorkingSetSettings`), in the blend's ``λ`` as in the cut's.
     """
 
     def __init__(self, settings: RenderSettings = RenderSettings(), *, compositor=None,
-                 enhancers=(), freeze: bool = True):
+                 enhancers=(), freeze: bool = True, voxels_per_pixel: float = 1.0):
         if not isinstance(settings, RenderSettings):
             raise LfsimError(f"expected RenderSettings, got {type(settings).__name__}")
+        if not (math.isfinite(voxels_per_pixel) and voxels_per_pixel > 0):
+            raise LfsimError(f"voxels_per_pixel {voxels_per_pixel!r} must be a positive number")
         self.settings = settings
+        self.voxels_per_pixel = float(voxels_per_pixel)
         self.compositor = compositor or FrontToBack(settings.early_termination)
         self.chain = EnhancerChain(enhancers)
         self.freeze = bool(freeze)
@@ -387,7 +394,8 @@ class RayCaster:
         self.chain = EnhancerChain(enhancers)
 
     def __repr__(self) -> str:
-        return f"RayCaster({self.settings!r}, compositor={self.compositor!r}, {self.chain!r})"
+        return (f"RayCaster({self.settings!r}, compositor={self.compositor!r}, {self.chain!r}, "
+                f"voxels_per_pixel={self.voxels_per_pixel:g})")
 
     def render(self, rays: Rays, index: SpatialIndex, atlas: BrickAtlas, tf: PreintegratedTF,
                geometry: VolumeGeometry, *, t_max=None, trace=None) -> RenderOutput:
@@ -414,7 +422,7 @@ class RayCaster:
         visibility = dr.zeros(m.UInt8, dr.width(index.key))
         dr.make_opaque(visibility)                        # the kernel's scatter target
         args = (self.settings, self.compositor, self.chain.enhancers, rays, index, atlas, tf,
-                geometry, visibility, t_max)
+                geometry, visibility, t_max, self.voxels_per_pixel)
         if trace is not None or not self.freeze:
             rgba, samples, leaves, walker_trace = _frame(*args, trace=trace)
         else:
@@ -439,7 +447,7 @@ class RayCaster:
 # =============================================================================================
 def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: SpatialIndex,
            atlas: BrickAtlas, tf: PreintegratedTF, geometry: VolumeGeometry, visibility, t_max,
-           *, trace=None):
+           voxels_per_pixel: float = 1.0, *, trace=None):
     """One frame's kernel from its arguments alone (nothing else may enter a frozen recording):
     ``(rgba, samples, leaves, walker trace)``, evaluated."""
     m = module_of(rays.direction.x)
@@ -453,7 +461,7 @@ def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: S
             t_max = dr.gather(m.Float, t_max, pixel)
     n = dr.width(rays.direction)
     chain = EnhancerChain(enhancers)
-    k = _constants(settings, m, rays, geometry, tf)
+    k = _constants(settings, m, rays, geometry, tf, voxels_per_pixel)
     to_voxel = affine_coefficients(m, geometry.world_to_voxel)
     shape = tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz)
     ray = voxel_rays(rays, to_voxel, shape, t_max)
@@ -520,7 +528,8 @@ def _unpermute(m, value, pixel, inside, n: int):
     return out
 
 
-def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf) -> _FrameConstants:
+def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf,
+               voxels_per_pixel: float = 1.0) -> _FrameConstants:
     op = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
     a = np.asarray(geometry.world_to_voxel, np.float64)[:3, :3]
     edges = np.linalg.norm(geometry.voxel_to_world[:3, :3], axis=0) * np.array(geometry.shape_xyz)
@@ -528,7 +537,8 @@ def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf) -
     if s.light is not None:
         light = m.Array3f(*(op(c) for c in np.asarray(s.light) / np.linalg.norm(s.light)))
     return _FrameConstants(
-        m=m, step=op(s.step), lod=LevelOfDetail(m, rays.footprint, geometry.voxel_size, s.lod_bias),
+        m=m, step=op(s.step),
+        lod=LevelOfDetail(m, rays.footprint, geometry.voxel_size, s.lod_bias, voxels_per_pixel),
         model_per_metre=op(1.0 / edges.max()),
         gradient_to_world=tuple(op(v) for v in np.concatenate(
             [a.T, np.zeros((3, 1))], axis=1).ravel()),
@@ -543,7 +553,7 @@ def _frozen_frame(*args):
 
 
 def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geometry, visibility,
-                   t_max):
+                   t_max, voxels_per_pixel=1.0):
     """What a recording depends on beyond its arrays' contents: lane and node counts (sizes are
     literals in a recording), the index's and atlas's layout, the geometry (its matrices become
     constants) and the objects whose Python attributes shape the kernel."""
@@ -552,7 +562,8 @@ def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geom
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
             getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())), id(geometry),
             _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),
-            tf.value_range, tf.resolution)
+            tf.value_range, tf.resolution, rays.footprint.depth,
+            rays.footprint.vertical is None, voxels_per_pixel)
 
 
 def _python_state(obj) -> tuple:

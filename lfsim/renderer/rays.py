@@ -27,21 +27,54 @@ class Footprint:
     pinhole camera, ``s0 = 0``, ``slope = 2 tan(fov/2) / height``) or the distance ``|z|`` from the
     screen plane (``'screen'``: the display's ``s(z) = s0 + 2 |z| tan(Φ/2)``, SPEC §1).
     Level of detail: the octree level whose voxels are about this size (see ``lod_bias``).
+
+    vertical : ``(pitch, distance)`` for an anisotropic, horizontal-parallax-only footprint
+        (``'screen'`` only): the vertical size ``pitch (distance − z) / distance`` at signed depth
+        ``z`` (:func:`lfsim.display_model.resolution.vertical_resolution`) and the level of
+        detail follows the *smaller* of the two sizes, so that vertical detail the display can
+        show is kept; the coarser horizontal ``s(z)`` is then left to the display's optics (its
+        horizontal lobe Φ blurs by ``s(z)`` anyway). ``None``: isotropic ``size``.
     """
 
     s0: float
     slope: float
     depth: str = "ray"
+    vertical: tuple[float, float] | None = None
 
     def __post_init__(self):
         if self.depth not in ("ray", "screen"):
             raise LfsimError(f"footprint depth must be 'ray' or 'screen', got {self.depth!r}")
         if not (np.isfinite(self.s0) and np.isfinite(self.slope)) or self.s0 < 0 or self.slope < 0:
             raise LfsimError(f"footprint s0={self.s0}, slope={self.slope} must be finite and >= 0")
+        if self.vertical is not None:
+            v = tuple(float(x) for x in self.vertical)
+            if len(v) != 2 or not all(np.isfinite(x) and x > 0 for x in v):
+                raise LfsimError(f"footprint vertical={self.vertical!r} must be (pitch, distance), "
+                                 "both > 0 m")
+            if self.depth != "screen":
+                raise LfsimError("a vertical footprint needs depth='screen' (display depth z)")
+            object.__setattr__(self, "vertical", v)
 
     def size(self, t: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """NumPy: footprint at ray distance ``t`` / world depth ``z`` (either may be used)."""
-        return self.s0 + self.slope * np.abs(t if self.depth == "ray" else z)
+        """NumPy: footprint at ray distance ``t`` / signed world depth ``z`` (either may be used;
+        the horizontal part takes ``|z|``)."""
+        s = self.s0 + self.slope * np.abs(t if self.depth == "ray" else z)
+        if self.vertical is None:
+            return s
+        pitch, distance = self.vertical
+        return np.minimum(s, np.maximum(pitch * (distance - np.asarray(z)) / distance, 0.0))
+
+    def smallest(self, t: np.ndarray, z_lo: np.ndarray, z_hi: np.ndarray) -> np.ndarray:
+        """NumPy: the smallest footprint over boxes whose nearest point is ``t`` metres from the
+        eye and whose world ``z`` spans ``[z_lo, z_hi]`` (the cut's accuracy criterion): the
+        horizontal part at the box's smallest ``|z|``, the vertical one at its largest ``z``
+        (nearest the observer, where rows are densest)."""
+        near = np.maximum(np.maximum(z_lo, -z_hi), 0.0)
+        s = self.s0 + self.slope * np.abs(t if self.depth == "ray" else near)
+        if self.vertical is None:
+            return s
+        pitch, distance = self.vertical
+        return np.minimum(s, np.maximum(pitch * (distance - np.asarray(z_hi)) / distance, 0.0))
 
 
 @dataclass

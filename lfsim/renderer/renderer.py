@@ -83,11 +83,15 @@ class VolumeRenderer:
         spacing = tuple(self.store.manifest["source"]["spacing_xyz"])
         self.module = module or backend.array_module()
         self.geometry = geometry or VolumeGeometry.centred(shape, spacing)
-        self.ws = WorkingSet(self.store, self.geometry, self.module, working_set)
+        # one level of detail for cut and kernel: the cut refines for lod_bias, the blend
+        # follows voxels_per_pixel (see sampling.py)
+        self.ws = WorkingSet(self.store, self.geometry, self.module, working_set,
+                             lod_bias=settings.lod_bias)
         self.tf = tf
         self.ptf = PreintegratedTF.bind(tf, value_range=self.store.value_range,
                                         float_type=self.module.Float)
-        self.caster = RayCaster(settings, compositor=compositor, enhancers=enhancers)
+        self.caster = RayCaster(settings, compositor=compositor, enhancers=enhancers,
+                                voxels_per_pixel=working_set.voxels_per_pixel)
         self.culling = culling
         self.overlap = bool(overlap)
         self._visibility = None

@@ -6,6 +6,15 @@ parent's brick (level ``L + 1``), and blends the two by the fractional level of 
 (quadrilinear filtering — trilinear in each level, linear across levels), so a border between
 leaves of different levels does not show as a step. A missing or empty parent gets weight 0.
 
+The level of detail is the cut's: ``λ = log2(footprint / (voxel_size · voxels_per_pixel)) +
+lod_bias`` (:func:`lfsim.display_model.resolution.level_of_detail`), and the cut refines a leaf
+until its level ``L ≤ λ`` at the leaf's nearest point (:mod:`.cut`). So the sampled level,
+``L + clamp(λ − L, 0, 1) = min(λ, L + 1)`` for ``λ ≥ L``, falls with ``λ`` everywhere: a larger
+``voxels_per_pixel`` or a more negative ``lod_bias`` sharpens monotonically, down to level 0. (It
+once took ``voxels_per_pixel`` for the cut only: the cut refined one level deeper at 2, and the
+blend, seeing ``λ − L ≥ 1``, drew the parent, i.e. the same level as before at three times the
+bricks; a negative ``lod_bias`` reached the blend only, whose leaves were already at ``floor(λ)``.)
+
 Gradients are central differences at the sampled level with ``h`` = one voxel of that level,
 expressed per level-0 voxel so the two levels blend in the same units.
 
@@ -117,26 +126,39 @@ class BrickSampler:
 
 
 class LevelOfDetail:
-    """Fractional level of detail along rays: ``λ = log2(footprint / voxel_size) + lod_bias``.
+    """Fractional level of detail along rays:
+    ``λ = log2(footprint / (voxel_size · voxels_per_pixel)) + lod_bias``.
 
     ``footprint = s0 + slope · depth`` with depth the world distance along the ray (``'ray'``) or
-    ``|z_world|`` of the sample (``'screen'``), see :class:`~lfsim.renderer.rays.Footprint`.
-    All numbers are opaque: new values reuse the kernel; the depth mode selects it.
+    ``|z_world|`` of the sample (``'screen'``), see :class:`~lfsim.renderer.rays.Footprint`; with
+    a vertical part, the smaller of that and ``pitch − (pitch / distance) · z_world``.
+    All numbers are opaque: new values reuse the kernel; the depth mode (and whether there is a
+    vertical part) selects it.
     """
 
-    def __init__(self, m, footprint, voxel_size: float, lod_bias: float):
+    def __init__(self, m, footprint, voxel_size: float, lod_bias: float,
+                 voxels_per_pixel: float = 1.0):
         self.depth = footprint.depth
         self.s0 = dr.opaque(m.Float, float(footprint.s0))
         self.slope = dr.opaque(m.Float, float(footprint.slope))
-        self.offset = dr.opaque(m.Float, float(lod_bias) - math.log2(float(voxel_size)))
+        self.offset = dr.opaque(m.Float, float(lod_bias)
+                                - math.log2(float(voxel_size) * float(voxels_per_pixel)))
+        self.vertical = None
+        if footprint.vertical is not None:
+            pitch, distance = footprint.vertical
+            self.vertical = (dr.opaque(m.Float, float(pitch)),
+                             dr.opaque(m.Float, float(pitch) / float(distance)))
 
     def __call__(self, ray: VoxelRay, t):
         metres = t * ray.metres
         if self.depth == "ray":
-            depth = metres
-        else:
-            depth = dr.abs(dr.fma(ray.world_direction.z, metres, ray.world_origin.z))
-        return dr.log2(dr.fma(self.slope, depth, self.s0)) + self.offset
+            return dr.log2(dr.fma(self.slope, metres, self.s0)) + self.offset
+        z = dr.fma(ray.world_direction.z, metres, ray.world_origin.z)
+        size = dr.fma(self.slope, dr.abs(z), self.s0)
+        if self.vertical is not None:
+            pitch, k = self.vertical
+            size = dr.minimum(size, dr.maximum(dr.fma(-k, z, pitch), 1e-12))
+        return dr.log2(size) + self.offset
 
 
 @dataclass

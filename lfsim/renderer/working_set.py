@@ -100,16 +100,17 @@ class WorkingSet:
     store : the brick store. geometry : where the volume sits in the world.
     module : Dr.Jit array namespace (:func:`lfsim.backend.array_module`).
     settings : :class:`WorkingSetSettings`.
+    lod_bias : the ray caster's ``RenderSettings.lod_bias``, which the cut refines for.
     """
 
     def __init__(self, store: BrickStore, geometry: VolumeGeometry, module,
-                 settings: WorkingSetSettings = WorkingSetSettings()):
+                 settings: WorkingSetSettings = WorkingSetSettings(), *, lod_bias: float = 0.0):
         self.store, self.module, self.settings = store, module, settings
         lay = store.layout
         self.cache = BrickCache.create(lay.padded, module, budget_bytes=settings.cache_bytes,
                                        upload_budget=settings.upload_budget, atlas=settings.atlas)
         self.cut = Cut(store, geometry, voxels_per_pixel=settings.voxels_per_pixel,
-                       invisible_frames=settings.invisible_frames)
+                       invisible_frames=settings.invisible_frames, lod_bias=lod_bias)
         self.loader = BrickLoader(store, batch=settings.loader_batch,
                                   max_ready=settings.loader_max_ready)
         root = self.cut.table.root
