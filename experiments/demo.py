@@ -8,11 +8,15 @@ Stages (each a short function below):
 2. **light field**: render all 72 projector images of the ``holovizio72`` display (Eq. 1 rays,
    one shared working set) until the working set converges; ``lightfield.exr`` (one part per
    projector) and ``projectors.png`` (contact sheet).
-3. **observers**: five eyes at the virtual observer's height and distance, across the viewing
-   zone (the eyes every screen point sees within the FOV, :meth:`Display.viewing_zone`); for each,
-   the predicted view (analytic observer) and the ideal view (the volume seen directly), side by
-   side in ``eyes.png``, with ``eye_NN_diff.png`` / ``eye_NN_flip.png`` error maps.
-4. **viewing zone**: PSNR / SSIM / FLIP over a grid of eye positions seen from above, ``zone.png``.
+3. **observers**: five eyes at the virtual observer's height and distance, from one edge of the
+   viewing zone to the other (the eyes that see the whole screen lit, :meth:`Display.viewing_zone`);
+   for each, the predicted view (analytic observer) and the ideal view (the volume seen directly),
+   side by side in ``eyes.png``, with ``eye_NN_diff.png`` / ``eye_NN_flip.png`` error maps (FLIP
+   at the eye image's own pixels per degree).
+4. **viewing zone**: PSNR / SSIM / FLIP over a grid of eye positions seen from above, ``zone.png``,
+   the viewing zone drawn and "best" picked inside it. The grid holds the five eyes of stage 3 and
+   uses their resolution and field of view, so ``zone.png`` and ``eyes.png`` give the same
+   numbers for the same eye (both state the resolution).
 5. **summary**: ``summary.txt`` / ``summary.json`` (store, display, light-field cost, metrics per
    eye, zone, stage times) and a short printed account of where everything is.
 
@@ -34,10 +38,10 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
-#: (projector image, eye image, zone eye image, zone grid n_x x n_z) per mode
-SIZES = {"quick": ((32, 24), (48, 27), (48, 27), (3, 2)),
-         "cpu": ((160, 120), (160, 90), (64, 36), (7, 4)),
-         "full": (None, (320, 180), (96, 54), (9, 5))}
+#: (projector image, eye image (also the zone map's), zone grid n_x x n_z besides the eyes) per mode
+SIZES = {"quick": ((32, 24), (48, 27), (2, 1)),
+         "cpu": ((160, 120), (160, 90), (5, 3)),
+         "full": (None, (320, 180), (9, 5))}
 N_EYES = 5
 
 
@@ -99,16 +103,19 @@ def render_light_field(store, display, tf, resolution, out: Path):
     from lfsim.display_model.contact_sheet import contact_sheet, save_png
     from lfsim.display_model.exr import write_lightfield
     from lfsim.display_model.lightfield import LightFieldRenderer
+    from lfsim.display_model.provenance import RenderRecord
+    from lfsim.renderer.raycaster import RenderSettings
+    from lfsim.renderer.working_set import WorkingSetSettings
 
     nx, ny = resolution or display.projector_resolution
     print(f"[2/5] rendering {display.projector_count} projector images of {nx}x{ny}")
-    lfr = LightFieldRenderer(store, display, tf, resolution=resolution)
+    settings, ws = RenderSettings(), WorkingSetSettings()
+    lfr = LightFieldRenderer(store, display, tf, resolution=resolution, settings=settings,
+                             working_set=ws)
     lf = lfr.converge()
-    p = lfr.placement
-    write_lightfield(out / "lightfield.exr", lf.images, display, lf.views, extra={
-        "store": str(store.path), "placement": {"position": list(p.position),
-                                                "rotation_deg": list(p.rotation_deg),
-                                                "scale": p.scale}})
+    # the record makes `lfsim observe lightfield.exr --store embryo.lfs` reproduce this run
+    record = RenderRecord.of(store, lfr.placement, tf, settings, ws, frames=len(lf.frames))
+    write_lightfield(out / "lightfield.exr", lf.images, display, lf.views, render=record)
     save_png(out / "projectors.png",
              contact_sheet(lf.images, views=lf.views, downsample=max(1, nx // 200)))
     return lfr, lf
@@ -116,35 +123,43 @@ def render_light_field(store, display, tf, resolution, out: Path):
 
 # -- 3. observers ----------------------------------------------------------------------------
 def eye_row(display, n: int = N_EYES) -> np.ndarray:
-    """``n`` eyes at ``V``'s height and distance spanning the viewing zone there, (n, 3) m."""
+    """``n`` eyes at ``V``'s height and distance from one edge of the viewing zone there to the
+    other (``Display.viewing_zone``), (n, 3) m; all at ``V_x`` if the zone is empty there."""
     lo, hi = display.viewing_zone(display.observer_distance)
     xs = np.linspace(lo, hi, n) if hi > lo else np.full(n, display.observer_x)
     return np.array([[x, display.observer_height, display.observer_distance] for x in xs])
 
 
-def cameras(display, eyes, resolution):
-    """Eye cameras of one field of view, wide enough for every eye to see the whole screen (one
+def common_fov(display, eyes, resolution) -> float:
+    """One horizontal field of view (deg) wide enough for every eye to see the whole screen (one
     field of view lets the ideal views of all eyes converge as one batch)."""
     from lfsim.observer import EyeCamera
 
-    fov = max(EyeCamera(tuple(e), resolution=resolution).auto_fov_deg(display.screen_size)
-              for e in eyes)
-    return [EyeCamera(tuple(e), resolution=resolution, fov_deg=fov) for e in eyes]
+    return max(EyeCamera(tuple(e), resolution=resolution).auto_fov_deg(display.screen_size)
+               for e in eyes)
+
+
+def cameras(eyes, resolution, fov_deg):
+    from lfsim.observer import EyeCamera
+
+    return [EyeCamera(tuple(e), resolution=resolution, fov_deg=fov_deg) for e in eyes]
 
 
 def observe(display, images, renderer, cams, out: Path) -> list[dict]:
     """Predicted and ideal view of each eye, metrics and error maps; ``eyes.png``."""
-    from lfsim.observer import compare_views, ideal_views, perceived_views, screen_mask
+    from lfsim.observer import ideal_views, perceived_views
     from lfsim.observer.error_maps import write_error_maps
+    from lfsim.observer.quality import eye_metrics
 
-    print(f"[3/5] predicting the views of {len(cams)} eyes")
+    w, h = cams[0].resolution
+    print(f"[3/5] predicting the views of {len(cams)} eyes ({w}x{h} px)")
     seen = perceived_views(display, images, cams)
     ideal = ideal_views(renderer, cams, display.screen_size)
     records = []
     for k, (cam, p, i) in enumerate(zip(cams, seen, ideal)):
-        m = compare_views(p, i, mask=screen_mask(cam, display.screen_size))
-        maps = write_error_maps(out, f"eye_{k:02d}", p, i)
-        records.append({"eye": list(cam.position), **{k_: float(v) for k_, v in m.items()},
+        m = eye_metrics(p, i, cam, display.screen_size)
+        maps = write_error_maps(out, f"eye_{k:02d}", p, i, ppd=m["flip_ppd"])
+        records.append({"eye": list(cam.position), **m, "fov_deg": cam.fov_deg,
                         "files": sorted(q.name for q in maps.values())})
     plot_eyes(seen, ideal, records, out / "eyes.png")
     return records
@@ -160,8 +175,10 @@ def plot_eyes(seen, ideal, records, path: Path) -> None:
 
     peak = max(float(np.max(ideal)), 1e-12)
     k, (h, w) = len(records), seen.shape[1:3]
-    fig = Figure(figsize=(9.0, 3.0 * k * h / w + 0.6), dpi=110, layout="constrained")
+    fig = Figure(figsize=(9.0, 3.0 * k * h / w + 0.8), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
+    fig.suptitle(f"eye images {w}x{h} px, FLIP at {records[0]['flip_ppd']:.3g} px/deg",
+                 fontsize=8)
     for r, (p, i, rec) in enumerate(zip(seen, ideal, records)):
         x, y, z = rec["eye"]
         panels = [(to_srgb8(p / peak), f"predicted, eye ({x:+.3f}, {y:g}, {z:g}) m"),
@@ -176,19 +193,26 @@ def plot_eyes(seen, ideal, records, path: Path) -> None:
 
 
 # -- 4. viewing zone -------------------------------------------------------------------------
-def map_zone(display, images, renderer, resolution, grid, out: Path):
-    """Metrics over eyes across the display's FOV at ``0.75 V_z .. 1.5 V_z``; ``zone.png/json``."""
-    from lfsim.observer import plot_zone_map, viewing_zone_map
-
+def zone_grid(display, eyes, grid) -> tuple[np.ndarray, np.ndarray]:
+    """Eye ``x`` across the display's FOV at ``V_z`` plus the eyes' own ``x``; distances
+    ``0.75 V_z .. 1.5 V_z`` plus ``V_z``: every eye of stage 3 is a cell of the map."""
     n_x, n_z = grid
     vz = display.observer_distance
     half = vz * math.tan(display.fov / 2)
-    xs, zs = np.linspace(-half, half, n_x) + display.observer_x, np.linspace(0.75 * vz, 1.5 * vz, n_z)
-    eyes = [(x, display.observer_height, z) for x in xs for z in zs]
-    fov = cameras(display, eyes, resolution)[0].fov_deg
-    print(f"[4/5] mapping the viewing zone: {n_x} x {n_z} eyes")
+    xs = np.union1d(np.linspace(-half, half, n_x) + display.observer_x, eyes[:, 0])
+    zs = np.union1d(np.linspace(0.75 * vz, 1.5 * vz, n_z), [vz])
+    return xs, zs
+
+
+def map_zone(display, images, renderer, xs, zs, resolution, fov_deg, out: Path):
+    """Metrics over the grid ``xs`` x ``zs`` at ``V_y`` with the eyes' resolution and field of
+    view; ``zone.png/json``."""
+    from lfsim.observer import plot_zone_map, viewing_zone_map
+
+    print(f"[4/5] mapping the viewing zone: {len(xs)} x {len(zs)} eyes "
+          f"({resolution[0]}x{resolution[1]} px)")
     zone = viewing_zone_map(display, images, renderer, xs, zs, resolution=resolution,
-                            fov_deg=fov, with_flip=True)
+                            fov_deg=fov_deg, with_flip=True)
     plot_zone_map(zone, out / "zone.png")
     zone.write_json(out / "zone.json")
     return zone
@@ -205,11 +229,16 @@ def write_summary(out: Path, record: dict) -> str:
              f"display {record['display_name']}: {record['projectors']} projectors rendered at "
              f"{lf['resolution'][0]}x{lf['resolution'][1]}, {lf['frames']} frames, "
              f"{lf['bricks']} bricks in the working set",
-             "eyes    (x, y, z) m            PSNR dB   SSIM    FLIP"]
+             f"eyes    {record['eye_resolution'][0]}x{record['eye_resolution'][1]} px, "
+             f"FOV {record['eye_fov_deg']:.1f} deg, FLIP at {record['eyes'][0]['flip_ppd']:.3g} "
+             "px/deg (zone.png: the same eyes, resolution and FOV)",
+             "        (x, y, z) m            PSNR dB   SSIM    FLIP"]
     lines += [f"        ({e['eye'][0]:+.3f}, {e['eye'][1]:g}, {e['eye'][2]:g})  "
               f"{e['psnr']:7.2f}  {e['ssim']:.4f}  {e['flip']:.4f}" for e in record["eyes"]]
-    z = record["zone"]
-    lines.append(f"zone    best SSIM at x = {z['best_ssim']['x']:+.3f} m, z = {z['best_ssim']['z']:g} m")
+    best = record["zone"]["best_ssim"]
+    lines.append("zone    no eye of the grid is inside the viewing zone" if best is None else
+                 f"zone    best SSIM inside the viewing zone at x = {best['x']:+.3f} m, "
+                 f"z = {best['z']:g} m")
     lines.append("stages  " + ", ".join(f"{k} {v:.1f} s" for k, v in record["stage_seconds"].items()))
     lines.append(f"files   in {out}/: " + ", ".join(record["files"]))
     text = "\n".join(lines)
@@ -239,7 +268,7 @@ def run(args) -> str:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     mode = "quick" if args.quick else "full" if args.full or backend.current() == "cuda" else "cpu"
-    proj_res, eye_res, zone_res, grid = SIZES[mode]
+    proj_res, eye_res, grid = SIZES[mode]
     display, tf = load_display(args.display), load_tf(args.tf)
     times, t0 = {}, time.perf_counter()
 
@@ -248,10 +277,13 @@ def run(args) -> str:
     lfr, lf = render_light_field(store, display, tf, proj_res, out)
     times["light field"] = time.perf_counter() - t0 - sum(times.values())
     try:
-        eyes = observe(display, lf.images, lfr.renderer, cameras(display, eye_row(display), eye_res),
-                       out)
+        row = eye_row(display)
+        xs, zs = zone_grid(display, row, grid)
+        fov = common_fov(display, [(x, display.observer_height, z) for x in xs for z in zs],
+                         eye_res)
+        eyes = observe(display, lf.images, lfr.renderer, cameras(row, eye_res, fov), out)
         times["eyes"] = time.perf_counter() - t0 - sum(times.values())
-        zone = map_zone(display, lf.images, lfr.renderer, zone_res, grid, out)
+        zone = map_zone(display, lf.images, lfr.renderer, xs, zs, eye_res, fov, out)
         times["zone"] = time.perf_counter() - t0 - sum(times.values())
     finally:
         lfr.close()
@@ -266,7 +298,7 @@ def run(args) -> str:
                   ("bricks", "empty_fraction", "bytes_on_disk", "quantization_error_level0")}},
         "lightfield": {"resolution": list(lf.resolution), "frames": len(lf.frames),
                        "bricks": total.get("working_set_bricks"), "total": total},
-        "eyes": eyes, "zone": zone.to_dict(),
+        "eyes": eyes, "eye_resolution": list(eye_res), "eye_fov_deg": fov, "zone": zone.to_dict(),
         "files": sorted(p.name for p in out.iterdir() if p.is_file() or p.suffix == ".lfs")}
     record["files"] = sorted(set(record["files"]) | {"summary.txt", "summary.json"})
     return write_summary(out, record)

@@ -24,15 +24,20 @@ def views_exr(small, tmp_path_factory):
     return write_lightfield(tmp_path_factory.mktemp("lf") / "views.exr", rgba, small)
 
 
-@pytest.fixture(scope="module")
-def store(backend_name, volumes_dir, tmp_path_factory):
+def _store(volumes_dir, tmp_path_factory, name):
+    """A 16³-brick store of the real volume ``name``."""
     from lfsim.store.build import BuildParams, preprocess
     from lfsim.volume.raw import NpySource
 
-    out = tmp_path_factory.mktemp("store") / "hydrogen"
-    preprocess(NpySource(volumes_dir / "hydrogen" / "hydrogen.npy"), out,
+    out = tmp_path_factory.mktemp("store") / name
+    preprocess(NpySource(volumes_dir / name / f"{name}.npy"), out,
                BuildParams(brick=16, empty_below=None), progress=False)
     return out
+
+
+@pytest.fixture(scope="module")
+def store(backend_name, volumes_dir, tmp_path_factory):
+    return _store(volumes_dir, tmp_path_factory, "hydrogen")
 
 
 @pytest.mark.parametrize("eye, message", [("0,0.1,-1", "behind the screen"),
@@ -178,13 +183,7 @@ def recorded_exr(store, small, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def other_store(backend_name, volumes_dir, tmp_path_factory):
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.raw import NpySource
-
-    out = tmp_path_factory.mktemp("other") / "neghip"
-    preprocess(NpySource(volumes_dir / "neghip" / "neghip.npy"), out,
-               BuildParams(brick=16, empty_below=None), progress=False)
-    return out
+    return _store(volumes_dir, tmp_path_factory, "neghip")
 
 
 def _left_behind(parent):
