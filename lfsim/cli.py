@@ -9,7 +9,7 @@ import argparse
 import json
 import sys
 
-from .commands import lightfield, observe
+from .commands import display, lightfield, observe
 from .errors import LfsimError
 
 
@@ -229,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render(sub)
     lightfield.add_parser(sub)
     observe.add_parser(sub)
+    display.add_parser(sub)
     return parser
 
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install what lfsim needs on a fresh Debian machine, idempotently:
-#   Debian packages (LLVM >= 16 shared library for Dr.Jit's CPU backend, python3-venv),
+#   Debian packages (LLVM >= 16 shared library for Dr.Jit's CPU backend, python3-venv, Mesa EGL
+#   for off-screen pyvista pictures),
 #   a virtual environment in .venv with lfsim and its Python dependencies.
 # Re-running is cheap: each step is skipped when already done.
 set -euo pipefail
@@ -11,6 +12,10 @@ if [ -z "${DRJIT_LIBLLVM_PATH:-}" ] && ! compgen -G "/usr/lib/*/libLLVM-1[6-9]*.
    && ! compgen -G "/usr/lib/*/libLLVM-[2-9][0-9]*.so*" >/dev/null; then
   apt_pkgs+=(libllvm19)
 fi
+# Off-screen 3-D pictures (pyvista/VTK through EGL on Mesa, no X server): lfsim display show
+compgen -G "/usr/lib/*/libEGL.so.1" >/dev/null || apt_pkgs+=(libegl1)
+compgen -G "/usr/lib/*/libEGL_mesa.so.0" >/dev/null || apt_pkgs+=(libegl-mesa0)
+compgen -G "/usr/lib/*/dri/swrast_dri.so" >/dev/null || apt_pkgs+=(libgl1-mesa-dri)
 python3 -m venv --help >/dev/null 2>&1 || apt_pkgs+=(python3-venv)
 python3 -c "import ensurepip" >/dev/null 2>&1 || apt_pkgs+=(python3-venv)
 if ((${#apt_pkgs[@]})); then
