@@ -93,8 +93,11 @@ def _add_info(sub) -> None:
     p.add_argument("store")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(run=_run_info)
-    p = sub.add_parser("verify", help="read every chunk of a store and check its checksums")
+    p = sub.add_parser("verify", help="read every chunk of a store and check its checksums",
+                       description="Parse every metadata document, read every chunk of the "
+                       "OME-Zarr pyramid and of the brick arrays, and list everything damaged.")
     p.add_argument("store")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(run=_run_verify)
 
 
@@ -108,12 +111,24 @@ def _run_info(args) -> None:
 def _run_verify(args) -> None:
     from .store.reader import BrickStore
 
-    store = BrickStore(args.store)
-    store.verify()
-    ok = store.content_digest() == store.manifest["content_digest"]
-    if not ok:
-        raise LfsimError(f"{args.store}: content digest differs from the manifest's; rebuild the store")
-    print(f"{args.store}: all chunks intact, content digest {store.manifest['content_digest'][:16]}…")
+    store = BrickStore(args.store, check_documents=False)   # verify reports each document
+    report = store.verify(raise_on_problem=False)
+    if args.json:
+        print(json.dumps({"store": args.store, "ok": report.ok, "documents": report.documents,
+                          "chunks": report.chunks, "bricks": report.bricks,
+                          "problems": report.problems,
+                          "content_digest": report.content_digest}, indent=1))
+    else:
+        print(f"{args.store}: read {report.summary()}")
+        for line in report.problems[:50]:
+            print(f"  {line}")
+        if len(report.problems) > 50:
+            print(f"  ... and {len(report.problems) - 50} more")
+    if not report.ok:
+        raise LfsimError(f"{args.store}: {len(report.problems)} problems (listed above), the first: "
+                         f"{report.problems[0]}; rebuild the store")
+    if not args.json:
+        print(f"{args.store}: all intact, content digest {report.content_digest[:16]}…")
 
 
 # -- render ----------------------------------------------------------------------------------------
@@ -143,6 +158,9 @@ def _add_render(sub) -> None:
                    help="sample step in voxels of the level (RenderSettings.step)")
     g.add_argument("--atlas", choices=("auto", "array", "texture"), default="auto",
                    help="brick atlas layout (auto: hardware texture on CUDA, gathers on LLVM)")
+    g.add_argument("--on-missing-brick", choices=("error", "parent"), default="error",
+                   help="a missing or corrupt brick stops the render (error, default) or is "
+                   "warned about, counted in the stats and drawn from its parent's data")
     g.add_argument("--stats", help="write per-frame stats to this JSON file")
     p.set_defaults(run=_run_render)
 
@@ -189,7 +207,8 @@ def _run_render(args) -> None:
                                       args.model_size)
     settings = RenderSettings(step=args.step, traversal=args.traversal)
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
-                            voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas)
+                            voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas,
+                            on_missing_brick=args.on_missing_brick)
     m = backend.array_module()
     with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
                         culling=not args.no_culling, module=m) as renderer:
@@ -208,6 +227,9 @@ def _run_render(args) -> None:
     print(f"{args.output}: {len(summaries)} frames, {last['working_set_bricks']} bricks in the "
           f"working set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "
           f"on {backend.current()}")
+    if last["failed_bricks"]:
+        print(f"lfsim: warning: {last['failed_bricks']} bricks could not be read and were drawn "
+              f"from their parents' data; run 'lfsim verify {args.store}'", file=sys.stderr)
     if args.stats:
         from pathlib import Path
 
@@ -233,9 +255,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_warnings() -> None:
+    """One line per lfsim warning; no asyncio noise. zarr-python reads on an asyncio loop: after a
+    failed chunk read its other tasks are destroyed pending at exit, and asyncio logs each with its
+    stack (40-100 lines) after lfsim's one-line error."""
+    import logging
+    import warnings
+
+    from .renderer.loader import BrickReadWarning
+
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    unraisable = sys.unraisablehook
+
+    def drop_zarr_coroutines(u):          # "Exception ignored in: <coroutine ...zarr...>"
+        code = getattr(u.object, "cr_code", None)
+        if code is None or "zarr" not in code.co_filename:
+            unraisable(u)
+    sys.unraisablehook = drop_zarr_coroutines
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, BrickReadWarning):
+            print(f"lfsim: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+    warnings.showwarning = show
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _quiet_warnings()
     try:
         if args.backend:
             from . import backend

@@ -10,12 +10,20 @@ to the ready queue; the frame takes what is ready (:meth:`take`), which never wa
 
 :meth:`want` replaces the whole wish list of a frame: keys no longer wanted are cancelled, whether
 pending, being read (dropped on arrival) or ready. Shut down with :meth:`close` or a ``with`` block.
+
+A brick that is missing or corrupt in the store is never handed out as zeros (that would render as
+empty space). By default (``on_missing='error'``) the read error stops the loader and the next
+:meth:`take` raises it (one line naming the brick and ``lfsim verify``). With
+``on_missing='parent'`` the brick is recorded in :attr:`BrickLoader.failed`, counted in
+``stats.failed``, warned about once (:class:`BrickReadWarning`, on stderr) and never read again: it
+never becomes resident, so the cut never splits its parent, whose coarser data is rendered there.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +41,15 @@ class LoaderStats:
     loaded: int = 0             # bricks read from the store
     cancelled: int = 0          # requests cancelled (pending, in flight or ready)
     taken: int = 0              # bricks handed to the frame
+    failed: int = 0             # bricks that could not be read (on_missing='parent')
+
+
+class BrickReadWarning(UserWarning):
+    """A brick could not be read; its parent's data is rendered in its place."""
+
+
+ON_MISSING = ("error", "parent")
+WARN_FIRST = 10                 # failed bricks warned about one by one
 
 
 class BrickLoader:
@@ -43,11 +60,18 @@ class BrickLoader:
     store : the brick store.
     batch : most bricks per read (one ``read_bricks`` call per level in the batch).
     max_ready : most bricks held in the ready queue; the thread pauses while it is full.
+    on_missing : ``'error'`` (a missing or corrupt brick stops the loader, see the module
+        docstring) or ``'parent'`` (it is skipped, warned about and counted).
     """
 
-    def __init__(self, store: BrickStore, *, batch: int = 32, max_ready: int = 1024):
+    def __init__(self, store: BrickStore, *, batch: int = 32, max_ready: int = 1024,
+                 on_missing: str = "error"):
         if batch < 1 or max_ready < 1:
             raise LfsimError(f"loader batch {batch} and max_ready {max_ready} must be >= 1")
+        if on_missing not in ON_MISSING:
+            raise LfsimError(f"on_missing {on_missing!r} must be one of {', '.join(ON_MISSING)}")
+        self.on_missing = on_missing
+        self.failed: dict[int, str] = {}            # key -> why it could not be read
         self.store, self.batch, self.max_ready = store, int(batch), int(max_ready)
         self._pending: dict[int, float] = {}        # key -> priority
         self._in_flight: dict[int, float] = {}
@@ -79,6 +103,8 @@ class BrickLoader:
             self._check()
             new = 0
             for k, p in zip(keys.tolist(), prio.tolist()):
+                if k in self.failed:                   # never retried: its parent stands in
+                    continue
                 if k in self._ready:
                     self._ready[k] = (p, self._ready[k][1])
                 elif k in self._in_flight:
@@ -139,8 +165,11 @@ class BrickLoader:
 
     @property
     def counts(self) -> dict[str, int]:
-        """Current ``pending``, ``in_flight`` and ``ready`` sizes."""
+        """Current ``pending``, ``in_flight`` and ``ready`` sizes; raises :class:`LfsimError` if
+        the thread failed (its requests are gone: an empty queue must not read as 'all done')."""
         with self._cond:
+            if self._error is not None:
+                self._check()
             return {"pending": len(self._pending), "in_flight": len(self._in_flight),
                     "ready": len(self._ready)}
 
@@ -201,7 +230,9 @@ class BrickLoader:
                 return
             with self._cond:
                 for k, _ in batch:
-                    if k in self._in_flight:         # else cancelled while being read
+                    if k not in bricks:              # failed (on_missing='parent')
+                        self._in_flight.pop(k, None)
+                    elif k in self._in_flight:       # else cancelled while being read
                         self._ready[k] = (self._in_flight.pop(k), bricks[k])
                         self.stats.loaded += 1
                 self._cond.notify_all()
@@ -209,9 +240,22 @@ class BrickLoader:
     def _read(self, keys: list[int]) -> dict[int, np.ndarray]:
         arr = np.array(keys, np.uint32)
         level, z, y, x = (v.astype(np.int64) for v in unpack_keys(arr))
-        out = {}
+        out, parent = {}, self.on_missing == "parent"
         for lv in np.unique(level):
             sel = np.flatnonzero(level == lv)
-            bricks = self.store.read_bricks(int(lv), np.stack([z[sel], y[sel], x[sel]], axis=1))
+            failed = [] if parent else None
+            bricks = self.store.read_bricks(int(lv), np.stack([z[sel], y[sel], x[sel]], axis=1),
+                                            failed=failed)
             out.update(zip(arr[sel].tolist(), bricks))
+            for i, why in failed or ():
+                key = int(arr[sel[i]])
+                del out[key]
+                with self._cond:
+                    self.failed[key] = why
+                    self.stats.failed += 1
+                    n = self.stats.failed
+                if n <= WARN_FIRST:                 # then only counted (stats.failed)
+                    more = "; further failures are only counted" if n == WARN_FIRST else ""
+                    warnings.warn(f"{why} (drawing its parent's data instead{more})",
+                                  BrickReadWarning, stacklevel=1)
         return out

@@ -52,7 +52,7 @@ class Frame:
         d = {k: getattr(s, k) for k in ("frame", "nodes", "working_set_bricks", "visible_bricks",
                                         "requested", "loaded", "uploaded", "evictions", "resident",
                                         "cache_bytes", "bits_per_node", "split", "coarsened",
-                                        "holes", "pending")}
+                                        "holes", "pending", "failed_bricks")}
         d["timings_ms"] = {**{f"working_set.{k}": round(v, 3) for k, v in s.timings_ms.items()},
                            **{k: round(v, 3) for k, v in self.timings_ms.items()}}
         return d

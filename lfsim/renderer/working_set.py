@@ -46,6 +46,8 @@ class WorkingSetSettings:
     invisible_frames : coarsen a node after this many frames without a visible child.
     loader_batch : bricks per store read. loader_max_ready : bricks the loader may hold ready.
     atlas : brick atlas layout, 'auto' (texture on CUDA, array on LLVM), 'array' or 'texture'.
+    on_missing_brick : a missing or corrupt brick is an ``'error'`` (default), or is warned about,
+        counted and rendered from its ``'parent'``'s data (:class:`.loader.BrickLoader`).
     """
 
     cache_bytes: int = DEFAULT_BUDGET_BYTES
@@ -55,6 +57,7 @@ class WorkingSetSettings:
     loader_batch: int = 32
     loader_max_ready: int = 1024
     atlas: str = "auto"
+    on_missing_brick: str = "error"
 
     def __post_init__(self):
         for name in ("cache_bytes", "upload_budget", "invisible_frames", "loader_batch",
@@ -86,6 +89,7 @@ class FrameStats:
     holes: int
     pending: int                # loader: pending + in flight + ready
     timings_ms: dict = field(default_factory=dict)
+    failed_bricks: int = 0      # bricks that could not be read so far (their parents stand in)
 
     @property
     def changed(self) -> bool:
@@ -112,7 +116,8 @@ class WorkingSet:
         self.cut = Cut(store, geometry, voxels_per_pixel=settings.voxels_per_pixel,
                        invisible_frames=settings.invisible_frames, lod_bias=lod_bias)
         self.loader = BrickLoader(store, batch=settings.loader_batch,
-                                  max_ready=settings.loader_max_ready)
+                                  max_ready=settings.loader_max_ready,
+                                  on_missing=settings.on_missing_brick)
         root = self.cut.table.root
         self._root = np.array([root] if self.cut.table.flags[-1] == STORED else [], np.uint32)
         if len(self._root):                               # the one synchronous read
@@ -212,7 +217,8 @@ class WorkingSet:
             loaded=len(keys), uploaded=self.cache.stats.uploaded, evictions=self.cache.stats.evicted,
             resident=self.cache.stats.resident, cache_bytes=self.cache.stats.bytes,
             bits_per_node=self.index.bits_per_node, split=step.split, coarsened=step.coarsened,
-            holes=step.holes, pending=sum(counts.values()), timings_ms=ms)
+            holes=step.holes, pending=sum(counts.values()), timings_ms=ms,
+            failed_bricks=self.loader.stats.failed)
         return self.index, stats
 
     def _arrays(self, mask: int) -> IndexArrays:

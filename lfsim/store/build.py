@@ -48,7 +48,7 @@ from .._atomic import OutputLock, check_apart, disk_full_error, exchange, is_spa
     temp_sibling
 from ..errors import LfsimError
 from ..volume.source import VolumeSource, file_stats, same_identity
-from . import format as fmt
+from . import format as fmt, integrity
 from .bricking import CONSTANT, EMPTY, STORED, encode_unit, downsample2, read_padded
 from .layout import OctreeLayout
 
@@ -450,6 +450,6 @@ def _finish(out, layout, source, params, build, builder: _Builder, seconds: floa
     manifest = {**build, "levels": levels, "lossless_levels": lossless,
                 "content_digest": digest.hexdigest(), "build_seconds": seconds,
                 "completed": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    fmt.write_json_atomic(out / fmt.MANIFEST, manifest)  # last: the store is now complete
+    manifest = integrity.seal(out, manifest)  # last: the store is now complete
     shutil.rmtree(out / fmt.PROGRESS, ignore_errors=True)
     return manifest

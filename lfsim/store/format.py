@@ -13,9 +13,13 @@
                                 one Zarr chunk per brick, sharded by work unit; empty and constant
                                 bricks are not written (read back as the fill value 0)
           offset scale vmin vmax flags occupancy      per-brick arrays over the brick grid
+        COMPLETE.json.sha256    digest of the manifest's bytes (sha256sum format)
         COMPLETE.json           completion manifest, written last: a store without it is refused
 
 Every chunk (and every shard index) carries a crc32c checksum, so a corrupt chunk fails on read.
+The manifest is sealed (:mod:`.integrity`): it carries its own digest, the sha256 of every metadata
+document and a bitmap of the chunk files of every array, so a missing chunk or an edited document
+is refused rather than read as fill values.
 The 8-bit brick encoding is not a plain image (each brick has its own value mapping and an apron),
 so it lives beside the standard pyramid instead of replacing it: any OME-Zarr viewer shows the
 pyramid; lfsim's renderer streams the bricks.
@@ -33,7 +37,7 @@ LEVEL_FIELDS = ("offset", "scale", "vmin", "vmax", "flags", "occupancy")
 MANIFEST = "lfsim/COMPLETE.json"
 BUILD = "lfsim/build.json"
 PROGRESS = "lfsim/progress"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: sealed manifest (integrity record and digests)
 
 _CRC = {"name": "crc32c"}
 
@@ -67,15 +71,20 @@ def tensorstore_spec(root: Path, path: str) -> dict:
             "recheck_cached_data": False, "recheck_cached_metadata": False}
 
 
-def write_json_atomic(path: Path, obj) -> None:
-    """Write JSON so that a reader sees either the old file or the whole new one."""
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write a file so that a reader sees either the old file or the whole new one."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
+    with open(tmp, "wb") as f:
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    """Write JSON so that a reader sees either the old file or the whole new one."""
+    write_bytes_atomic(path, json.dumps(obj, indent=1).encode())
 
 
 def group_metadata(attributes: dict | None = None) -> dict:

@@ -1,9 +1,11 @@
-"""Summary of a store for ``lfsim info`` (from its manifest; no brick is read)."""
+"""Summary of a store for ``lfsim info`` (from its sealed manifest, checked on open; no brick is
+read)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from ..errors import LfsimError
 from .reader import BrickStore
 
 
@@ -15,6 +17,14 @@ def disk_bytes(path: Path) -> int:
 def store_summary(path) -> dict:
     """Levels, bricks per level, empty fraction, size on disk, compression and error of a store."""
     store = BrickStore(path)
+    try:
+        return _summary(store)
+    except (KeyError, TypeError, ValueError, IndexError, ZeroDivisionError) as e:
+        raise LfsimError(f"{store.path}: malformed manifest ({type(e).__name__}: {e}); "
+                         "rebuild the store") from None
+
+
+def _summary(store: BrickStore) -> dict:
     m = store.manifest
     on_disk = disk_bytes(store.path)
     bricks = sum(lv["bricks"] for lv in m["levels"])
@@ -37,6 +47,7 @@ def store_summary(path) -> dict:
         "build_params": m["params"],
         "build_seconds": m["build_seconds"],
         "content_digest": m["content_digest"],
+        "manifest_sha256": m["manifest_sha256"],
     }
 
 

@@ -23,14 +23,14 @@ class GatedStore:
         self.gate, self.reads, self.fail = threading.Event(), [], fail
         self.started = threading.Event()
 
-    def read_bricks(self, level, indices):
+    def read_bricks(self, level, indices, failed=None):
         self.started.set()
         self.gate.wait(10)
         if self.fail:
             raise LfsimError("corrupt chunk (test)")
         idx = np.asarray(indices).reshape(-1, 3)
         self.reads.append([int(pack_keys(level, *i)) for i in idx])
-        return self.store.read_bricks(level, idx)
+        return self.store.read_bricks(level, idx, failed=failed)
 
 
 def some_keys(store, n_per_level=6):

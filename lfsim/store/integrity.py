@@ -1,0 +1,222 @@
+"""Integrity of a store: the sealed manifest, and what it says exists on disk.
+
+The builder's last act is :func:`seal`: it adds to the manifest
+
+* ``integrity.metadata``: the sha256 of every metadata document (each ``zarr.json`` and
+  ``lfsim/build.json``), so an edited or garbled document is refused even when it still parses;
+* ``integrity.chunks``: per array, its chunk grid and which chunk files exist (a bitmap), so a
+  chunk that disappears is refused instead of being read as the fill value (Zarr's rule for a
+  missing chunk, which would render a missing brick or flags chunk as empty space);
+* ``manifest_sha256``: the sha256 of the canonical JSON (sorted keys, no spaces) of every other
+  field, checked on every open;
+
+and writes ``lfsim/COMPLETE.json.sha256`` (``sha256sum`` format: the digest of the manifest's bytes,
+so ``cd STORE/lfsim && sha256sum -c COMPLETE.json.sha256`` checks it too) before the manifest
+itself, which stays the last file written: a store whose manifest is there is complete.
+
+Chunk bitmaps are C-ordered over the chunk grid (the shard grid of a sharded array), packed 8 per
+byte (:func:`numpy.packbits`), zlib-compressed and base64-encoded: 1/8 byte per chunk at most.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LfsimError
+from . import format as fmt
+
+DIGEST_KEY = "manifest_sha256"
+BESIDE = fmt.MANIFEST + ".sha256"
+_FIX = "run 'lfsim verify' on the store to see what is damaged, then rebuild it"
+
+
+def fix(root) -> str:
+    """The advice ending an integrity error."""
+    return f"run 'lfsim verify {root}' to see what is damaged, then rebuild the store"
+
+
+def sha256_file(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def canonical_digest(manifest: dict) -> str:
+    """sha256 of the canonical JSON of ``manifest`` without its own digest field."""
+    body = {k: v for k, v in manifest.items() if k != DIGEST_KEY}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                      allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# -- what a store holds -------------------------------------------------------------------------
+def metadata_documents(root: Path) -> list[str]:
+    """Store-relative paths of every ``zarr.json`` (progress files aside) and ``build.json``."""
+    root = Path(root)
+    docs = [p.relative_to(root).as_posix() for p in root.rglob("zarr.json")]
+    docs = [d for d in docs if not d.startswith(fmt.PROGRESS + "/")]
+    return sorted(docs + ([fmt.BUILD] if (root / fmt.BUILD).is_file() else []))
+
+
+def array_paths(root: Path, docs) -> list[str]:
+    """Store-relative paths of the arrays among the metadata documents ``docs``."""
+    out = []
+    for d in docs:
+        if d.endswith("zarr.json") and read_json(Path(root) / d).get("node_type") == "array":
+            out.append(d[:-len("zarr.json")].rstrip("/"))
+    return out
+
+
+def read_json(path: Path):
+    """Parsed JSON document; :class:`LfsimError` if it is missing or not JSON."""
+    try:
+        return json.loads(Path(path).read_bytes())
+    except (OSError, ValueError) as e:
+        raise LfsimError(f"{path}: unreadable metadata ({str(e).splitlines()[0][:120]}); {_FIX}") from None
+
+
+def chunk_grid(meta: dict) -> tuple[int, ...]:
+    """Number of chunk files per axis of a Zarr v3 array (shards for a sharded array)."""
+    try:
+        shape = meta["shape"]
+        chunk = meta["chunk_grid"]["configuration"]["chunk_shape"]
+        return tuple(-(-int(n) // int(c)) for n, c in zip(shape, chunk))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        raise LfsimError(f"malformed array metadata (shape / chunk_grid); {_FIX}") from None
+
+
+def chunk_files(array_dir: Path, grid) -> np.ndarray:
+    """bool ``grid``: which chunk files ``c/i/j/k`` exist under ``array_dir``; files that are
+    not chunk keys of the grid raise :class:`LfsimError` (they would be junk or a wrong grid)."""
+    present = np.zeros(grid, bool)
+    base = Path(array_dir) / "c"
+    if not base.is_dir():
+        return present
+    for f in base.rglob("*"):
+        if f.is_dir():
+            continue
+        parts = f.relative_to(base).parts
+        try:
+            idx = tuple(int(p) for p in parts)
+            if len(idx) != len(grid) or any(not 0 <= i < g for i, g in zip(idx, grid)):
+                raise ValueError
+        except ValueError:
+            raise LfsimError(f"{f}: unexpected file in a chunk folder; {_FIX}") from None
+        present[idx] = True
+    return present
+
+
+def encode_bitmap(present: np.ndarray) -> str:
+    return base64.b64encode(zlib.compress(np.packbits(present.ravel()).tobytes(), 9)).decode()
+
+
+def decode_bitmap(text: str, grid) -> np.ndarray:
+    try:
+        bits = np.unpackbits(np.frombuffer(zlib.decompress(base64.b64decode(text)), np.uint8))
+        return bits[:int(np.prod(grid))].astype(bool).reshape(grid)
+    except (ValueError, zlib.error, TypeError):
+        raise LfsimError(f"malformed chunk bitmap in the manifest; {_FIX}") from None
+
+
+# -- sealing and checking ------------------------------------------------------------------------
+def seal(root, manifest: dict) -> dict:
+    """Add the integrity record and digest to ``manifest``, write the digest file and then the
+    manifest (atomically, last), and return the sealed manifest."""
+    root = Path(root)
+    docs = metadata_documents(root)
+    chunks = {}
+    for path in array_paths(root, docs):
+        grid = chunk_grid(read_json(root / path / "zarr.json"))
+        present = chunk_files(root / path, grid)
+        chunks[path] = {"grid": list(grid), "count": int(present.sum()),
+                        "present": encode_bitmap(present)}
+    sealed = {**manifest, "integrity": {
+        "metadata": {d: sha256_file(root / d) for d in docs}, "chunks": chunks}}
+    sealed[DIGEST_KEY] = canonical_digest(sealed)
+    text = json.dumps(sealed, indent=1).encode()
+    name = Path(fmt.MANIFEST).name
+    fmt.write_bytes_atomic(root / BESIDE, f"{hashlib.sha256(text).hexdigest()}  {name}\n".encode())
+    fmt.write_bytes_atomic(root / fmt.MANIFEST, text)
+    return sealed
+
+
+def load_manifest(root, *, check_documents: bool = True) -> dict:
+    """The store's manifest, after checking its digests (inside and beside) and (unless
+    ``check_documents`` is off: ``verify`` reports them instead) the digest of every metadata
+    document it lists. Raises :class:`LfsimError` on any mismatch."""
+    root = Path(root)
+    path = root / fmt.MANIFEST
+    try:
+        raw = path.read_bytes()
+        manifest = json.loads(raw)
+    except (OSError, ValueError) as e:
+        raise LfsimError(f"{root}: unreadable manifest {fmt.MANIFEST} ({str(e).splitlines()[0][:120]}); "
+                         "rebuild the store") from None
+    if not isinstance(manifest, dict) or DIGEST_KEY not in manifest:
+        raise LfsimError(f"{root}: manifest {fmt.MANIFEST} has no checksum (damaged, or built by an "
+                         "older lfsim); rebuild the store")
+    try:
+        ok = manifest[DIGEST_KEY] == canonical_digest(manifest)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise LfsimError(f"{root}: manifest {fmt.MANIFEST} does not match its checksum (edited or "
+                         "corrupt); rebuild the store")
+    try:
+        beside = (root / BESIDE).read_text().split()[0]
+    except (OSError, IndexError, UnicodeDecodeError):
+        raise LfsimError(f"{root}: manifest checksum file {BESIDE} is missing or empty; "
+                         "rebuild the store") from None
+    if beside != hashlib.sha256(raw).hexdigest():
+        raise LfsimError(f"{root}: manifest {fmt.MANIFEST} does not match {BESIDE}; rebuild the store")
+    try:
+        docs = dict(manifest["integrity"]["metadata"])
+    except (KeyError, TypeError, ValueError):
+        raise LfsimError(f"{root}: manifest has no metadata checksums; rebuild the store") from None
+    for doc, digest in docs.items() if check_documents else ():
+        check_document(root, doc, digest)
+    return manifest
+
+
+def check_document(root: Path, doc: str, digest: str) -> None:
+    """Raise :class:`LfsimError` unless ``root / doc`` exists and has the sha256 ``digest``."""
+    try:
+        actual = sha256_file(Path(root) / doc)
+    except OSError:
+        raise LfsimError(f"{root}: metadata document {doc} is missing; {fix(root)}") from None
+    if actual != digest:
+        raise LfsimError(f"{root}: metadata document {doc} was changed or is corrupt "
+                         f"(sha256 differs from the manifest's); {fix(root)}")
+
+
+def expected_chunks(manifest: dict, path: str) -> np.ndarray:
+    """bool chunk grid of array ``path``: the chunk files the builder wrote."""
+    try:
+        rec = manifest["integrity"]["chunks"][path]
+        grid = tuple(int(g) for g in rec["grid"])
+        text = rec["present"]
+    except (KeyError, TypeError, ValueError):
+        raise LfsimError(f"manifest lists no chunks for array {path}; {_FIX}") from None
+    return decode_bitmap(text, grid)
+
+
+def chunk_differences(root: Path, manifest: dict, path: str) -> list[str]:
+    """One line per chunk file of array ``path`` that is missing or should not be there."""
+    want = expected_chunks(manifest, path)
+    have = chunk_files(Path(root) / path, want.shape)
+    out = [f"{path}: chunk c/{'/'.join(map(str, i))} is missing" for i in np.argwhere(want & ~have)]
+    out += [f"{path}: chunk c/{'/'.join(map(str, i))} was not written by the build"
+            for i in np.argwhere(have & ~want)]
+    return out
+
+
+def check_chunks(root: Path, manifest: dict, path: str) -> None:
+    """Raise :class:`LfsimError` naming the first chunk file of ``path`` that differs."""
+    diff = chunk_differences(root, manifest, path)
+    if diff:
+        more = f" (and {len(diff) - 1} more)" if len(diff) > 1 else ""
+        raise LfsimError(f"{root}: {diff[0]}{more}; {fix(root)}")
