@@ -236,7 +236,9 @@ def reference_pixel(display, images, eye, screen_point, diffuser: Diffuser | Non
     diffuser = diffuser or Diffuser.for_display(display)
     stack = as_image_stack(images, display.projector_count).astype(np.float64)
     eye, xp = np.asarray(eye, float), np.asarray(screen_point, float)
-    w_h, w_v = diffuser.widths
+    # slope widths from the FWHM in degrees, written out (not Diffuser.widths)
+    w_h = 2.0 * math.tan(diffuser.horizontal_fwhm_deg * math.pi / 360.0)
+    w_v = 2.0 * math.tan(diffuser.vertical_fwhm_deg * math.pi / 360.0)
     out, w = np.zeros(3), display.screen_width
     reflections = range(-3, 4) if display.split else (0,)
     d_out = eye - xp

@@ -20,19 +20,31 @@ def _screen_points(cam, display):
     return o + d * (-o[2] / d[..., 2])[..., None]
 
 
-def test_matches_slow_oracle(backend_name, small, small_images):
-    """Window search + bilinear gathers vs a NumPy sum over all projectors, pixel by pixel."""
-    cam = EyeCamera((-0.2, 0.15, 1.3), resolution=(40, 24))
-    img = predict_view(small, small_images, cam)
-    x = _screen_points(cam, small)
+def _check_against_oracle(display, images, cam, n=60):
+    img = predict_view(display, images, cam)
+    x = _screen_points(cam, display)
+    H, W = img.shape[:2]
     rng = np.random.default_rng(0)
-    for py, px in zip(rng.integers(0, 24, 60), rng.integers(0, 40, 60)):
+    for py, px in zip(rng.integers(0, H, n), rng.integers(0, W, n)):
         p = x[py, px]
         if abs(p[0]) > 0.8 or abs(p[1]) > 0.45:
             assert np.all(img[py, px] == 0)
             continue
-        ref = reference_pixel(small, small_images, cam.position, p)
+        ref = reference_pixel(display, images, cam.position, p)
         assert np.allclose(img[py, px], ref, rtol=2e-3, atol=1e-6 * max(ref.max(), 1e-3))
+
+
+def test_matches_slow_oracle(backend_name, small, small_images):
+    """Window search + bilinear gathers vs a NumPy sum over all projectors, pixel by pixel."""
+    _check_against_oracle(small, small_images, EyeCamera((-0.2, 0.15, 1.3), resolution=(40, 24)))
+
+
+def test_matches_slow_oracle_on_the_split_display(backend_name):
+    """The virtual-row search vs the oracle's fold of every screen point into every projector."""
+    d = Display.preset()
+    imgs = gradient_images(d, resolution=(100, 12))
+    for eye in [(0.05, 0.1, 2.0), (-0.3, -0.1, 2.8)]:
+        _check_against_oracle(d, imgs, EyeCamera(eye, resolution=(64, 36)), n=40)
 
 
 @pytest.mark.parametrize("k", [0, 3, 7])
@@ -47,7 +59,8 @@ def test_eye_in_line_with_a_beam_sees_that_projectors_pixel(mitsuba, small, smal
     diff = Diffuser(horizontal_fwhm_deg=2.0, vertical_fwhm_deg=60.0, profile="box",
                     transmittance=0.8)
     cam = EyeCamera(tuple(eye), resolution=(5, 5), fov_deg=1.0, target=tuple(x))
-    w_h, w_v = diff.widths
+    # box widths in slope units, from the degrees by hand: 2 tan(1 deg), 2 tan(30 deg)
+    w_h, w_v = 2 * np.tan(np.pi / 180), 2 * np.tan(np.pi / 6)
     d_out = eye - x
     sec2 = 1 + (d_out[0] ** 2 + d_out[1] ** 2) / d_out[2] ** 2
     expect = small_images[k, j, i] * 0.8 / (w_h * w_v) * sec2 ** 2
@@ -75,7 +88,7 @@ def test_single_projector_reproduces_its_image(backend_name):
     eye = np.asarray(cam.position)
     d_out = eye - x
     sec2 = 1 + (d_out[..., 0] ** 2 + d_out[..., 1] ** 2) / d_out[..., 2] ** 2
-    w_h, w_v = diff.widths
+    w_h = w_v = 2 * np.tan(75.0 * np.pi / 180)                      # 150 deg box, by hand
     recovered = view / (sec2[..., None] ** 2 / (w_h * w_v))
     i, j = d.projectors[0].screen_to_pixel(x)
     # nearest-texel reference where the screen point is at a texel centre's neighbourhood:
@@ -134,3 +147,40 @@ def test_prepared_images_give_the_same_view(backend_name, small, small_images):
     up = prepare_images(small_images, small)
     assert "8 x 64x48" in repr(up)
     assert np.array_equal(predict_view(small, up, cam), predict_view(small, small_images, cam))
+
+
+def _lobe_fwhm_deg(display, diffuser, k=35, z=2.0, span_deg=2.5, step_deg=0.005):
+    """Sweep an eye across projector ``k``'s beam through the screen centre (only that projector
+    lit, white) and measure the angular FWHM (deg) of the radiance the eye sees there."""
+    n = display.projector_count
+    ny, nx = 2, 4
+    imgs = np.zeros((n, ny, nx, 3), np.float32)
+    imgs[k] = 1.0
+    x = np.zeros(3)
+    theta0 = np.degrees(np.arctan((0.0 - display.projectors[k].position[0])
+                                  / (0.0 - display.projectors[k].position[2])))
+    angles = theta0 + np.arange(-span_deg, span_deg + step_deg / 2, step_deg)
+    cams = [EyeCamera((z * np.tan(np.radians(t)), 0.0, z), resolution=(1, 1), fov_deg=0.01,
+                      target=tuple(x)) for t in angles]
+    L = predict_views(display, imgs, cams, diffuser=diffuser)[:, 0, 0, 0]
+    half = L.max() / 2
+    above = np.nonzero(L >= half)[0]
+    lo, hi = above[0], above[-1]
+    # linear interpolation of the two half-maximum crossings
+    t_lo = np.interp(half, [L[lo - 1], L[lo]], [angles[lo - 1], angles[lo]])
+    t_hi = np.interp(half, [L[hi + 1], L[hi]], [angles[hi + 1], angles[hi]])
+    return t_hi - t_lo
+
+
+def test_physical_lobe_fwhm_is_phi(backend_name):
+    """The lobe measured in degrees from rendered radiance is Phi (0.8 deg, the seed's), within
+    2 %; a diffuser twice as wide in slope units measures ~1.6 deg and fails the same check."""
+    d = Display.preset()
+    phi = 0.8
+    fwhm = _lobe_fwhm_deg(d, Diffuser.for_display(d))
+    assert fwhm == pytest.approx(phi, rel=0.02)
+    wide = Diffuser.for_display(d, horizontal_fwhm_deg=np.degrees(2 * np.arctan(2 * np.tan(
+        np.radians(phi) / 2))))
+    fwhm_wide = _lobe_fwhm_deg(d, wide)
+    assert fwhm_wide == pytest.approx(2 * phi, rel=0.02)
+    assert fwhm_wide != pytest.approx(phi, rel=0.02)
