@@ -21,7 +21,8 @@ units of the projector images, 0 where the ray misses the screen):
     from ``X`` so that the footprint grows alike along both rays.
 ``spatial`` (S)
     G with the display's sampling of space: the volume is seen only at the projector pixel centres
-    ``P_ij`` (the ``n_x x n_y`` grid of the projector images) through the display's ``s(z)``
+    ``P_ij`` (the ``n_x x n_y`` grid of the projector images; on a split layout the grid of the
+    ``W`` wide image about ``E*``, as a virtual centre's) through the display's ``s(z)``
     level of detail (:func:`~lfsim.display_model.lightfield.display_footprint`, SPEC §1), and read
     at ``X`` with the bilinear lookup of the analytic predictor (edges clamped). The four pixels
     around ``X`` are drawn by ``E*(X)``, each with its own Eq. 1 ray ``O(E*, P_ij) -> P_ij``: S is
@@ -220,15 +221,19 @@ def _spatial_rays(display, camera, resolution):
     (nx, ny), (sw, sh) = resolution, display.screen_size
     x, mask = screen_points(camera, display.screen_size)
     e = continuous_centres(display, camera.position, x)
-    # the analytic predictor's lookup: continuous pixel coordinates, edges clamped
-    fi = np.clip((x[..., 0] + sw / 2) * (nx / sw) - 0.5, -0.5, nx - 0.5)
+    # the analytic predictor's lookup: continuous pixel coordinates, edges clamped. The pixel
+    # grid starts at the screen's left edge (whole-screen images) or, on a split layout, W/2
+    # left of the centre drawing X (a virtual centre's image is the W wide window about it)
+    split = getattr(display, "split", False)
+    u0 = e[..., 0] - sw / 2 if split else np.full(x.shape[:-1], -sw / 2)
+    fi = np.clip((x[..., 0] - u0) * (nx / sw) - 0.5, -0.5, nx - 0.5)
     fj = np.clip((sh / 2 - x[..., 1]) * (ny / sh) - 0.5, -0.5, ny - 0.5)
     i0f, j0f = np.floor(fi), np.floor(fj)
     wi, wj = fi - i0f, fj - j0f
     cols = [np.maximum(i0f, 0), np.minimum(i0f + 1, nx - 1)]
     rows = [np.maximum(j0f, 0), np.minimum(j0f + 1, ny - 1)]
     corners = [(a, b) for b in (0, 1) for a in (0, 1)]
-    p = np.stack([np.stack([-sw / 2 + (cols[a] + 0.5) * (sw / nx),
+    p = np.stack([np.stack([u0 + (cols[a] + 0.5) * (sw / nx),
                             sh / 2 - (rows[b] + 0.5) * (sh / ny), np.zeros_like(fi)], -1)
                   for a, b in corners])                                # (4, H, W, 3)
     o, v = _eq1(display, e[None], p)

@@ -1,0 +1,175 @@
+"""Why does a display of 72 projectors score below one of 24? The error breakdown answers.
+
+The bundled embryo scan (``data/embryo``) on two displays that differ only in the projector count,
+``Display.design(24)`` and ``Display.design(72)`` (the seed's split layout: a row spanning the
+screen width, side mirrors, the pitch ``W / (N D)`` and ``Phi`` from the ripple rule), rendered
+at the same projector resolution. For eyes at the virtual observer's distance across the viewing
+zone, :func:`lfsim.observer.error_breakdown` splits each predicted view's error against the ideal
+view (the volume seen directly) into
+
+* **geometric**: Eq. 1's perspective against the true one (0 at ``h = 1`` for eyes at ``V``'s
+  height and distance),
+* **spatial**: the projector pixel grid and the display's ``s(z)`` level of detail,
+* **angular**: finitely many views (crosstalk through the lobe, ghosts, flat-field ripple),
+* **coverage**: screen pixels the eye sees unlit,
+
+as shares of the MSE that sum to it exactly (see :mod:`lfsim.observer.breakdown`). The script
+prints one line per (display, eye), the mean per display, and names the part whose share changes
+most between the two: that is the reason for the difference in score. A control display, 72
+projectors with the 24-projector display's ``Phi`` (so the same ``s(z)``), tells whether that part
+follows the view count or the lobe width. Numbers and the settings go to
+``OUT/error_breakdown.json``.
+
+Run: ``.venv/bin/python -m experiments.error_breakdown [--out error_breakdown_out] [--quick]``
+(``--quick``: tiny sizes, the smoke test). Uses only the public API.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+#: (projector image, eye image, eyes) per mode
+SIZES = {"quick": ((48, 36), (48, 27), 2), "cpu": ((160, 120), (128, 72), 3)}
+COUNTS = (24, 72)
+
+
+def build_store(volume: Path, out: Path, empty_below: float) -> Path:
+    """The bricked store of ``volume`` (built once, reused on later runs)."""
+    from lfsim.store.build import BuildParams, preprocess
+    from lfsim.volume.open import open_volume
+
+    path = out / (volume.stem + ".lfs")
+    if not path.exists():
+        preprocess(open_volume(volume), path, BuildParams(empty_below=empty_below), progress=False)
+    return path
+
+
+def eye_row(display, n: int) -> list[tuple[float, float, float]]:
+    """``n`` eyes at ``V``'s height and distance over the middle 80 % of the viewing zone."""
+    lo, hi = display.viewing_zone(display.observer_distance)
+    xs = np.linspace(0.8 * lo, 0.8 * hi, n) if n > 1 else [display.observer_x]
+    return [(float(x), display.observer_height, display.observer_distance) for x in xs]
+
+
+def breakdown_for(store, count: int, tf, proj_res, eye_res, n_eyes: int,
+                  phi_deg: float | None = None) -> dict:
+    """Render the light field of ``Display.design(count, phi_deg=...)`` and break down every
+    eye's error."""
+    from lfsim.display_model import Display
+    from lfsim.display_model.lightfield import LightFieldRenderer
+    from lfsim.observer import EyeCamera, error_breakdown
+
+    display = Display.design(count, phi_deg=phi_deg)
+    eyes = eye_row(display, n_eyes)
+    fov = max(EyeCamera(e, resolution=eye_res).auto_fov_deg(display.screen_size) for e in eyes)
+    cams = [EyeCamera(e, resolution=eye_res, fov_deg=fov) for e in eyes]
+    t0 = time.perf_counter()
+    with LightFieldRenderer(store, display, tf, resolution=proj_res) as lf:
+        images = lf.converge().images
+        t1 = time.perf_counter()
+        parts = error_breakdown(lf.renderer, display, images, cams)
+    t2 = time.perf_counter()
+    return {"display": repr(display), "count": count, "label": f"{count}" + ("" if phi_deg is None else "*"), "phi_deg": display.angular_accuracy_deg,
+            "pitch_deg": float(np.degrees(display.virtual_pitch)),
+            "s_0.1m": float(display.spatial_resolution(0.1)),
+            "pixel_m": display.screen_width / proj_res[0],
+            "eyes": [b.summary() for b in parts],
+            "mean": _mean(parts), "seconds": {"light_field": t1 - t0, "breakdown": t2 - t1}}
+
+
+def _mean(parts) -> dict:
+    """Mean over eyes of the total MSE and of each part's share and own MSE."""
+    rows = [b.summary() for b in parts]
+    names = list(rows[0]["parts"])
+    return {"total_mse": float(np.mean([r["total_mse"] for r in rows])),
+            "psnr_db": float(np.mean([r["psnr_db"] for r in rows])),
+            "parts": {k: {q: float(np.mean([r["parts"][k][q] for r in rows]))
+                          for q in ("share", "fraction", "mse")} for k in names}}
+
+
+def explain(results: list[dict]) -> str:
+    """Which part's share of the MSE changes most from the first display to the second."""
+    a, b = results[0]["mean"], results[1]["mean"]
+    delta = {k: b["parts"][k]["share"] - a["parts"][k]["share"] for k in a["parts"]}
+    worst = max(delta, key=lambda k: abs(delta[k]))
+    na, nb = results[0]["count"], results[1]["count"]
+    verb = "scores below" if b["total_mse"] > a["total_mse"] else "scores above"
+    lines = [f"N = {nb} {verb} N = {na}: mean MSE {b['total_mse']:.3g} vs {a['total_mse']:.3g} "
+             f"({b['psnr_db']:.2f} dB vs {a['psnr_db']:.2f} dB)."]
+    for k, d in sorted(delta.items(), key=lambda kv: -abs(kv[1])):
+        lines.append(f"  {k:9s} share {a['parts'][k]['share']:.3g} -> {b['parts'][k]['share']:.3g}"
+                     f" (change {d:+.3g}, {100 * d / max(abs(b['total_mse'] - a['total_mse']), 1e-30):+.0f} % "
+                     f"of the change in MSE)")
+    ra, rb, rc = results
+    lines.append(f"The {worst} part moves most. Between the displays: view pitch "
+                 f"{ra['pitch_deg']:.3g} -> {rb['pitch_deg']:.3g} deg, Phi {ra['phi_deg']:.3g} -> "
+                 f"{rb['phi_deg']:.3g} deg, so s(z) = s0 + 2|z| tan(Phi/2) at z = 0.1 m "
+                 f"{1e3 * ra['s_0.1m']:.2f} -> {1e3 * rb['s_0.1m']:.2f} mm, against a projector "
+                 f"pixel of {1e3 * ra['pixel_m']:.2f} mm on the screen at this resolution.")
+    c = rc["mean"]["parts"]
+    lines.append(f"Control, 72 views with Phi = {rc['phi_deg']:.3g} deg: MSE "
+                 f"{rc['mean']['total_mse']:.3g} ({rc['mean']['psnr_db']:.2f} dB); {worst} share "
+                 f"{c[worst]['share']:.3g} (24: {a['parts'][worst]['share']:.3g}, "
+                 f"72: {b['parts'][worst]['share']:.3g}); angular share {c['angular']['share']:.3g}.")
+    follows_phi = (abs(c[worst]["share"] - a["parts"][worst]["share"])
+                   < abs(c[worst]["share"] - b["parts"][worst]["share"]))
+    lines.append(f"  So the {worst} part follows the "
+                 + ("lobe width Phi (through s(z)), not the number of views."
+                    if follows_phi else "number of views, not the lobe width Phi."))
+    if worst == "spatial" and follows_phi and rb["s_0.1m"] < rb["pixel_m"]:
+        lines.append("  With the narrower lobe, s(z) is finer than a projector pixel: the renderer "
+                     "samples detail the projector pixel grid cannot carry (no prefilter to the "
+                     "pixel: aliasing), so the spatial error grows although the angular part "
+                     "shrinks.")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    from lfsim import backend
+    from lfsim.renderer.transfer_function import TransferFunction
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--volume", default=str(REPO / "data" / "embryo" / "embryo.slc"))
+    ap.add_argument("--out", default=str(REPO / "error_breakdown_out"))
+    ap.add_argument("--empty-below", type=float, default=12.0)
+    ap.add_argument("--tf", default="moderately_opaque", help="transfer function preset")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    args = ap.parse_args(argv)
+    backend.select(None)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    proj_res, eye_res, n_eyes = SIZES["quick" if args.quick else "cpu"]
+    store = build_store(Path(args.volume), out, args.empty_below)
+    tf = TransferFunction.preset(args.tf)
+    results = []
+    print(f"{'N':>3} {'eye x (m)':>9} {'PSNR dB':>8} {'MSE':>9}  "
+          + "  ".join(f"{k:>10}" for k in ("geometric", "spatial", "angular", "coverage"))
+          + "   (share of the MSE)")
+    runs = [(n, None) for n in COUNTS]
+    for n, phi in runs + [(COUNTS[1], "control")]:
+        if phi == "control":                        # 72 views, the 24-view display's lobe
+            phi = results[0]["phi_deg"]
+        r = breakdown_for(store, n, tf, proj_res, eye_res, n_eyes, phi)
+        results.append(r)
+        for e in r["eyes"] + [dict(r["mean"], eye=["mean"])]:
+            print(f"{r['label']:>3} {str(e['eye'][0])[:9]:>9} {e['psnr_db']:8.2f} "
+                  f"{e['total_mse']:9.3g}  "
+                  + "  ".join(f"{100 * p['fraction']:9.1f}%" for p in e["parts"].values()))
+    print(f"(72* = 72 projectors with Phi = {results[0]['phi_deg']:g} deg, the 24-view lobe)")
+    text = explain(results)
+    print(text)
+    (out / "error_breakdown.json").write_text(json.dumps(
+        {"volume": args.volume, "tf": args.tf, "projector_resolution": list(proj_res),
+         "eye_resolution": list(eye_res), "results": results, "explanation": text}, indent=1))
+    print(f"numbers: {out / 'error_breakdown.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
