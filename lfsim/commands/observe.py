@@ -29,7 +29,7 @@ import argparse
 import shutil
 import sys
 import tempfile
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -94,14 +94,19 @@ def _span(text: str):
 
 
 # -- inputs ----------------------------------------------------------------------------------------
+@dataclass
 class Inputs:
-    """What the run works from: light-field images (or None: render them), display, placement,
-    transfer function, renderer settings, store; and the overrides taken."""
+    """What the run works from: light-field images ``(N, H, W, 4)`` (None: render them here),
+    display, placement, transfer function, store (None: no ideal views), the EXR's
+    :class:`RenderRecord` (None: no EXR) and the overrides taken (messages)."""
 
-    def __init__(self):
-        self.images = self.display = self.placement = self.tf = self.store = None
-        self.record = None            # RenderRecord of the EXR, if any
-        self.overrides: list[str] = []
+    images: np.ndarray | None = None
+    display: object = None
+    placement: object = None
+    tf: object = None
+    store: object = None
+    record: object = None
+    overrides: list[str] = field(default_factory=list)
 
 
 def _read_inputs(args) -> Inputs:
