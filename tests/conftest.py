@@ -39,3 +39,47 @@ def m(backend_name):
     """The Dr.Jit array namespace of the test backend (``drjit.llvm`` or ``drjit.cuda``)."""
     from lfsim import backend
     return backend.array_module()
+
+
+# -- Dr.Jit bounds checks ---------------------------------------------------------------------
+# Dr.Jit's debug mode (``JitFlag.Debug``) makes each gather/scatter check its index. On the LLVM
+# backend an out-of-bounds read does not raise: it returns 0 and logs "drjit.gather():
+# out-of-bounds read ..." through Python's ``sys.stderr`` (also from inside a kernel). The hook
+# below fails any test whose captured stderr holds such a line (it needs pytest's output capture,
+# the default, not ``-s``), so a past-the-end gather fails every time instead of reading whatever
+# memory follows.
+#
+# The mode is on for the tests that use the ``jit_debug`` fixture (the kernel tests of
+# test_bounds.py, the pre-integration and atlas lookups). Not for the whole run: debug kernels
+# bake every array's size in for the checks, so each new cut or atlas size compiles a new kernel
+# (the kernel-reuse tests then fail by design) and the renderer tests ran ~5x longer.
+# LFSIM_JIT_DEBUG=1 turns it on for a whole run, to hunt for out-of-bounds reads anywhere.
+
+
+def pytest_configure(config):
+    if os.environ.get("LFSIM_JIT_DEBUG") == "1":
+        import drjit as dr
+        dr.set_flag(dr.JitFlag.Debug, True)
+
+
+@pytest.fixture
+def jit_debug(backend_name):
+    """Dr.Jit bounds checks on for this test (out-of-bounds gathers fail it, see above)."""
+    import drjit as dr
+    before = dr.flag(dr.JitFlag.Debug)
+    dr.set_flag(dr.JitFlag.Debug, True)
+    try:
+        yield
+    finally:
+        dr.set_flag(dr.JitFlag.Debug, before)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Turn a passing test into a failure if Dr.Jit reported an out-of-bounds access in it."""
+    report = (yield).get_result()
+    if report.passed and report.when in ("setup", "call"):
+        bad = [line for line in report.capstderr.splitlines() if "out-of-bounds" in line]
+        if bad:
+            report.outcome = "failed"
+            report.longrepr = "Dr.Jit out-of-bounds access:\n" + "\n".join(bad[:5])

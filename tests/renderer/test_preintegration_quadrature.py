@@ -32,6 +32,7 @@ SPEC_EPSILON = 1e-4          # SPEC §3, Eq. 2: |Δu| below which the average be
 N = 1025                     # table nodes; every control point below lies on a node k / 1024
 D = 1e-3                     # segment length: τ d ≤ 0.04, so α = 1 − e^{−τ d} inverts to τ in float32
 TOL_TAU = 2e-4               # see the module docstring
+pytestmark = pytest.mark.usefixtures("jit_debug")   # table lookups are bounds-checked
 TF = TransferFunction.from_dict({
     # a 320-per-unit ramp (0.25 → 0.375) where a point value and the true average differ most
     "extinction": [[0.0, 2.0], [0.25, 0.0], [0.375, 40.0], [0.5, 5.0], [1.0, 20.0]],

@@ -1,0 +1,226 @@
+"""Mutation testing of the physics and store modules: do the tests catch plausible bugs?
+
+Two parts, both run in a scratch copy of ``lfsim/`` and ``tests/`` (the working tree is never
+touched; the copy is imported first through ``PYTHONPATH``):
+
+1. **Named mutations** (``--named``, cheap, deterministic): the bugs planted by issue 18, each an
+   exact text replacement in one module plus the test files that should catch it. Each is applied
+   alone, its tests run, and it is *killed* when they fail. The unmutated copy must pass first.
+2. **Tool run** (``--tool MODULE ...``, slow): ``cosmic-ray`` (``pip install cosmic-ray``, a
+   benchmark-only dependency) generates every mutant of the given modules and runs the tests
+   mapped to each module (``TESTS`` below, ``-x``, fail fast). Score = killed / (killed + survived);
+   mutants that time out count as killed (cosmic-ray's convention), ones that break the import
+   count as killed too (an ``incompetent`` mutant is reported separately).
+
+Prints JSON and writes it to ``--out`` (default ``benchmarks/results/mutation_cpu.json``)::
+
+    LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named
+    LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named --tool lfsim/store/bricking.py
+
+Not part of the default test run: a tool run over one module takes minutes to tens of minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PYTEST = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-m", "not slow"]
+
+#: test files that cover each module (the tool run's test command)
+TESTS = {
+    "lfsim/renderer/preintegration.py": ["tests/renderer/test_preintegration.py",
+                                         "tests/renderer/test_preintegration_quadrature.py",
+                                         "tests/renderer/test_bounds.py"],
+    "lfsim/store/bricking.py": ["tests/store/test_quantisation.py", "tests/store/test_build.py"],
+    "lfsim/renderer/mimda.py": ["tests/renderer/test_mimda.py"],
+    "lfsim/display_model/resolution.py": ["tests/display_model/test_resolution.py"],
+    "lfsim/observer/diffuser.py": ["tests/observer/test_diffuser.py"],
+    "lfsim/observer/metrics.py": ["tests/observer/test_metrics.py"],
+}
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    path: str           # module, relative to the repository
+    old: str            # exact text, must occur once
+    new: str
+    effect: str
+
+
+#: issue 18's planted bugs (the survivors and the two weak kills)
+NAMED = [
+    Mutation("preintegration_epsilon_1e-3", "lfsim/renderer/preintegration.py",
+             "EPSILON = 1e-4 ", "EPSILON = 1e-3 ",
+             "segment averages of 1e-4 < |Δu| ≤ 1e-3 become point values (τ off by 0.144)"),
+    Mutation("preintegration_lookup_past_the_end", "lfsim/renderer/preintegration.py",
+             "dr.minimum(dr.floor(x), float(n - 2))", "dr.minimum(dr.floor(x), float(n - 1))",
+             "u = 1 reads node N, one past the table"),
+    Mutation("bricking_scale_span_over_254", "lfsim/store/bricking.py",
+             "scale = span / np.float32(255)", "scale = span / np.float32(254)",
+             "8-bit steps 0.4 % larger, code 255 never used"),
+    Mutation("diffuser_lobe_twice_as_wide", "lfsim/observer/diffuser.py",
+             "return (2.0 * math.tan(math.radians(self.horizontal_fwhm_deg) / 2),",
+             "return (4.0 * math.tan(math.radians(self.horizontal_fwhm_deg) / 2),",
+             "the screen behaves as if the horizontal FWHM Φ were 2Φ"),
+    Mutation("flip_reference_and_test_swapped", "lfsim/observer/metrics.py",
+             "err, _, _ = flip_evaluator.evaluate(np.clip(r / s, 0, None).astype(np.float32),\n"
+             "                                        np.clip(t / s, 0, None).astype(np.float32),",
+             "err, _, _ = flip_evaluator.evaluate(np.clip(t / s, 0, None).astype(np.float32),\n"
+             "                                        np.clip(r / s, 0, None).astype(np.float32),",
+             "FLIP of a test image against the wrong reference"),
+    Mutation("ssim_data_range_from_test_image", "lfsim/observer/metrics.py",
+             "structural_similarity(t, r, data_range=_range(r, data_range),",
+             "structural_similarity(t, r, data_range=_range(t, data_range),",
+             "SSIM's dynamic range taken from the image under test"),
+]
+#: test files each named mutation is judged by (every file that covers its module)
+NAMED_TESTS = {
+    "lfsim/observer/diffuser.py": TESTS["lfsim/observer/diffuser.py"] + ["tests/observer/test_analytic.py"],
+}
+
+
+def make_scratch() -> Path:
+    """Copy ``lfsim/`` and ``tests/`` (no caches) into a temporary directory; link ``data/``."""
+    root = Path(tempfile.mkdtemp(prefix="lfsim-mutation-"))
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis")
+    for d in ("lfsim", "tests"):
+        shutil.copytree(REPO / d, root / d, ignore=ignore)
+    (root / "data").symlink_to(REPO / "data")
+    shutil.copy(REPO / "pyproject.toml", root / "pyproject.toml")
+    return root
+
+
+def scratch_env(root: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(root), LFSIM_BACKEND=os.environ.get("LFSIM_BACKEND", "llvm"))
+    env.setdefault("LFSIM_SHARED_VOLUMES", str(REPO.parent / "shared" / "data" / "volumes"))
+    return env
+
+
+def run_tests(root: Path, tests: list[str], timeout: float) -> tuple[str, float, str]:
+    """``('passed' | 'failed' | 'timeout', seconds, last line of output)``."""
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run(PYTEST + tests, check=False, cwd=root, env=scratch_env(root), capture_output=True,
+                           text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return "timeout", time.perf_counter() - t0, ""
+    lines = (p.stdout + p.stderr).strip().splitlines()
+    return ("passed" if p.returncode == 0 else "failed"), time.perf_counter() - t0, \
+        (lines[-1] if lines else "")
+
+
+def check_scratch_is_imported(root: Path) -> None:
+    out = subprocess.run([sys.executable, "-c", "import lfsim; print(lfsim.__file__)"], check=False, cwd=root,
+                         env=scratch_env(root), capture_output=True, text=True).stdout.strip()
+    if not out.startswith(str(root)):
+        sys.exit(f"mutation: the scratch copy is not imported first (got {out})")
+
+
+def run_named(root: Path, timeout: float, only=None) -> dict:
+    results, baselines = [], {}
+    for mut in [m for m in NAMED if not only or m.name in only]:
+        tests = [t for t in NAMED_TESTS.get(mut.path, TESTS[mut.path]) if (root / t).exists()]
+        path = root / mut.path
+        original = path.read_text()
+        if original.count(mut.old) != 1:
+            results.append({"name": mut.name, "status": "not applicable (text not found once)"})
+            continue
+        key = tuple(tests)
+        if key not in baselines:
+            baselines[key] = run_tests(root, tests, timeout)[0]
+        base = baselines[key]
+        if base != "passed":
+            results.append({"name": mut.name, "status": f"baseline {base}", "tests": tests})
+            continue
+        path.write_text(original.replace(mut.old, mut.new))
+        try:
+            outcome, seconds, last = run_tests(root, tests, timeout)
+        finally:
+            path.write_text(original)
+        results.append({"name": mut.name, "module": mut.path, "effect": mut.effect, "tests": tests,
+                        "status": "survived" if outcome == "passed" else "killed",
+                        "seconds": round(seconds, 1), "pytest": last})
+        print(f"{mut.name}: {results[-1]['status']} ({last})", file=sys.stderr)
+    killed = sum(r["status"] == "killed" for r in results)
+    return {"mutations": results, "killed": killed, "total": len(results)}
+
+
+def run_tool(root: Path, module: str, timeout: float) -> dict:
+    """cosmic-ray over one module with its mapped tests; returns counts and the survivors."""
+    if shutil.which("cosmic-ray", path=str(Path(sys.executable).parent)) is None:
+        return {"module": module, "status": "cosmic-ray not installed (pip install cosmic-ray)"}
+    tests = [t for t in TESTS[module] if (root / t).exists()]
+    cfg, db = root / f"cr-{Path(module).stem}.toml", root / f"cr-{Path(module).stem}.sqlite"
+    cmd = " ".join(PYTEST + tests)
+    cfg.write_text(f'[cosmic-ray]\nmodule-path = "{module}"\ntimeout = {timeout}\n'
+                   f'excluded-modules = []\ntest-command = "{cmd}"\n\n'
+                   '[cosmic-ray.distributor]\nname = "local"\n')
+    cr = str(Path(sys.executable).parent / "cosmic-ray")
+    env, t0 = scratch_env(root), time.perf_counter()
+    subprocess.run([cr, "init", str(cfg), str(db)], cwd=root, env=env, check=True, capture_output=True)
+    subprocess.run([cr, "exec", str(cfg), str(db)], cwd=root, env=env, check=True, capture_output=True)
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome
+    with use_db(str(db), WorkDB.Mode.open) as work_db:
+        done = work_db.completed_work_items
+    counts: dict[str, int] = {}
+    survivors = []
+    for item, result in done:
+        key = str(result.test_outcome) if result.worker_outcome == WorkerOutcome.NORMAL \
+            else str(result.worker_outcome)
+        counts[key] = counts.get(key, 0) + 1
+        if result.worker_outcome == WorkerOutcome.NORMAL and result.test_outcome == TestOutcome.SURVIVED:
+            spec = item.mutations[0]
+            survivors.append(f"{module}:{spec.start_pos[0]} {spec.operator_name} #{spec.occurrence}")
+    total = len(done)
+    survived = len(survivors)
+    return {"module": module, "tests": tests, "mutants": total, "survived": survived,
+            "killed": total - survived, "score": round((total - survived) / total, 4) if total else None,
+            "outcomes": counts, "survivors": survivors, "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--named", action="store_true", help="apply the named (issue 18) mutations")
+    ap.add_argument("--only", nargs="*", metavar="NAME", help="named mutations to apply (default all)")
+    ap.add_argument("--tool", nargs="*", default=[], choices=sorted(TESTS), metavar="MODULE",
+                    help="run cosmic-ray over these modules")
+    ap.add_argument("--timeout", type=float, default=300.0, help="seconds per test run")
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "mutation_cpu.json")
+    ap.add_argument("--keep", action="store_true", help="keep the scratch copy")
+    args = ap.parse_args(argv)
+    if not args.named and not args.tool:
+        ap.error("give --named and/or --tool MODULE ...")
+    root = make_scratch()
+    try:
+        check_scratch_is_imported(root)
+        report = {"backend": os.environ.get("LFSIM_BACKEND", "llvm"), "host": platform.node(),
+                  "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        if args.named:
+            report["named"] = run_named(root, args.timeout, args.only)
+        if args.tool:
+            report["tool"] = {"name": "cosmic-ray", "modules": [run_tool(root, m, args.timeout)
+                                                                for m in args.tool]}
+    finally:
+        if not args.keep:
+            shutil.rmtree(root, ignore_errors=True)
+    text = json.dumps(report, indent=2, ensure_ascii=False)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
