@@ -87,7 +87,10 @@ def test_gain_normalisation_keeps_the_fall_off_as_error(ci_case, at_v):
     cam, ideal = at_v
     flat = quality_check(perceived_views(display, images, [cam])[0], ideal)
     gain = quality_check(perceived_views(display, images, [cam], normalise="gain")[0], ideal)
-    assert 20 < gain.psnr < flat.psnr
+    # measured (LLVM): gain 34.0 dB, flat 39.7 dB. > 31 fails a blank view (14.8 dB), the gain
+    # view at half or double brightness (20.2 / 16.0 dB) and mirrored (25.6 dB): a real image
+    # with the right level, not just "something lit"
+    assert 31 < gain.psnr < flat.psnr
 
 
 def test_flat_normalisation_is_exact_for_uniform_images(backend_name):

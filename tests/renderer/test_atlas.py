@@ -27,7 +27,7 @@ def trilinear_reference(brick: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("cls", [BrickAtlas, TextureAtlas])
-def test_atlas_samples_its_bricks(backend_name, real_volume, cls):
+def test_atlas_samples_its_bricks(backend_name, real_volume, cls, jit_debug):
     from lfsim import backend
 
     m = backend.array_module()
@@ -40,8 +40,12 @@ def test_atlas_samples_its_bricks(backend_name, real_volume, cls):
     p = rng.uniform(0.5, P - 0.5, (200, 3))
     for slot, brick in ((7, bricks[0]), (3, bricks[1])):
         got = np.asarray(atlas.sample(m.UInt32(slot), m.Array3f(*(m.Float(p[:, k]) for k in range(3)))))
-        # CUDA's texture units interpolate with 8 fractional bits: up to about one code off
-        tol = 1.0 if backend_name == "cuda" and cls is TextureAtlas else 0.26
+        # Codes are 0..255. Software filtering (both layouts on LLVM, the array one on CUDA) is
+        # float32 trilinear: measured ≤ 4e-5 (array) and ≤ 2.1e-4 (texture, normalised texel
+        # coordinates) on LLVM, so 2e-3. A broken filter is far off: sampling half a voxel off
+        # scores 28, nearest-voxel 40, the other brick 141. CUDA's texture units interpolate
+        # with 8 fractional bits: up to about one code off.
+        tol = 1.0 if backend_name == "cuda" and cls is TextureAtlas else 2e-3
         np.testing.assert_allclose(got, trilinear_reference(brick, p), atol=tol)
     empty = np.asarray(atlas.sample(m.UInt32(0), m.Array3f(1.0, 2.0, 3.0)))
     assert (empty == 0).all()

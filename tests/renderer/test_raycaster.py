@@ -189,7 +189,11 @@ def test_coarser_cuts_render(m, neghip_store, level):
     out = rc.render(rays, coarse.index, coarse.atlas, tf, geometry)
     b = image(out.rgba)
     assert np.isfinite(b).all() and b[:, 3].max() > 0.2
-    assert psnr(a, b) > (20 if level == 2 else 10)
+    # Against the level-0 image (neghip, 48×36, measured LLVM): level 2 scores 30.7 dB (level 1
+    # 43.3, level 3 21.8), so > 28 fails a cut one level coarser than asked; the root (one 8³
+    # brick for 66³ voxels) scores 16.6 dB, where a blank image scores 12.7, the mean colour
+    # 13.7 and the level-0 image shifted by 4 px 15.3 — so > 15.5 fails each of those.
+    assert psnr(a, b) > (28 if level == 2 else 15.5)
     assert np.asarray(out.samples).sum() < np.asarray(
         rc.render(rays, fine.index, fine.atlas, tf, geometry).samples).sum()
 

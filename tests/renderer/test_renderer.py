@@ -85,7 +85,9 @@ def test_tiny_cache_still_renders_coarser(backend_name, neghip_store):
     frames, img, _ = converged(neghip_store, tf, ws=tiny)
     _, full, _ = converged(neghip_store, tf)
     assert frames[-1].stats.resident <= 11 and np.isfinite(img).all() and img[..., 3].max() > 0
-    assert 15 < psnr(img, full) < np.inf       # coarser, but the same object
+    # coarser, but the same object: 17.8 dB measured (LLVM, 7 bricks resident); a blank image
+    # scores 8.7, the mean colour 10.5, the full image mirrored 14.0 or shifted by 4 px 15.6
+    assert 16.5 < psnr(img, full) < np.inf
 
 
 def test_tf_change_takes_effect_without_recompiling(backend_name, neghip_store):
