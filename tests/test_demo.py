@@ -60,8 +60,8 @@ def test_eyes_span_the_viewing_zone_and_see_the_volume(demo):
     for e in rec["eyes"]:
         # 32x24 projector images seen at 48x27 (64 deg FOV) are blurred, but the predicted and
         # ideal views agree in place and level. Measured (holovizio72, split, by
-        # experiments/demo_broken.py): nominal 24.7-26.5 dB, SSIM 0.884-0.932. The thresholds guard the
-        # registration of light field and ideal view: a light field rendered with the model
+        # experiments/demo_broken.py): nominal 24.7-26.5 dB, SSIM 0.884-0.932. The thresholds guard
+        # the registration of light field and ideal view: a light field rendered with the model
         # shifted 5 cm scores 20.0-20.9 dB, SSIM 0.63-0.66 (fails both), shifted 2 cm 23.6-24.6 dB,
         # SSIM 0.82-0.86 (fails SSIM on 4 of 5 eyes). They do not guard h: at V's distance a
         # light field rendered with h = 0 scores like the nominal one (24.5-26.3 dB, 0.88-0.92);
