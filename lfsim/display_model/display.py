@@ -302,7 +302,9 @@ class Display:
 
     @property
     def projector_positions(self) -> np.ndarray:
-        """Centres of projection ``E`` (virtual ones when folded by mirrors), shape (count, 3), m."""
+        """Unfolded centres of projection ``C`` (:attr:`.Projector.position`: the hardware on a
+        split layout, the virtual centre of a whole-screen projector folded by a mirror), shape
+        (count, 3), m. A pixel's own centre: :meth:`.Projector.pixel_centres`."""
         return np.array([p.position for p in self.projectors])
 
     @property
