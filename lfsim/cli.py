@@ -51,10 +51,13 @@ def _add_preprocess(sub) -> None:
                    help="bricks entirely below this value are empty and not stored")
     g.add_argument("--no-level0", action="store_true",
                    help="don't keep the full-resolution lossless level (huge procedural sources)")
-    g.add_argument("--workers", type=int, default=0, help="threads (default: one per core)")
+    g.add_argument("--workers", type=int, default=0,
+                   help="parallel workers (default: one per core; processes beyond 2)")
     g = p.add_argument_group("output")
-    g.add_argument("--resume", action="store_true", help="finish an interrupted build")
-    g.add_argument("--force", action="store_true", help="replace an existing store")
+    g.add_argument("--resume", action="store_true",
+                   help="finish an interrupted build (refused if the source's data changed)")
+    g.add_argument("--force", action="store_true",
+                   help="replace an existing store (the old one stays until the new is complete)")
     g.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(run=_run_preprocess)
 

@@ -83,3 +83,24 @@ def pytest_runtest_makereport(item, call):
         if bad:
             report.outcome = "failed"
             report.longrepr = "Dr.Jit out-of-bounds access:\n" + "\n".join(bad[:5])
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """``tiny_fs(size)``: a fresh tmpfs of ``size`` (e.g. ``"64k"``) to fill up, unmounted after
+    the test. Needs root (mount); skipped elsewhere."""
+    import subprocess
+
+    mounted = []
+
+    def mount(size: str):
+        mnt = tmp_path / f"tiny{len(mounted)}"
+        mnt.mkdir()
+        if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}",
+                                                "tmpfs", str(mnt)], capture_output=True).returncode:
+            pytest.skip("needs root to mount a tmpfs")
+        mounted.append(mnt)
+        return mnt
+    yield mount
+    for mnt in mounted:
+        subprocess.run(["umount", str(mnt)], check=True)

@@ -4,7 +4,6 @@ exit status 2, never a traceback, and leaves the inputs and any old output as th
 from __future__ import annotations
 
 import os
-import subprocess
 import threading
 import weakref
 
@@ -104,36 +103,30 @@ def test_atomic_write_full_disk_leaves_nothing(tmp_path):
 
 
 @pytest.fixture
-def tiny_fs(tmp_path):
-    """A 64 kB tmpfs (root only; skipped elsewhere, the monkeypatched test above still runs)."""
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs",
-                                            str(mnt)], capture_output=True).returncode:
-        pytest.skip("needs root to mount a tmpfs")
-    yield mnt
-    subprocess.run(["umount", str(mnt)], check=True)
+def tiny(tiny_fs):
+    """A 64 kB file system to fill up (root only)."""
+    return tiny_fs("64k")
 
 
-def test_full_disk_preprocess(capsys, volumes_dir, tiny_fs):
+def test_full_disk_preprocess(capsys, volumes_dir, tiny):
     src = volumes_dir / "headsq" / "headsq.npy"
-    fails_cleanly(capsys, ["preprocess", src, "-o", tiny_fs / "s.lfs", "--workers", "1"],
-                  "disk full", str(tiny_fs / "s.lfs"), "needs up to")
-    assert os.listdir(tiny_fs) == []
+    fails_cleanly(capsys, ["preprocess", src, "-o", tiny / "s.lfs", "--workers", "1"],
+                  "disk full", str(tiny / "s.lfs"), "needs up to")
+    assert os.listdir(tiny) == []
 
 
 @pytest.mark.parametrize("suffix", ["exr", "png"])
-def test_full_disk_image(tiny_fs, suffix):
+def test_full_disk_image(tiny, suffix):
     from lfsim.imageio import save_image
 
     rgba = np.random.default_rng(1).random((256, 256, 4), dtype=np.float32)
     with pytest.raises(LfsimError) as e:
-        save_image(tiny_fs / f"a.{suffix}", rgba)
+        save_image(tiny / f"a.{suffix}", rgba)
     assert "disk full" in str(e.value) and "needs up to" in str(e.value)
-    assert os.listdir(tiny_fs) == []
+    assert os.listdir(tiny) == []
 
 
-def test_full_disk_lightfield_exr(tiny_fs):
+def test_full_disk_lightfield_exr(tiny):
     from lfsim.display_model.display import Display
     from lfsim.display_model.exr import write_lightfield
 
@@ -141,8 +134,8 @@ def test_full_disk_lightfield_exr(tiny_fs):
     n = display.projector_count
     images = np.random.default_rng(2).random((n, 16, 16, 4), dtype=np.float32)
     with pytest.raises(LfsimError, match="disk full"):
-        write_lightfield(tiny_fs / "lf.exr", images, display)
-    assert os.listdir(tiny_fs) == []
+        write_lightfield(tiny / "lf.exr", images, display)
+    assert os.listdir(tiny) == []
 
 
 # -- render keeps only the frame it writes ----------------------------------------------------

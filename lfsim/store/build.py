@@ -104,6 +104,8 @@ def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *
     source's data differ from the interrupted build's.
     """
     out = Path(out)
+    if out.name in ("", ".."):  # "." or "..": the lock and temporary builds need a name
+        out = Path(os.path.abspath(out))
     if resume and force:
         raise LfsimError("--resume and --force exclude each other")
     check_apart(out, source.inputs(), "store")
@@ -123,6 +125,10 @@ def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *
                  "params": params.content(), "layout": layout.describe(),
                  "value_range": [stats.vmin, stats.vmax], "source_bytes": source.nbytes,
                  "source_identity": source.identity()}
+        if mode == "complete":
+            _check_resumable(out, build)
+            shutil.rmtree(out / fmt.PROGRESS, ignore_errors=True)
+            return json.loads((out / fmt.MANIFEST).read_text())
         target = out if mode == "resume" else temp_sibling(out, "build")
         try:
             if mode == "resume":
@@ -152,7 +158,8 @@ def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *
 
 
 def _check_output(out: Path, resume: bool, force: bool) -> str:
-    """``'new'``, ``'replace'`` (``force``) or ``'resume'``: what is to be done at ``out``."""
+    """``'new'``, ``'replace'`` (``force``), ``'resume'`` or ``'complete'`` (a resume of a
+    finished store): what is to be done at ``out``."""
     if not out.exists():
         if resume:
             raise LfsimError(f"{out}: nothing to resume (no such store); drop --resume")
@@ -161,9 +168,8 @@ def _check_output(out: Path, resume: bool, force: bool) -> str:
     if resume:
         if not (out / fmt.BUILD).is_file():
             raise LfsimError(f"{out}: not an lfsim store build (no {fmt.BUILD}); cannot resume")
-        if (out / fmt.MANIFEST).is_file():
-            raise LfsimError(f"{out}: store is already complete; nothing to resume")
-        return "resume"
+        # killed after its manifest was written: complete; resuming only tidies up
+        return "complete" if (out / fmt.MANIFEST).is_file() else "resume"
     if not force:
         raise LfsimError(f"{out} already exists; pass --resume to finish an interrupted build "
                          "or --force to replace it")

@@ -4,14 +4,15 @@ Each reader takes shape, dtype, byte order and spacing from the file's header (`
 overrides it) and reads regions without loading the volume where the format allows:
 
 ========  ========================================================================================
-NRRD      raw: memory-mapped (attached, detached, or a ``data file: fmt min max step`` series);
+NRRD      raw: ``pread`` reads (attached, detached, or a ``data file: fmt min max step`` series);
           gzip/bzip2: streamed (sequential z order is cheap, going back restarts); ascii: loaded
-NIfTI     nibabel's array proxy; array axes (i, j, k) are presented as (z, y, x) = (k, j, i)
-TIFF      one 2D page per z-slice; contiguous uncompressed stacks memory-mapped, others per page
-.vtk      legacy STRUCTURED_POINTS; BINARY (big-endian) memory-mapped, ASCII loaded
+NIfTI     nibabel's array proxy (no memory map); array axes (i, j, k) read as (z, y, x) = (k, j, i)
+TIFF      one 2D page per z-slice; contiguous uncompressed stacks read with ``pread``, others per
+          page; a stack with fewer pages than its metadata declares, or cut off, is refused
+.vtk      legacy STRUCTURED_POINTS; BINARY (big-endian) read with ``pread``, ASCII loaded
 .vti      XML ImageData, one piece, point scalars; raw or base64, inline or appended, plain or
           zlib/lzma compressed: only the compressed blocks overlapping a region are inflated
-.slc      run-length encoded 8-bit slices, indexed at open, decoded per slice (LRU cache)
+.slc      run-length encoded 8-bit slices, read whole, indexed at open, decoded per slice (LRU)
 ========  ========================================================================================
 """
 
@@ -156,7 +157,8 @@ class NiftiSource(FileSource):
     def __init__(self, path, *, spacing=None):
         import nibabel as nib
         with file_errors(path, "NIfTI"):
-            img = nib.load(str(path), keep_file_open=True)
+            # no memory map: a file truncated while it is read is then an error, not a SIGBUS
+            img = nib.load(str(path), keep_file_open=True, mmap=False)
             proxy, zooms = img.dataobj, img.header.get_zooms()
             stored = img.get_data_dtype()
             if getattr(proxy, "slope", 1.0) != 1.0 or getattr(proxy, "inter", 0.0) != 0.0:
@@ -484,7 +486,7 @@ class SlcSource(FileSource):
 
     def __init__(self, path, *, spacing=None):
         with file_errors(path, "SLC"), open(path, "rb") as fh:
-            self._buf = buf = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            self._buf = buf = fh.read()  # RLE 8-bit: small; a memory map would SIGBUS if cut
         m = _SLC_HEAD.match(buf)
         if not m:
             raise LfsimError(f"{path}: not an SLC file (no '11111' header with sizes, spacing, "

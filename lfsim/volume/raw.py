@@ -2,8 +2,9 @@
 
 A raw file is the voxels of a ``(z, y, x)`` volume, ``x`` fastest, with no header (or a header of
 ``offset`` bytes that is skipped). It says nothing about itself, so shape, dtype and, for
-multi-byte dtypes, byte order must be given. Both kinds are memory-mapped: a region read touches
-only the pages it needs.
+multi-byte dtypes, byte order must be given. Both kinds are read with ``os.pread``
+(:class:`FileArray`): a region read touches only the rows it needs, and a file cut short while it
+is read is an error, not the SIGBUS of a memory map.
 
 dtype policy (:func:`settle_dtype`, used by every reader)
     * uint8, int8, uint16, int16, float32 are handed out as they are (native byte order);
@@ -195,7 +196,8 @@ class ArraySource(FileSource):
 
 
 class NpySource(ArraySource):
-    """A ``.npy`` file, memory-mapped (any byte order; values come out native)."""
+    """A ``.npy`` file read with ``pread`` (memory-mapped if Fortran-ordered; any byte order, values
+    come out native)."""
 
     format = "npy"
 

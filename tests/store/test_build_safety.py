@@ -143,9 +143,7 @@ def test_force_replaces_in_one_swap(npy, tmp_path):
     out = tmp_path / "s.lfs"
     preprocess(ArraySource(_vol(1)), out, PARAMS)
     preprocess(NpySource(npy), out, PARAMS, force=True)
-    ref = tmp_path / "ref.lfs"
-    preprocess(NpySource(npy), ref, PARAMS)
-    assert _digest(out) == _digest(ref)
+    _same_as_uninterrupted(npy, out, tmp_path)
     assert _names(tmp_path) == ["S.npy", "ref.lfs", "s.lfs"]
 
 
@@ -163,21 +161,29 @@ def test_source_changed_during_the_build_is_not_completed(npy, tmp_path, monkeyp
 
 
 # -- resume ----------------------------------------------------------------------------------
-def test_resume_refuses_a_changed_source(npy, tmp_path, monkeypatch):
-    out = tmp_path / "s.lfs"
+def _interrupted_build(npy, out, monkeypatch, units: int = 2) -> None:
     with monkeypatch.context() as mp:
-        _interrupt_after(mp, 2)
+        _interrupt_after(mp, units)
         with pytest.raises(_Stop):
             preprocess(NpySource(npy), out, PARAMS)
+
+
+def _same_as_uninterrupted(npy, out, tmp_path) -> None:
+    ref = tmp_path / "ref.lfs"
+    preprocess(NpySource(npy), ref, PARAMS)
+    assert _digest(out) == _digest(ref)
+
+
+def test_resume_refuses_a_changed_source(npy, tmp_path, monkeypatch):
+    out = tmp_path / "s.lfs"
+    _interrupted_build(npy, out, monkeypatch)
     np.save(npy, _vol(seed=7))                      # same shape and dtype, other voxels
     with pytest.raises(LfsimError) as e:
         preprocess(NpySource(npy), out, PARAMS, resume=True)
     assert "not the one the build started from" in str(e.value) and "--force" in str(e.value)
     np.save(npy, _vol())                            # the original data again: resumable
     preprocess(NpySource(npy), out, PARAMS, resume=True)
-    ref = tmp_path / "ref.lfs"
-    preprocess(NpySource(npy), ref, PARAMS)
-    assert _digest(out) == _digest(ref)
+    _same_as_uninterrupted(npy, out, tmp_path)
 
 
 def test_kill_while_metadata_is_written_leaves_nothing_to_trip_on(npy, tmp_path, monkeypatch):
@@ -204,15 +210,23 @@ def test_kill_while_metadata_is_written_leaves_nothing_to_trip_on(npy, tmp_path,
 
 def test_resume_rewrites_missing_metadata(npy, tmp_path, monkeypatch):
     out = tmp_path / "s.lfs"
-    with monkeypatch.context() as mp:
-        _interrupt_after(mp, 2)
-        with pytest.raises(_Stop):
-            preprocess(NpySource(npy), out, PARAMS)
+    _interrupted_build(npy, out, monkeypatch)
     (out / "lfsim" / "levels" / "1" / "bricks" / "zarr.json").unlink()
     preprocess(NpySource(npy), out, PARAMS, resume=True)
-    ref = tmp_path / "ref.lfs"
-    preprocess(NpySource(npy), ref, PARAMS)
-    assert _digest(out) == _digest(ref)
+    _same_as_uninterrupted(npy, out, tmp_path)
+
+
+def test_resume_of_a_store_killed_after_its_manifest_only_tidies_up(npy, tmp_path):
+    out = tmp_path / "s.lfs"
+    manifest = preprocess(NpySource(npy), out, PARAMS)
+    (out / "lfsim" / "progress").mkdir()                # the kill came before the clean-up
+    (out / "lfsim" / "progress" / "0_0_0_0.npz").write_bytes(b"left over")
+    again = preprocess(NpySource(npy), out, PARAMS, resume=True)
+    assert again["content_digest"] == manifest["content_digest"] == _digest(out)
+    assert not (out / "lfsim" / "progress").exists()
+    np.save(npy, _vol(seed=3))
+    with pytest.raises(LfsimError, match="not the one the build started from"):
+        preprocess(NpySource(npy), out, PARAMS, resume=True)
 
 
 # -- full disk -------------------------------------------------------------------------------
@@ -238,25 +252,15 @@ def test_full_disk_in_a_progress_file(npy, tmp_path, monkeypatch):
         preprocess(NpySource(npy), tmp_path / "s.lfs", PARAMS)
 
 
-@pytest.fixture
-def tiny_fs(tmp_path):
-    """A 256 kB tmpfs (root only; skipped elsewhere, the monkeypatched tests above still run)."""
-    mnt = tmp_path / "tiny"
-    mnt.mkdir()
-    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs",
-                                            str(mnt)], capture_output=True).returncode:
-        pytest.skip("needs root to mount a tmpfs")
-    yield mnt
-    subprocess.run(["umount", str(mnt)], check=True)
-
-
 def test_full_disk_for_real(volumes_dir, tiny_fs):
+    """A 256 kB tmpfs (root only; skipped elsewhere, the monkeypatched tests above still run)."""
+    mnt = tiny_fs("256k")
     src = NpySource(volumes_dir / "headsq" / "headsq.npy")   # 12 MB of int16: cannot fit
-    out = tiny_fs / "s.lfs"
+    out = mnt / "s.lfs"
     with pytest.raises(LfsimError) as e:
         preprocess(src, out, BuildParams(brick=16, workers=1))
     assert "disk full" in str(e.value) and str(out) in str(e.value) and "\n" not in str(e.value)
-    assert os.listdir(tiny_fs) == []
+    assert os.listdir(mnt) == []
 
 
 # -- brick size and memory -------------------------------------------------------------------

@@ -118,6 +118,29 @@ def test_npy_truncated_while_open(tmp_path):
         src.read(*ALL)
 
 
+def test_nifti_truncated_while_open(tmp_path):
+    import nibabel as nib
+
+    xyz = (np.arange(30 * 20 * 10) % 200).astype(np.uint8).reshape(30, 20, 10)
+    path = tmp_path / "v.nii"
+    nib.save(nib.Nifti1Image(xyz, np.eye(4)), path)
+    src = open_volume(path)
+    np.testing.assert_array_equal(src.read(*ALL), xyz.transpose(2, 1, 0))
+    os.truncate(path, 352 + 3000)
+    with pytest.raises(LfsimError) as e:
+        src.read(*ALL)
+    one_line(e, str(path), "NIfTI")
+
+
+def test_slc_truncated_after_open_still_reads_what_was_opened(volumes_dir, tmp_path):
+    path = tmp_path / "n.slc"
+    path.write_bytes((volumes_dir / "neghip" / "original" / "neghip.slc").read_bytes())
+    src = open_volume(path)
+    os.truncate(path, 100)
+    ref = np.load(volumes_dir / "neghip" / "neghip.npy")
+    np.testing.assert_array_equal(src.read(*ALL), ref)
+
+
 # -- broken headers --------------------------------------------------------------------------
 _VTK = ("# vtk DataFile Version 3.0\nt\nBINARY\nDATASET STRUCTURED_POINTS\nDIMENSIONS {dims}\n"
         "SPACING {sp}\nORIGIN 0 0 0\nPOINT_DATA 64\nSCALARS v unsigned_char 1\nLOOKUP_TABLE default\n")
