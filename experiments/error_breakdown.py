@@ -123,10 +123,11 @@ def explain(results: list[dict]) -> str:
                  + ("lobe width Phi (through s(z)), not the number of views."
                     if follows_phi else "number of views, not the lobe width Phi."))
     if worst == "spatial" and follows_phi and rb["s_0.1m"] < rb["pixel_m"]:
+        ang = (a["parts"]["angular"]["share"], b["parts"]["angular"]["share"])
         lines.append("  With the narrower lobe, s(z) is finer than a projector pixel: the renderer "
-                     "samples detail the projector pixel grid cannot carry (no prefilter to the "
-                     "pixel: aliasing), so the spatial error grows although the angular part "
-                     "shrinks.")
+                     "samples detail the projector pixel grid cannot carry (nothing prefilters "
+                     "it to the pixel), which is consistent with the spatial error growing, "
+                     f"while the angular share goes {ang[0]:.3g} -> {ang[1]:.3g}.")
     return "\n".join(lines)
 
 

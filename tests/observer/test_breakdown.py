@@ -80,12 +80,12 @@ def display_with(h=1.0, count=None):
     return dataclasses.replace(d, h=h)
 
 
-def breakdown(store, display, eyes):
+def breakdown(store, display, eyes, eye=EYE, fov=FOV):
     """``(breakdowns, images, light-field renderer)`` of ``eyes`` (x, y, z) on ``display``."""
     from lfsim.display_model.lightfield import LightFieldRenderer
     from lfsim.renderer.transfer_function import TransferFunction
 
-    cams = [EyeCamera(e, resolution=EYE, fov_deg=FOV) for e in eyes]
+    cams = [EyeCamera(e, resolution=eye, fov_deg=fov) for e in eyes]
     lf = LightFieldRenderer(store, display, TransferFunction.preset("moderately_opaque"),
                             resolution=RES)
     images = lf.converge().images
@@ -135,33 +135,67 @@ def test_geometric_part_vanishes_at_full_parallax(full_parallax):
     assert above.share["geometric"] > 0.2 * above.total_mse
 
 
-@pytest.mark.slow
-def test_spatial_view_is_what_the_nearest_projector_draws(full_parallax):
-    """Where the eye's ray through X continues to (nearly) a real projector E_k, the spatial view
-    is projector k's rendered image read bilinearly at X (the light field's own rays)."""
+def nearest_centre_lookup(display, images, cam, tol):
+    """Eye pixels whose ray through X continues to within ``tol`` m of a virtual centre E' that
+    lights X, and that centre's projector image read there (the analytic predictor's unfolded
+    bilinear lookup, written out with scipy): ``(mask (H, W), reference (M, 3), number of those
+    centres reached through a mirror)``."""
     from scipy.ndimage import map_coordinates
 
-    display, (b, *_), images, _ = full_parallax
-    cam = b.camera
     d = cam.ray_directions(display.screen_size)
     o = np.asarray(cam.position)
     x = o + d * (-o[2] / d[..., 2])[..., None]
     D = display.projector_distance
     e_x = x[..., 0] + (x[..., 0] - o[0]) * D / o[2]                # continued to z = -D
-    ex = display.projector_positions[:, 0]
-    k = np.abs(e_x[..., None] - ex).argmin(-1)
-    near = (np.abs(e_x - ex[k]) < 0.01) & (np.abs(x[..., 0]) < 0.75) & (np.abs(x[..., 1]) < 0.4)
-    assert near.sum() >= 20
-    ny, nx = images.shape[1:3]
-    fi = (x[..., 0] + 0.8) * nx / 1.6 - 0.5
-    fj = (0.45 - x[..., 1]) * ny / 0.9 - 0.5
-    got, ref = b.images["spatial"][near], []
-    for (r, c) in zip(*np.nonzero(near)):
-        ref.append([map_coordinates(images[k[r, c], ..., ch], [[fj[r, c]], [fi[r, c]]], order=1,
-                                    mode="nearest")[0] for ch in range(3)])
-    ref = np.asarray(ref)
-    assert ref.max() > 0.05
-    assert np.abs(got - ref).max() < 0.02 * ref.max()
+    (sw, sh), (ny, nx) = display.screen_size, images.shape[1:3]
+    mask, ref, reflected = np.zeros(x.shape[:2], bool), [], 0
+    for r, c in np.ndindex(*mask.shape):
+        X = x[r, c]
+        if abs(X[0]) > 0.95 * sw / 2 or abs(X[1]) > 0.95 * sh / 2:
+            continue
+        for v in display.virtual_centres():
+            lo, hi = v.screen_range
+            if abs(e_x[r, c] - v.position[0]) < tol and lo <= X[0] <= hi:
+                u0, u1 = display.projectors[v.projector].image_range
+                fi = (v.sign * X[0] + v.shift - u0) * nx / (u1 - u0) - 0.5
+                fj = (sh / 2 - X[1]) * ny / sh - 0.5
+                img = images[v.projector]
+                ref.append([map_coordinates(img[..., ch], [[fj], [fi]], order=1,
+                                            mode="nearest")[0] for ch in range(3)])
+                mask[r, c] = True
+                reflected += v.reflections != 0
+                break
+    return mask, np.asarray(ref), reflected
+
+
+@pytest.mark.slow
+def test_spatial_view_is_what_the_nearest_projector_draws(full_parallax):
+    """Where the eye's ray through X continues to (nearly) a real projector E_k, the spatial view
+    is projector k's rendered image read bilinearly at X (the light field's own rays)."""
+    display, (b, *_), images, _ = full_parallax
+    near, ref, _ = nearest_centre_lookup(display, images, b.camera, tol=0.01)
+    assert near.sum() >= 20 and ref.max() > 0.05
+    assert np.abs(b.images["spatial"][near] - ref).max() < 0.02 * ref.max()
+
+
+@pytest.mark.slow
+def test_spatial_view_on_a_split_layout(store):
+    """The same on the seed's split layout (side mirrors split every image; a virtual centre's
+    pixel grid is the W wide window about it), for direct and reflected centres alike."""
+    from lfsim.display_model import Display
+
+    display = Display.design(12, resolution=(64, 36))
+    V = display.observer
+    bd, images, lf = breakdown(store, display, [tuple(V), tuple(V + [0.25, 0, 0])],
+                               eye=(400, 5), fov=40.0)
+    lf.close()
+    reflected = 0
+    for b in bd:
+        near, ref, n = nearest_centre_lookup(display, images, b.camera, tol=0.001)
+        assert near.sum() >= 10 and ref.max() > 0.02
+        assert np.abs(b.images["spatial"][near] - ref).max() < 0.03 * ref.max()
+        reflected += n
+    assert reflected > 0                       # pixels seen through a mirror-folded centre
 
 
 @pytest.fixture(scope="module")
