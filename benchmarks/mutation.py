@@ -85,8 +85,15 @@ NAMED = [
              "structural_similarity(t, r, data_range=_range(t, data_range),",
              "SSIM's dynamic range taken from the image under test"),
 ]
+#: beyond the issue's list: the second guards it asked for
+NAMED += [
+    Mutation("display_footprint_phi_not_halved", "lfsim/display_model/lightfield.py",
+             "2.0 * math.tan(display.phi / 2.0), \"screen\"", "2.0 * math.tan(display.phi), \"screen\"",
+             "the renderer's s(z) grows with tan Φ instead of tan(Φ/2)"),
+]
 #: test files each named mutation is judged by (every file that covers its module)
 NAMED_TESTS = {
+    "lfsim/display_model/lightfield.py": ["tests/display_model/test_footprint_independent.py"],
     "lfsim/observer/diffuser.py": TESTS["lfsim/observer/diffuser.py"] + ["tests/observer/test_analytic.py"],
 }
 
@@ -131,7 +138,7 @@ def check_scratch_is_imported(root: Path) -> None:
 def run_named(root: Path, timeout: float, only=None) -> dict:
     results, baselines = [], {}
     for mut in [m for m in NAMED if not only or m.name in only]:
-        tests = [t for t in NAMED_TESTS.get(mut.path, TESTS[mut.path]) if (root / t).exists()]
+        tests = [t for t in NAMED_TESTS.get(mut.path) or TESTS[mut.path] if (root / t).exists()]
         path = root / mut.path
         original = path.read_text()
         if original.count(mut.old) != 1:
