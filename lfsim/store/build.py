@@ -5,7 +5,7 @@ brick arrays); a unit reads its voxels plus apron (from the source for level 0, 
 pyramid for coarser levels), encodes its bricks, writes its shard, down-samples its interior into
 the next level of the pyramid and records its per-brick summary in a small progress file. Units run
 on a thread pool (NumPy and TensorStore release the GIL), so memory is bounded by the number of
-workers times one unit (about 0.5 GB each for 32³ bricks), whatever the size of the volume.
+workers times one unit (about 80 MB each for 32³ bricks of uint8), whatever the size of the volume.
 
 Crash safety: the completion manifest is written last; ``resume=True`` skips the units whose progress
 file exists and redoes the rest (a unit's writes are idempotent).
@@ -189,8 +189,9 @@ def _check_size(layout: OctreeLayout, source: VolumeSource, params: BuildParams)
 
     A brick may exceed the volume up to the default 32 (tiny test volumes), never beyond the
     smallest power of two that holds the whole volume: a larger one only pads with copies.
-    Memory: each worker holds one unit, its ``side³`` voxels of region (source dtype), about three
-    float32 working copies and the uint8 codes.
+    Memory: each worker holds one unit, its ``side³`` voxels of region (source dtype) and working
+    copies; the estimate is ``itemsize + 13`` bytes per voxel, about three times the tracemalloc
+    peak of one unit measured on embryo (uint8, brick 32: 80 MB for 260³ voxels, 4.7 B/voxel).
     """
     whole = 1 << max(2, int(np.ceil(np.log2(max(source.shape)))))
     if params.brick > max(whole, BuildParams.brick):
