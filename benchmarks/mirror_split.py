@@ -6,7 +6,8 @@ pixel (per pixel ``E`` or its mirror image ``E'`` on the split display, one per 
 other) and in the Mitsuba scene (mirrors as geometry and two traced mirror paths per projector on
 both: unsplit72 has mirrors too, so the path count is the same; the split display's paths succeed
 more often). Measured on the selected backend (``--backend`` or ``LFSIM_BACKEND``), medians of
-``--repeats`` runs after a warm-up that also compiles:
+``--repeats`` runs after a warm-up that also compiles, the two displays timed back to back in
+every repeat (so both see the same machine load):
 
 * ``rays_ms``: Eq. 1 ray generation of all 72 views at ``--size`` (the only light-field stage the
   split changes), evaluated and synchronised;
@@ -22,6 +23,7 @@ more often). Measured on the selected backend (``--backend`` or ``LFSIM_BACKEND`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -37,16 +39,6 @@ VOLUMES = REPO.parent / "shared" / "data" / "volumes"
 DISPLAYS = ("holovizio72", "unsplit72")
 
 
-def _median_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return round(statistics.median(times) * 1e3, 3)
-
-
 def _images(display, size) -> np.ndarray:
     nx, ny = size
     jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
@@ -54,6 +46,38 @@ def _images(display, size) -> np.ndarray:
     for k in range(display.projector_count):
         out[k] = np.stack([(ii + 0.5) / nx, (jj + 0.5) / ny, np.full_like(ii, 0.5 + 0.5 * np.sin(k / 5.0),
                                                                            dtype=float)], -1)
+    return out
+
+
+def _stages(d, args, store, stack, row: dict) -> dict:
+    """The measured stages of display ``d`` as synchronising callables; fills ``row`` with the
+    one-off figures (scene load, agreement)."""
+    import drjit as dr
+
+    from lfsim.display_model import generate_rays
+    from lfsim.observer import EyeCamera, predict_radiance, prepare_images, psnr
+    from lfsim.observer.analytic import predict_view
+    from lfsim.observer.scene import build_scene, eye_radiance, render_eye_view
+
+    out = {"rays": lambda: (dr.eval(generate_rays(d, resolution=args.size)), dr.sync_thread())}
+    if store is not None:
+        from lfsim.cli import load_tf
+        from lfsim.display_model.lightfield import LightFieldRenderer
+        lfr = stack.enter_context(LightFieldRenderer(store, d, load_tf("moderately_opaque"),
+                                                     resolution=args.size))
+        lfr.converge()
+        out["lightfield_frame"] = lambda: (lfr.frame(), dr.sync_thread())
+    imgs = _images(d, args.image)
+    up = prepare_images(imgs, d)
+    cam = EyeCamera((0.1, 0.05, 2.0), resolution=args.eye)
+    out["analytic"] = lambda: (predict_radiance(d, up, [cam]), dr.sync_thread())
+    mcam = EyeCamera((0.1, 0.05, 2.0), resolution=args.mitsuba_eye)
+    t = time.perf_counter()
+    scene = build_scene(d, imgs, mcam)
+    row["mitsuba_scene_load_s"] = round(time.perf_counter() - t, 3)
+    out["mitsuba"] = lambda: (eye_radiance(scene), dr.sync_thread())
+    row["mitsuba_vs_analytic_psnr_db"] = round(psnr(predict_view(d, up, mcam),
+                                                    render_eye_view(scene)), 2)
     return out
 
 
@@ -81,12 +105,10 @@ def main() -> None:
     import mitsuba as mi
     mi.set_variant(backend.mitsuba_variant())
 
-    from lfsim.display_model import Display, generate_rays
-    from lfsim.observer import EyeCamera, predict_radiance, prepare_images, psnr
-    from lfsim.observer.scene import build_scene, eye_radiance, render_eye_view
+    from lfsim.display_model import Display
 
     rows: dict[str, dict] = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         store = None
         if not args.no_render:
             from lfsim.store.build import BuildParams, preprocess
@@ -94,50 +116,25 @@ def main() -> None:
             store = Path(tmp) / f"{args.volume}.lfs"
             preprocess(NpySource(VOLUMES / args.volume / f"{args.volume}.npy"), store,
                        BuildParams(brick=32, empty_below=6.0))
+        # ---- set up both displays: one callable per measured stage (each synchronises) ------
+        runs: dict[str, dict] = {}
         for disp in DISPLAYS:
             d = Display.preset(disp)
-            row: dict = {"display": repr(d).splitlines()[2].strip(),
-                         "virtual_centres": len(d.virtual_centres())}
-
-            def rays():
-                dr.eval(generate_rays(d, resolution=args.size))
-                dr.sync_thread()
-            row["rays_ms"] = _median_ms(rays, args.repeats)
-
-            if store is not None:
-                from lfsim.cli import load_tf
-                from lfsim.display_model.lightfield import LightFieldRenderer
-                with LightFieldRenderer(store, d, load_tf("moderately_opaque"),
-                                        resolution=args.size) as lfr:
-                    lfr.converge()
-
-                    def frame():
-                        lfr.frame()
-                        dr.sync_thread()
-                    row["lightfield_frame_ms"] = _median_ms(frame, args.repeats)
-
-            imgs = _images(d, args.image)
-            up = prepare_images(imgs, d)
-            cam = EyeCamera((0.1, 0.05, 2.0), resolution=args.eye)
-
-            def analytic():
-                predict_radiance(d, up, [cam])
-                dr.sync_thread()
-            row["analytic_ms"] = _median_ms(analytic, args.repeats)
-
-            mcam = EyeCamera((0.1, 0.05, 2.0), resolution=args.mitsuba_eye)
-            t = time.perf_counter()
-            scene = build_scene(d, imgs, mcam)
-            row["mitsuba_scene_load_s"] = round(time.perf_counter() - t, 3)
-
-            def mitsuba():
-                eye_radiance(scene)
-                dr.sync_thread()
-            row["mitsuba_ms"] = _median_ms(mitsuba, max(1, args.repeats - 1))
-            from lfsim.observer.analytic import predict_view
-            row["mitsuba_vs_analytic_psnr_db"] = round(
-                psnr(predict_view(d, up, mcam), render_eye_view(scene)), 2)
-            rows[disp] = row
+            rows[disp] = {"display": repr(d).splitlines()[2].strip(),
+                          "virtual_centres": len(d.virtual_centres())}
+            runs[disp] = _stages(d, args, store, stack, rows[disp])
+        # ---- interleaved: every repeat times split and unsplit back to back ----------------
+        for stage in runs[DISPLAYS[0]]:
+            times = {disp: [] for disp in DISPLAYS}
+            for disp in DISPLAYS:
+                runs[disp][stage]()                                 # warm-up, compile
+            for _ in range(args.repeats):
+                for disp in DISPLAYS:
+                    t = time.perf_counter()
+                    runs[disp][stage]()
+                    times[disp].append(time.perf_counter() - t)
+            for disp in DISPLAYS:
+                rows[disp][f"{stage}_ms"] = round(statistics.median(times[disp]) * 1e3, 3)
 
     split, unsplit = rows["holovizio72"], rows["unsplit72"]
     ratio = {k: round(split[k] / unsplit[k], 3) for k in split
