@@ -28,8 +28,9 @@ scales ``y``) its symmetric frustum onto the off-axis one::
 
 (``-1``: the projector looks along ``+z`` towards the viewers, so the audience's right is its left;
 ``s_y`` allows non-square pixels on the screen, 2 x 1.5 mm in the reference display). Depth
-``z`` is unchanged, so pixel ``(i, j)`` lands exactly on :meth:`Projector.pixel_to_screen` and no
-resampling blurs the image. The emitter's intensity then carries a spurious factor
+``z`` is unchanged, so pixel ``(i, j)`` lands exactly on :meth:`Projector.unfolded_point` (then
+the mirrors, traced, fold it onto :meth:`Projector.pixel_to_screen`) and no resampling blurs the
+image. The emitter's intensity then carries a spurious factor
 ``1 / (1 + c_x a + c_y b)`` (``a``, ``b``: the beam's slopes), which is linear across the image;
 we pre-multiply each texel by it at the texel centre and set ``scale = E_z^2 / pi`` so the
 irradiance on the screen equals the pixel value (up to ~1e-4 relative between texel centres).

@@ -129,3 +129,33 @@ def test_chi2_rejects_a_wrong_density(mitsuba):
             assert not test.run(quiet=True)
         finally:
             os.chdir(cwd)
+
+
+def test_field_of_view_cut_off(mitsuba):
+    """With fov_deg the screen emits nothing beyond +-FOV/2 (horizontal angle of the outgoing
+    direction), in the plain Dr.Jit lobe and in the Mitsuba plugin; inside, the lobe is unchanged."""
+    import drjit as dr
+    mi = mitsuba
+    d = Diffuser(horizontal_fwhm_deg=10.0, fov_deg=50.0)
+    assert Diffuser.for_display(_display()).fov_deg == 50.0 and "FOV 50 deg" in repr(d)
+    with pytest.raises(LfsimError, match="fov_deg"):
+        Diffuser(horizontal_fwhm_deg=1.0, fov_deg=180.0)
+    free = Diffuser(horizontal_fwhm_deg=10.0)
+    out_deg = np.array([20.0, 24.9, 25.1, 30.0])
+    # beams arrive along the outgoing directions: the lobe's peak, non-zero without the cut
+    a = np.tan(np.radians(out_deg))
+    d_out = mi.Vector3f(mi.Float(a), 0.0, 1.0)
+    cut, ref = np.asarray(lobe(d, d_out, d_out)), np.asarray(lobe(free, d_out, d_out))
+    assert np.all(ref > 0)
+    np.testing.assert_array_equal(cut, np.where(out_deg <= 25.0, ref, 0.0))
+    bsdf = _bsdf(mi, horizontal_fwhm=10.0, vertical_fwhm=60.0, fov=50.0)
+    si = dr.zeros(mi.SurfaceInteraction3f, 4)
+    si.wi = dr.normalize(mi.Vector3f(mi.Float(a), 0.0, 1.0))         # towards the eye
+    wo = dr.normalize(mi.Vector3f(mi.Float(-a), 0.0, -1.0))          # towards the projector
+    val = np.asarray(bsdf.eval(mi.BSDFContext(), si, wo).x)
+    assert np.all(val[:2] > 0) and np.all(val[2:] == 0)
+
+
+def _display():
+    from lfsim.display_model import Display
+    return Display.preset()
