@@ -75,7 +75,9 @@ def breakdown_for(store, count: int, tf, proj_res, eye_res, n_eyes: int,
         t1 = time.perf_counter()
         parts = error_breakdown(lf.renderer, display, images, cams)
     t2 = time.perf_counter()
-    return {"display": repr(display), "count": count, "label": f"{count}" + ("" if phi_deg is None else "*"), "phi_deg": display.angular_accuracy_deg,
+    label = f"{count}" if phi_deg is None else f"{count}*"
+    return {"display": repr(display), "count": count, "label": label,
+            "phi_deg": display.angular_accuracy_deg,
             "pitch_deg": float(np.degrees(display.virtual_pitch)),
             "s_0.1m": float(display.spatial_resolution(0.1)),
             "pixel_m": display.screen_width / proj_res[0],
@@ -100,12 +102,12 @@ def explain(results: list[dict]) -> str:
     worst = max(delta, key=lambda k: abs(delta[k]))
     na, nb = results[0]["count"], results[1]["count"]
     verb = "scores below" if b["total_mse"] > a["total_mse"] else "scores above"
-    lines = [f"N = {nb} {verb} N = {na}: mean MSE {b['total_mse']:.3g} vs {a['total_mse']:.3g} "
-             f"({b['psnr_db']:.2f} dB vs {a['psnr_db']:.2f} dB)."]
+    lines = [(f"N = {nb} {verb} N = {na}: mean MSE {b['total_mse']:.3g} vs {a['total_mse']:.3g} "
+              f"({b['psnr_db']:.2f} dB vs {a['psnr_db']:.2f} dB).")]
+    change = max(abs(b["total_mse"] - a["total_mse"]), 1e-30)
     for k, d in sorted(delta.items(), key=lambda kv: -abs(kv[1])):
         lines.append(f"  {k:9s} share {a['parts'][k]['share']:.3g} -> {b['parts'][k]['share']:.3g}"
-                     f" (change {d:+.3g}, {100 * d / max(abs(b['total_mse'] - a['total_mse']), 1e-30):+.0f} % "
-                     f"of the change in MSE)")
+                     f" (change {d:+.3g}, {100 * d / change:+.0f} % of the change in MSE)")
     ra, rb, rc = results
     lines.append(f"The {worst} part moves most. Between the displays: view pitch "
                  f"{ra['pitch_deg']:.3g} -> {rb['pitch_deg']:.3g} deg, Phi {ra['phi_deg']:.3g} -> "
@@ -116,7 +118,8 @@ def explain(results: list[dict]) -> str:
     lines.append(f"Control, 72 views with Phi = {rc['phi_deg']:.3g} deg: MSE "
                  f"{rc['mean']['total_mse']:.3g} ({rc['mean']['psnr_db']:.2f} dB); {worst} share "
                  f"{c[worst]['share']:.3g} (24: {a['parts'][worst]['share']:.3g}, "
-                 f"72: {b['parts'][worst]['share']:.3g}); angular share {c['angular']['share']:.3g}.")
+                 f"72: {b['parts'][worst]['share']:.3g}); angular share "
+                 f"{c['angular']['share']:.3g}.")
     follows_phi = (abs(c[worst]["share"] - a["parts"][worst]["share"])
                    < abs(c[worst]["share"] - b["parts"][worst]["share"]))
     lines.append(f"  So the {worst} part follows the "

@@ -61,8 +61,8 @@ square ``mean(|d_k|^2)`` (``mse``) is reported beside it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
@@ -250,7 +250,7 @@ def _one_batch(cameras, display) -> list[EyeCamera]:
     return cams
 
 
-# -- the breakdown -----------------------------------------------------------------------------------
+# -- the breakdown --------------------------------------------------------------------------------
 def error_breakdown(renderer, display, images, cameras: Sequence[EyeCamera], *,
                     predicted=None, diffuser=None, max_frames: int = 100) -> list[ErrorBreakdown]:
     """Split each eye's predicted-view error into geometric, spatial, angular and coverage parts.

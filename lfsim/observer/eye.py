@@ -282,7 +282,8 @@ class Eye:
     @classmethod
     def at_acuity(cls, position, screen_size: tuple[float, float], *, target=(0.0, 0.0, 0.0),
                   fov_deg: float | None = None, arcmin_per_pixel: float = 1.0, **kwargs) -> Eye:
-        """An eye whose image has one pixel per ``arcmin_per_pixel`` (:meth:`EyeCamera.at_acuity`)."""
+        """An eye whose image has one pixel per ``arcmin_per_pixel``
+        (:meth:`EyeCamera.at_acuity`)."""
         cam = EyeCamera.at_acuity(position, screen_size, target=target, fov_deg=fov_deg,
                                   arcmin_per_pixel=arcmin_per_pixel)
         return cls.from_camera(cam, **kwargs)
@@ -330,7 +331,7 @@ class Eye:
         """Pixels the pinhole images need on every side for the largest shift."""
         if self.pupil_diameter == 0:
             return 0
-        return int(math.ceil(np.abs(self.image_shifts(screen_size)).max())) + 1
+        return math.ceil(np.abs(self.image_shifts(screen_size)).max()) + 1
 
     # -- pinholes in, eye image out --------------------------------------------------------
     def cameras(self, screen_size: tuple[float, float], pad: int | None = None) -> list[EyeCamera]:
@@ -415,7 +416,7 @@ class EyePair:
     def __post_init__(self) -> None:
         if not (isinstance(self.ipd, (int, float)) and 0 < self.ipd < 0.2):
             raise LfsimError(f"ipd must be in (0, 0.2) m (got {self.ipd!r})")
-        self.left                                                   # validate both eyes
+        _ = self.left, self.right                                   # validate both eyes
 
     def _eye(self, side: float, fov_deg=None) -> Eye:
         kw = dict(self.eye or {})

@@ -75,7 +75,8 @@ def test_circle_of_confusion(eye_z, focus, point, pupil, fov):
     for s in (sx, sy):
         assert -0.03 * (c_px / 4) ** 2 < s ** 2 - (c_px / 4) ** 2 < 0.5, (s, c_px / 4)
     jj, ii = np.nonzero(img[..., 0] > 1e-9)
-    assert np.hypot(ii - centre[0], jj - centre[1]).max() < c_px / 2 + 3.0    # + the two bilinear footprints
+    # the disc, widened by the two bilinear footprints
+    assert np.hypot(ii - centre[0], jj - centre[1]).max() < c_px / 2 + 3.0
     assert img.sum() == pytest.approx(1.0, rel=1e-6)                # blur moves light, keeps it
     assert eye.circle_of_confusion(d) * W / (2 * math.tan(math.radians(fov) / 2)) \
         == pytest.approx(c_px)
@@ -90,7 +91,7 @@ def test_in_focus_points_stay_sharp():
     for a, b in ((0.0, 0.0), (0.5, -0.25)):                        # tangents along left, up
         q = np.asarray(eye.position) + f * (fwd + a * left + b * up)
         c_pin, _, _ = moments(splat_points([eye.camera], q)[0])
-        c_eye, sx, sy = moments(eye.view(lambda cams: splat_points(cams, q), SCREEN))
+        c_eye, sx, sy = moments(eye.view(lambda cams, q=q: splat_points(cams, q), SCREEN))
         assert np.abs(c_eye - c_pin).max() < 0.05 and max(sx, sy) < 0.6
 
 
@@ -100,7 +101,8 @@ def test_pinhole_limit_and_batches():
     point = (0.05, 0.02, 0.1)
     assert np.array_equal(eye.view(lambda c: splat_points(c, point), SCREEN),
                           splat_points([eye.camera], point)[0].astype(np.float32))
-    a, b = Eye((0.0, 0.0, 1.5), resolution=(32, 18), fov_deg=50.0), Eye((0.3, 0, 2.0), resolution=(32, 18), fov_deg=50.0)
+    a = Eye((0.0, 0.0, 1.5), resolution=(32, 18), fov_deg=50.0)
+    b = Eye((0.3, 0.0, 2.0), resolution=(32, 18), fov_deg=50.0)
     both = eye_views([a, b], lambda c: splat_points(c, point), SCREEN)
     assert np.allclose(both[1], b.view(lambda c: splat_points(c, point), SCREEN), atol=1e-6)
     with pytest.raises(LfsimError, match="one per camera"):
@@ -138,7 +140,8 @@ def test_acuity_image_size():
     cam = EyeCamera.at_acuity((0.0, 0.0, 2.0), SCREEN)
     W, H = cam.resolution
     d = cam.ray_directions(SCREEN)
-    for a, b in ((d[H // 2, W // 2 - 1], d[H // 2, W // 2]), (d[H // 2 - 1, W // 2], d[H // 2, W // 2])):
+    centre = d[H // 2, W // 2]
+    for a, b in ((d[H // 2, W // 2 - 1], centre), (d[H // 2 - 1, W // 2], centre)):
         assert math.degrees(math.acos(np.clip(a @ b, -1, 1))) * 60 == pytest.approx(1.0, rel=2e-3)
     assert (W, H) == (2888, 1625)                                   # stated in the docstring
     # the screen fills the image but for the margin: 2 tan(half-angle) / 1 arcmin pixels
@@ -155,3 +158,29 @@ def test_bad_eyes_are_rejected():
                {"focus": 2.0}, {"focus": float("nan")}):
         with pytest.raises(LfsimError):
             Eye((0.0, 0.0, 1.5), **kw)
+
+
+def test_with_the_analytic_predictor(backend_name):
+    """The eye over a real per-pinhole predictor: a bright square drawn by every projector on the
+    screen, the eye (1.5 m away) focused 1 m in front of it (f = 0.5 m). Blur is a convolution,
+    so variances add: the eye's image has the pinhole's variance plus the disc's (c/4)^2 per
+    axis, c = A |1/f - 1/d| (9.2 px here)."""
+    from lfsim.observer import predict_views
+
+    from .test_perceived_quality import ci_display
+
+    display = ci_display()
+    n, (nx, ny) = display.projector_count, (128, 72)
+    images = np.zeros((n, ny, nx, 3), np.float32)
+    images[:, 34:38, 62:66] = 1.0                                   # 5 cm square at the centre
+    W, fov = 120, 4.0
+    eye = Eye((0.0, 0.0, 1.5), resolution=(W, W), fov_deg=fov, focus=1.0, samples=48)
+    c_px = 0.004 * abs(1 / 0.5 - 1 / 1.5) * W / (2 * math.tan(math.radians(fov) / 2))
+    render = lambda cams: predict_views(display, images, cams)[..., :1]
+    _, px, py = moments(render([eye.camera])[0])
+    centre, sx, sy = moments(eye.view(render, SCREEN))
+    assert abs(centre[0] - (W - 1) / 2) < 0.5 and abs(centre[1] - (W - 1) / 2) < 0.5
+    for s, p in ((sx, px), (sy, py)):
+        assert -0.05 * (c_px / 4) ** 2 < s ** 2 - p ** 2 - (c_px / 4) ** 2 < 0.35, (s, p, c_px)
+    sharp = Eye.from_camera(eye.camera, focus="screen", samples=48).view(render, SCREEN)
+    assert moments(sharp)[1] == pytest.approx(px, abs=0.1)         # in focus: no blur
