@@ -1,7 +1,14 @@
-"""The one place that chooses Dr.Jit's backend (STYLE §5: pick the backend once, at the edge).
+"""The one place that knows Dr.Jit's backends apart (STYLE §5: pick the backend once, at the edge).
 
-CUDA when a GPU is usable, else LLVM; ``--backend`` or ``LFSIM_BACKEND`` override. Library code takes
-array types from its inputs or from :func:`array_module`, never imports a backend itself.
+Choosing, once per process: CUDA when a GPU is usable, else LLVM; ``--backend`` or
+``LFSIM_BACKEND`` override (:func:`select`, :func:`current`, :func:`array_module`,
+:func:`mitsuba_variant`).
+
+Dispatching on an input, for library code: :func:`module_of` (the array namespace an array lives
+in, so a function builds its other types from its inputs, as Dr.Jit's own ``dda.py`` does),
+:func:`backend_of`, :func:`mitsuba_variant_of` and :func:`texture_filtering` (the one question
+whose answer differs between LLVM and CUDA: the brick atlas layout). No other module names a
+backend or imports ``drjit.llvm`` / ``drjit.cuda``.
 """
 
 from __future__ import annotations
@@ -9,6 +16,7 @@ from __future__ import annotations
 import glob
 import os
 import re
+import sys
 from types import ModuleType
 
 from .errors import LfsimError
@@ -80,4 +88,45 @@ def array_module(name: str | None = None) -> ModuleType:
 
 def mitsuba_variant(name: str | None = None) -> str:
     """The Mitsuba variant matching the backend (``cuda_ad_rgb`` or ``llvm_ad_rgb``)."""
-    return f"{select(name) if name else current()}_ad_rgb"
+    return _variant(select(name) if name else current())
+
+
+# -- dispatch on an input (no process-wide state) ------------------------------------------------
+def module_of(value) -> ModuleType:
+    """The Dr.Jit array namespace (``drjit.llvm``, ``drjit.cuda``, ``drjit.llvm.ad``, ...) that the
+    array ``value`` (or array type) belongs to: its ``Float``, ``Array3f``, ``UInt32`` ... are
+    the types to build companions of ``value`` with."""
+    import drjit as dr
+
+    t = value if isinstance(value, type) else type(value)
+    if not dr.is_array_v(t):
+        raise TypeError(f"{t.__name__} is not a Dr.Jit array type")
+    return sys.modules[t.__module__]
+
+
+def backend_of(value) -> str:
+    """``'llvm'`` or ``'cuda'``: the backend of a Dr.Jit array, array type or array namespace."""
+    import drjit as dr
+
+    if isinstance(value, ModuleType):
+        value = value.Float
+    name = {dr.JitBackend.LLVM: "llvm", dr.JitBackend.CUDA: "cuda"}.get(dr.backend_v(value))
+    if name is None:
+        raise TypeError(f"{value!r} is not an array of Dr.Jit's LLVM or CUDA backend")
+    return name
+
+
+def mitsuba_variant_of(value) -> str:
+    """The Mitsuba variant (``llvm_ad_rgb`` / ``cuda_ad_rgb``) on the backend of ``value``."""
+    return _variant(backend_of(value))
+
+
+def texture_filtering(value) -> bool:
+    """Whether Dr.Jit textures filter in hardware on the backend of ``value`` (CUDA's texture
+    units); on LLVM a texture lookup is software gathers, no faster than an array's
+    (DRJIT_NOTES.md, "Textures")."""
+    return backend_of(value) == "cuda"
+
+
+def _variant(backend: str) -> str:
+    return f"{backend}_ad_rgb"

@@ -36,13 +36,13 @@ trace makes Mitsuba flush Dr.Jit's memory cache: 150-350 ms after 4 x 800x600 ra
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
 
+from ..backend import mitsuba_variant_of, module_of
 from ..errors import LfsimError
 from ..renderer._device import aligned
 
@@ -297,21 +297,19 @@ class Overlay:
         import drjit as dr
 
         o, d = (rays.origin, rays.direction) if rays is not None else (origin, direction)
-        m = sys.modules[type(o).__module__]
+        m = module_of(o)
         n = dr.width(o)
         if not self.glyphs:
             return OverlayHits(m.Array4f(dr.zeros(m.Float, n)), dr.full(m.Float, math.inf, n))
-        mi, scene, table = self._bind(dr.backend_v(o))
+        mi, scene, table = self._bind(mitsuba_variant_of(o))
         rgba, t = _trace(mi, scene, table, mi.Point3f(o), mi.Vector3f(d), self)
         return OverlayHits(m.Array4f(*(m.Float(dr.detach(c)) for c in rgba)),
                            m.Float(dr.detach(t)))
 
-    def _bind(self, backend):
-        """Mitsuba variant, scene and per-glyph tables for ``backend``; cached."""
-        import drjit as dr
+    def _bind(self, variant: str):
+        """Mitsuba (set to ``variant``), scene and per-glyph tables for ``variant``; cached."""
         import mitsuba as mi
 
-        variant = {dr.JitBackend.LLVM: "llvm_ad_rgb", dr.JitBackend.CUDA: "cuda_ad_rgb"}[backend]
         if mi.variant() != variant:
             mi.set_variant(variant)
         if variant not in self._cache:

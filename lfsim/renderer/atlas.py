@@ -19,6 +19,7 @@ from __future__ import annotations
 import drjit as dr
 import numpy as np
 
+from ..backend import texture_filtering
 from ..errors import LfsimError
 from ._device import to_device
 
@@ -30,7 +31,7 @@ class BrickAtlas:
     ----------
     capacity : number of slots, including the reserved zero slot 0.
     padded : brick edge with apron (B + 2 a).
-    module : ``drjit.llvm`` or ``drjit.cuda`` (see :func:`lfsim.backend.array_module`).
+    module : a Dr.Jit array namespace, e.g. ``drjit.llvm`` (see :func:`lfsim.backend.array_module`).
     """
 
     #: the arrays a kernel reads, for Dr.Jit's traversal (a frozen frame takes them as inputs)
@@ -240,10 +241,11 @@ class PagedAtlas:
 
 def make_atlas(capacity: int, padded: int, module, kind: str = "auto", *,
                page_slots: int | None = None):
-    """A brick atlas: ``'texture'`` on CUDA (hardware filtering), ``'array'`` on LLVM by default;
-    paged (:class:`PagedAtlas`) when one array or texture cannot hold ``capacity`` slots."""
+    """A brick atlas: ``'texture'`` where textures filter in hardware (CUDA,
+    :func:`lfsim.backend.texture_filtering`), ``'array'`` elsewhere (LLVM) by default; paged
+    (:class:`PagedAtlas`) when one array or texture cannot hold ``capacity`` slots."""
     if kind == "auto":
-        kind = "texture" if module.__name__.endswith("cuda") else "array"
+        kind = "texture" if texture_filtering(module) else "array"
     if kind not in ("array", "texture"):
         raise LfsimError(f"atlas kind {kind!r} must be 'auto', 'array' or 'texture'")
     cls = TextureAtlas if kind == "texture" else BrickAtlas

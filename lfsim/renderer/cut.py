@@ -36,8 +36,9 @@ import numpy as np
 from ..errors import LfsimError
 from ..store.bricking import CONSTANT, STORED
 from ..store.reader import BrickStore
+from .keys import COORD_MASK, LEVEL_SHIFT, pack_keys, unpack_keys
 from .rays import Footprint, VolumeGeometry
-from .spatial_index import LEVEL_SHIFT, NONE, pack_keys, unpack_keys
+from .spatial_index import NONE
 from .tf_emptiness import tf_empty
 
 PRIORITY_VISIBLE = 1000.0         # priority terms: visible ≫ levels too coarse ≫ nearness
@@ -115,7 +116,7 @@ class NodeTable:
 _COORDS = np.uint32((1 << LEVEL_SHIFT) - 1)                       # the z, y, x bits of a key
 _LEVEL_ONE = np.uint32(1 << LEVEL_SHIFT)
 _OCTANTS = pack_keys(0, np.arange(8) >> 2, (np.arange(8) >> 1) & 1, np.arange(8) & 1)
-_HALVED = pack_keys(0, 0x1FE, 0x1FE, 0x1FE)          # what survives of z, y, x when halved
+_HALVED = pack_keys(0, *3 * (COORD_MASK & ~1,))      # what survives of z, y, x when halved
 
 
 def children_of(keys) -> np.ndarray:

@@ -35,11 +35,11 @@ and on the LLVM backend a texture lookup is software gathers anyway (DRJIT_NOTES
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..backend import module_of
 from ..errors import LfsimError
 from ._device import aligned
 from .transfer_function import TransferFunction, validate_value_range
@@ -199,7 +199,7 @@ class PreintegratedTF:
         lo, hi = validate_value_range(vr)
         tables = preintegrate(tf, self.resolution)
         Float = self._float
-        Float64 = sys.modules[Float.__module__].Float64
+        Float64 = dr.float64_array_t(Float)
         self.tf, self.value_range = tf, (lo, hi)
         for field in ("kt", "importance", "refraction"):
             setattr(self, field, Float(aligned(getattr(tables, field), np.float32)))
@@ -230,7 +230,7 @@ class PreintegratedTF:
             ``Float`` opacity ``α_i``, segment-averaged importance ``i_i`` and refraction index.
         """
         import drjit as dr
-        m = sys.modules[self._float.__module__]
+        m = module_of(self._float)
         la = self._locate(m, self.normalise(m.Float(s_prev)))     # (node j, in-cell t, outside)
         lb = self._locate(m, self.normalise(m.Float(s_cur)))
         a, b = self._lookup(m, la), self._lookup(m, lb)

@@ -33,7 +33,8 @@ from typing import Any
 import drjit as dr
 
 from .atlas import BrickAtlas
-from .spatial_index import LEVEL_SHIFT, NONE, SpatialIndex
+from .keys import unpack_keys
+from .spatial_index import NONE, SpatialIndex
 from .traversal import VoxelRay, module_of
 
 
@@ -82,10 +83,8 @@ class BrickSampler:
         key = dr.gather(m.UInt32, idx.key, node, ok)
         slot = dr.gather(m.UInt32, idx.slot, node, ok)
         valid = ok & (slot != NONE)
-        level = key >> LEVEL_SHIFT
-        mask = (1 << 9) - 1
-        corner = m.Array3f(m.Float(key & mask), m.Float((key >> 9) & mask),
-                           m.Float((key >> 18) & mask))
+        level, z, y, x = unpack_keys(key)
+        corner = m.Array3f(m.Float(x), m.Float(y), m.Float(z))
         return Brick(where=self.atlas.locate(dr.select(valid, slot, 0)), valid=valid,
                      inv_size=dr.rcp(m.Float(m.UInt32(1) << level)),
                      origin=corner * float(idx.brick) - float(idx.apron),

@@ -9,7 +9,8 @@ volume. Per node the index holds::
     parent     parent node (NONE for the root)
     neighbour  6 face neighbours, faces (-x, +x, -y, +y, -z, +z): the deepest tree node that
                contains the same-level cell across the face (same level or coarser), NONE outside
-    key        level << 27 | z << 18 | y << 9 | x (brick-grid coordinates at the node's level)
+    key        level << 27 | z << 18 | y << 9 | x (brick-grid coordinates at the node's level;
+               the layout lives in :mod:`.keys`)
     slot       brick-atlas slot, or NONE when the node is empty (under the store's threshold or
                the current transfer function): the ray skips it analytically
     offset, scale   dequantisation: value = offset + code · scale, code in [0, 255] (atlas.sample)
@@ -29,23 +30,10 @@ import numpy as np
 
 from ..errors import LfsimError
 from ._device import to_device
+from .keys import COORD_BITS, LEVEL_SHIFT, pack_keys, unpack_keys  # noqa: F401  (re-exported)
 
 NONE = 0xFFFFFFFF
-LEVEL_SHIFT, COORD_BITS = 27, 9
 FACES = ((0, 0, -1), (0, 0, 1), (0, -1, 0), (0, 1, 0), (-1, 0, 0), (1, 0, 0))  # (dz, dy, dx)
-
-
-def pack_keys(level, z, y, x) -> np.ndarray:
-    """Packed uint32 keys of nodes (arrays of equal shape)."""
-    return ((np.asarray(level, np.uint32) << LEVEL_SHIFT) | (np.asarray(z, np.uint32) << 18)
-            | (np.asarray(y, np.uint32) << 9) | np.asarray(x, np.uint32))
-
-
-def unpack_keys(keys: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(level, z, y, x) of packed keys."""
-    keys = np.asarray(keys, np.uint32)
-    m = np.uint32((1 << COORD_BITS) - 1)
-    return (keys >> LEVEL_SHIFT, (keys >> 18) & m, (keys >> 9) & m, keys & m)
 
 
 @dataclass

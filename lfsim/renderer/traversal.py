@@ -24,24 +24,20 @@ outside a brick still read its apron.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from typing import Any
 
 import drjit as dr
 import numpy as np
 
+from ..backend import module_of
 from ..errors import LfsimError
-from .spatial_index import LEVEL_SHIFT, NONE, SpatialIndex
+from .keys import unpack_keys
+from .spatial_index import NONE, SpatialIndex
 
 MODES = ("stackless", "kd_restart")
 _NUDGE = 1e-5          # of the root box edge: tie-break towards the leaf the ray enters
 _TINY_DIR = 1e-20      # replaces zero direction components (no 0 · ∞)
-
-
-def module_of(value):
-    """The Dr.Jit array namespace (``drjit.llvm`` / ``drjit.cuda``) that ``value`` lives in."""
-    return sys.modules[type(value).__module__]
 
 
 # =============================================================================================
@@ -282,11 +278,9 @@ class OctreeWalker:
         """Level, box corner and edge (level-0 voxels) of ``node`` from its key."""
         m, idx = self.m, self.index
         key = dr.gather(m.UInt32, idx.key, node)
-        level = key >> LEVEL_SHIFT
-        mask = (1 << 9) - 1
+        level, z, y, x = unpack_keys(key)
         size = m.Float(m.UInt32(idx.brick) << level)
-        lo = m.Array3f(m.Float(key & mask), m.Float((key >> 9) & mask),
-                       m.Float((key >> 18) & mask)) * size
+        lo = m.Array3f(m.Float(x), m.Float(y), m.Float(z)) * size
         return node, level, lo, size
 
     @staticmethod
