@@ -14,7 +14,7 @@ from lfsim.renderer.spatial_index import IndexArrays, build_tree, pack_keys, unp
 from lfsim.renderer.tf_emptiness import tf_empty, tf_mask
 from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.visibility import PullUp
-from lfsim.store.bricking import EMPTY, OCCUPANCY_BINS
+from lfsim.store.bricking import EMPTY, OCCUPANCY_BINS, STORED
 
 from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 
@@ -87,6 +87,33 @@ def test_tf_empty_vs_brick_voxels(neghip_store, ironprot_store, tf_name):
 
 
 # -- level of detail -------------------------------------------------------------------------------
+def coarseness_reference(key, shape_zyx, brick: int, geo, views, voxels_per_pixel: float):
+    """How many levels too coarse one node is (``c``) and its distance (``d``), per node from the
+    definitions: the footprint ``s0 + slope · depth`` at the box's point nearest the eye (``'ray'``,
+    axis-aligned geometry) or nearest the screen plane (``'screen'``), the most demanding view,
+    ``c = log2(2^L · voxel_size / (footprint / voxels_per_pixel))``."""
+    lv, z, y, x = (int(v) for v in unpack_keys(np.uint32(key)))
+    n = brick << lv
+    lo = np.array([x, y, z]) * n
+    hi = np.minimum(lo + n, shape_zyx[::-1])
+    v2w, w2v = geo.voxel_to_world, geo.world_to_voxel
+    zs = [v2w[2, 2] * v + v2w[2, 3] for v in (lo[2], hi[2])]
+    zd = 0.0 if zs[0] <= 0 <= zs[1] else min(abs(zs[0]), abs(zs[1]))
+    c, d = -np.inf, np.inf
+    for view in views:
+        fp = view.footprint
+        if fp.depth == "ray":
+            eye = np.asarray(view.origin, float)
+            q = np.clip(w2v[:3, :3] @ eye + w2v[:3, 3], lo, hi)     # nearest point of the box
+            depth = np.linalg.norm(v2w[:3, :3] @ q + v2w[:3, 3] - eye)
+        else:
+            depth = zd
+        need = (fp.s0 + fp.slope * depth) / voxels_per_pixel
+        c = max(c, np.log2(2 ** lv * geo.voxel_size / need) if need > 0 else np.inf)
+        d = min(d, depth)
+    return c, d
+
+
 def test_coarseness_against_reference(neghip_store):
     table = NodeTable(neghip_store)
     geo = VolumeGeometry.centred(neghip_store.layout.shape, (1.0, 1.2, 0.8), 0.5)
@@ -97,21 +124,11 @@ def test_coarseness_against_reference(neghip_store):
     eye = np.array([0.1, -0.2, 0.9])
     views = [View(Footprint(0.0, 0.002), tuple(eye)), View(Footprint(0.001, 0.004, "screen"))]
     c, d = coarseness(keys, table, geo, views, voxels_per_pixel=2.0)
-    w2v = geo.world_to_voxel
     for k, ck, dk in zip(keys, c, d):
-        lv, z, y, x = (int(v) for v in unpack_keys(k))
-        n = 8 << lv
-        lo = np.array([x, y, z]) * n
-        hi = np.minimum(lo + n, neghip_store.layout.shape[::-1])
-        p = w2v[:3, :3] @ eye + w2v[:3, 3]
-        q = np.clip(p, lo, hi)                      # nearest point (axis-aligned geometry)
-        t = np.linalg.norm(geo.voxel_to_world[:3, :3] @ q + geo.voxel_to_world[:3, 3] - eye)
-        zs = [geo.voxel_to_world[2, 2] * v + geo.voxel_to_world[2, 3] for v in (lo[2], hi[2])]
-        zd = 0.0 if zs[0] <= 0 <= zs[1] else min(abs(zs[0]), abs(zs[1]))
-        need = min(0.002 * t, 0.001 + 0.004 * zd) / 2.0
-        ref = np.log2(2 ** lv * geo.voxel_size / need) if need > 0 else np.inf
+        ref, dist = coarseness_reference(k, neghip_store.layout.shape, neghip_store.layout.brick,
+                                         geo, views, 2.0)
         assert ck == pytest.approx(ref, rel=1e-9, abs=1e-9)
-        assert dk == pytest.approx(min(t, zd), abs=1e-12)
+        assert dk == pytest.approx(dist, abs=1e-12)
 
 
 def test_view_validation():
@@ -160,6 +177,17 @@ def leaf_visibility(cut, rule) -> np.ndarray:
     return PullUp(arrays)(marks.astype(np.uint8))
 
 
+def child_needs_data(table, key: int, mask: int) -> bool:
+    """A node needs its brick iff it lies inside its level's grid, is STORED, and some occupancy
+    bin of it is one the transfer function needs (``mask``), from the store's own index."""
+    lv, z, y, x = (int(v) for v in unpack_keys(np.uint32(key)))
+    g = table.grids[lv]
+    if not (z < g[0] and y < g[1] and x < g[2]):
+        return False
+    flat = table.base[lv] + (z * g[1] + y) * g[2] + x
+    return table.flags[flat] == STORED and int(table.occupancy[flat]) & mask != 0
+
+
 def expected_splits(cut, views, mask, visible, resident):
     """Per-node reference of the refinement rule on the current tree."""
     out = set()
@@ -174,12 +202,12 @@ def expected_splits(cut, views, mask, visible, resident):
         flat = lvl.base[lv] + (z * lvl.grids[lv][1] + y) * lvl.grids[lv][2] + x
         if lvl.flags[flat] == EMPTY or int(lvl.occupancy[flat]) & mask == 0:
             continue
-        c, _ = coarseness(np.array([k], np.uint32), cut.table, cut.geometry, views,
-                          voxels_per_pixel=cut.voxels_per_pixel)
-        if c[0] <= 0:
+        c, _ = coarseness_reference(k, lvl.shape_zyx, lvl.brick, cut.geometry, views,
+                                    cut.voxels_per_pixel)
+        if c <= 0:
             continue
         kids = children_of(np.array([k], np.uint32))[0]
-        needs = cut.needs_data(kids, mask)[0]
+        needs = np.array([child_needs_data(lvl, int(kk), mask) for kk in kids])
         if resident(kids)[needs].all():
             out.add(k)
     return out

@@ -10,13 +10,14 @@ from lfsim.errors import LfsimError
 from lfsim.renderer._device import to_device
 from lfsim.renderer.cut import View
 from lfsim.renderer.rays import Footprint, VolumeGeometry
-from lfsim.renderer.spatial_index import NONE, build_index, unpack_keys
-from lfsim.renderer.tf_emptiness import tf_mask
+from lfsim.renderer.spatial_index import NONE, pack_keys, unpack_keys
+from lfsim.renderer.tf_emptiness import DEFAULT_MARGIN
 from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.working_set import WorkingSet, WorkingSetSettings, converge
 from lfsim.store.bricking import CONSTANT, EMPTY, STORED
 
 from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
+from .test_cut import mask_reference
 
 SMALL = WorkingSetSettings(cache_bytes=4 * 2 ** 20)    # room for every brick of the test stores
 EYE = View(Footprint(0.0, 2 * np.tan(np.radians(15)) / 128), (0.2, 0.1, 1.3))
@@ -35,7 +36,9 @@ def kernel_stand_in(ws, m):
 def check_index(ws, store, tf, tf_range=None):
     """Every node's slot, offset and scale against the store; bricks in the atlas are the store's."""
     a, P = ws.arrays, store.layout.padded
-    mask = tf_mask(tf, store.value_range, tf_range)
+    # which bins the TF needs, by dense sampling (test_cut.py's reference), not by tf_mask; the
+    # 0.25-bin margin is the renderer's setting (tf_emptiness.DEFAULT_MARGIN), a parameter
+    mask = mask_reference(tf, store.value_range, tf_range or store.value_range, DEFAULT_MARGIN)
     level, z, y, x = (v.astype(np.int64) for v in unpack_keys(a.key))
     stored = []
     for n in range(a.size):
@@ -58,11 +61,47 @@ def check_index(ws, store, tf, tf_range=None):
         sel = stored[level[stored] == lv]
         bricks = store.read_bricks(int(lv), np.stack([z[sel], y[sel], x[sel]], axis=1))
         np.testing.assert_array_equal(ws.cache.atlas.bricks(a.slot[sel]), bricks)
-    ref = build_index(ws.cut.inner, store.layout.levels, [store.layout.grid(i) for i in
-                                                          range(store.layout.levels)],
-                      ws.cut.brick_of(ws.cache.lookup, mask))
-    for name in ("child", "parent", "neighbour", "key", "slot", "offset", "scale"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(ref, name), err_msg=name)
+    check_tree(a, ws.cut.inner, store.layout.levels, [store.layout.grid(i)
+                                                      for i in range(store.layout.levels)])
+
+
+def check_tree(a, inner, levels: int, grids) -> None:
+    """The index's tree fields by brute force from the definitions (spatial_index's docstring),
+    not from ``build_index``: the root first; each inner node's ``child`` is the first of its 8
+    children, in octant order ``ox + 2 oy + 4 oz``, each pointing back by ``parent``; leaves have
+    ``child`` 0 and tile the octree's cube; face neighbour ``f`` is the deepest tree node (same
+    level or coarser) holding the same-level cell across the face, NONE if that cell lies outside
+    its level's brick grid."""
+    keys = [int(k) for k in a.key]
+    where = {k: n for n, k in enumerate(keys)}
+    assert len(where) == len(keys), "duplicate keys"
+    cell = [tuple(int(v) for v in c) for c in zip(*unpack_keys(a.key))]      # (level, z, y, x)
+    assert cell[0] == (levels - 1, 0, 0, 0) and a.parent[0] == NONE
+    inner = {int(k) for k in inner}
+    leaf_volume = 0
+    for n, (lv, z, y, x) in enumerate(cell):
+        if keys[n] not in inner:
+            assert a.child[n] == 0, n
+            leaf_volume += 8 ** lv
+            continue
+        c = int(a.child[n])
+        for o in range(8):
+            assert cell[c + o] == (lv - 1, 2 * z + (o >> 2 & 1), 2 * y + (o >> 1 & 1), 2 * x + (o & 1))
+            assert a.parent[c + o] == n
+    assert leaf_volume == 8 ** (levels - 1)
+    faces = ((0, 0, -1), (0, 0, 1), (0, -1, 0), (0, 1, 0), (-1, 0, 0), (1, 0, 0))   # -x +x -y ...
+    for n, (lv, z, y, x) in enumerate(cell):
+        for f, (dz, dy, dx) in enumerate(faces):
+            cz, cy, cx = z + dz, y + dy, x + dx
+            want = NONE
+            if all(0 <= c < g for c, g in zip((cz, cy, cx), grids[lv])):
+                for up in range(lv, levels):
+                    s = up - lv
+                    k = int(pack_keys(up, cz >> s, cy >> s, cx >> s))
+                    if k in where:
+                        want = where[k]
+                        break
+            assert a.neighbour[n, f] == want, (n, f)
 
 
 def test_converges_to_a_correct_index(m, neghip_store):
