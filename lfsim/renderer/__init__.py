@@ -15,6 +15,8 @@ Data flow, one module per stage::
 """
 
 from .camera import PinholeCamera
+from .compositing import Compositor, FrontToBack
+from .mimda import MImDA
 from .preintegration import (DEFAULT_RESOLUTION, EPSILON, PreintegratedTF, PreintegrationTables,
                              preintegrate, segment_reference)
 from .raycaster import RayCaster, RenderOutput, RenderSettings
@@ -23,7 +25,8 @@ from .renderer import Frame, VolumeRenderer
 from .transfer_function import TransferFunction
 from .working_set import WorkingSet, WorkingSetSettings
 
-__all__ = ["DEFAULT_RESOLUTION", "EPSILON", "Footprint", "Frame", "PinholeCamera",
-           "PreintegratedTF", "PreintegrationTables", "RayCaster", "Rays", "RenderOutput",
-           "RenderSettings", "TransferFunction", "VolumeGeometry", "VolumeRenderer", "WorkingSet",
-           "WorkingSetSettings", "preintegrate", "segment_reference"]
+__all__ = ["Compositor", "DEFAULT_RESOLUTION", "EPSILON", "Footprint", "Frame", "FrontToBack",
+           "MImDA", "PinholeCamera", "PreintegratedTF", "PreintegrationTables", "RayCaster", "Rays",
+           "RenderOutput", "RenderSettings", "TransferFunction", "VolumeGeometry",
+           "VolumeRenderer", "WorkingSet", "WorkingSetSettings", "preintegrate",
+           "segment_reference"]

@@ -1,13 +1,7 @@
 """Compositing of shaded segments along a ray: a small, replaceable step (SPEC §3, Eq. 3 with γ = 0).
 
-A compositor is an object with
-
-``init(m, n, max_importance=None) -> state``         per-ray state (a PyTree of Dr.Jit arrays);
-                                                     ``max_importance``: bound on any segment's
-                                                     importance (Float), for MImDA's termination
-``step(state, c_alpha, alpha, importance, active) -> state``   one segment, front to back
-``done(state) -> Bool``                               early termination: nothing ahead can matter
-``finish(state, background) -> Array4f``             the pixel
+A compositor is anything with the four methods of :class:`Compositor` (a ``typing.Protocol``:
+``init``, ``step``, ``done``, ``finish``); the ray caster calls nothing else.
 
 :class:`FrontToBack` is standard emission–absorption compositing::
 
@@ -19,13 +13,38 @@ replaces ``step`` and ``done`` (:mod:`.mimda`); the ray caster only calls these 
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import drjit as dr
 
+from ..backend import module_of
 from ..errors import LfsimError
+
+
+@runtime_checkable
+class Compositor(Protocol):
+    """The compositor contract, called inside the ray caster's one fused kernel.
+
+    States are PyTrees of Dr.Jit arrays (dataclasses), one lane per ray; ``m`` is the rays' array
+    namespace. Parameters must enter as opaque values (made in ``init``), so changing them does
+    not recompile; the ray caster keys its recorded kernel on the compositor's type and public
+    plain attributes.
+    """
+
+    def init(self, m, n: int, max_importance=None) -> Any:
+        """Per-ray state for ``n`` rays; ``max_importance`` bounds any segment's importance
+        (Float, after the enhancers; MImDA's termination test), None: 1."""
+
+    def step(self, state, c_alpha, alpha, importance, active) -> Any:
+        """The state after one segment, front to back: premultiplied colour ``c_alpha``
+        (Array3f), opacity ``alpha`` and ``importance`` (Float); lanes not ``active`` unchanged."""
+
+    def done(self, state) -> Any:
+        """Bool per ray: nothing ahead can change the pixel enough to matter (early termination)."""
+
+    def finish(self, state, background) -> Any:
+        """The pixel, premultiplied RGBA (Array4f), over the opaque ``background`` colour."""
 
 
 @dataclass
@@ -66,6 +85,6 @@ class FrontToBack:
 
     def finish(self, state: CompositeState, background):
         """``(C + (1 − A) background, A)``: the volume over an opaque background colour."""
-        m = sys.modules[type(state.alpha).__module__]
+        m = module_of(state.alpha)
         rgb = dr.fma(background, 1.0 - state.alpha, state.color)
         return m.Array4f(rgb.x, rgb.y, rgb.z, state.alpha)

@@ -1,4 +1,5 @@
-"""MImDA: maximum-importance-difference accumulation (SPEC §3, Eq. 3), a compositor.
+"""MImDA: maximum-importance-difference accumulation (SPEC §3, Eq. 3), a compositor
+(:class:`~.compositing.Compositor`).
 
 With ``i_max`` the largest importance met so far along the ray (over segments with ``α > 0``: a
 segment of no material has no importance to speak of)::

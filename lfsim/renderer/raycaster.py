@@ -47,6 +47,7 @@ import numpy as np
 from ..errors import LfsimError
 from .atlas import BrickAtlas
 from .compositing import FrontToBack
+from .enhancers.base import EnhancerChain, SampleRecord
 from .refraction import RefractingWalker, refract
 from .preintegration import PreintegratedTF
 from .rays import Rays, VolumeGeometry
@@ -154,78 +155,6 @@ class RenderOutput:
         """``(height, width, 4)`` float32 NumPy image (lanes row by row)."""
         channels = (self.rgba.x, self.rgba.y, self.rgba.z, self.rgba.w)
         return np.stack([np.asarray(c, np.float32) for c in channels], -1).reshape(height, width, 4)
-
-
-# =============================================================================================
-# The enhancer seam (SPEC §3 "Enhancers"): records and an (empty by default) chain
-# =============================================================================================
-@dataclass
-class SampleRecord:
-    """One segment as enhancers see it, between sampling and shading.
-
-    position : Array3f world metres (segment end). direction : Array3f world unit ray direction.
-    t : Float metres along the ray. scalar : Float source units; gradient : Array3f ∇s per metre
-    (world axes; zero in unshaded kernels). c_alpha, alpha, importance, refraction : the
-    pre-integrated segment (Eq. 2). material : :class:`~.shading.Material`.
-    fine_gradient, coarse_gradient : Array3f ∇s per metre at the leaf's level and at its parent's
-    (the leaf's where it has no parent), unblended (``gradient`` is their blend by the level of
-    detail); only when an enhancer of the chain sets ``needs_level_gradients``, else None.
-    """
-
-    position: Any
-    direction: Any
-    t: Any
-    scalar: Any
-    gradient: Any
-    c_alpha: Any
-    alpha: Any
-    importance: Any
-    refraction: Any
-    material: Material
-    fine_gradient: Any = None
-    coarse_gradient: Any = None
-
-
-class EnhancerChain:
-    """Enhancers applied in order. Each provides ``ray_start(m, ray) -> state`` (a PyTree),
-    ``sample(record, state, active) -> (record, state)`` and ``ray_end(rgba, state) -> rgba``.
-
-    Parameters must enter the kernel as opaque values (``dr.opaque``), made in ``ray_start``: a
-    literal recompiles per value, and a literal 0 can fold loop state into a constant, which
-    ``dr.while_loop`` rejects.
-    """
-
-    def __init__(self, enhancers=()):
-        self.enhancers = tuple(enhancers)
-
-    def __repr__(self) -> str:
-        return f"EnhancerChain({', '.join(repr(e) for e in self.enhancers)})"
-
-    def needs(self, what: str) -> bool:
-        """Whether an enhancer sets ``needs_gradient`` / ``needs_level_gradients`` (``what``)."""
-        return any(getattr(e, f"needs_{what}", False) for e in self.enhancers)
-
-    def max_importance(self, bound):
-        """Bound on the importance after the chain (MImDA's termination test), given the TF's:
-        an enhancer that rewrites importance provides ``max_importance(bound)``."""
-        for e in self.enhancers:
-            bound = e.max_importance(bound) if hasattr(e, "max_importance") else bound
-        return bound
-
-    def ray_start(self, m, ray: VoxelRay) -> tuple:
-        return tuple(e.ray_start(m, ray) for e in self.enhancers)
-
-    def sample(self, record: SampleRecord, states: tuple, active):
-        out = []
-        for e, s in zip(self.enhancers, states):
-            record, s = e.sample(record, s, active)
-            out.append(s)
-        return record, tuple(out)
-
-    def ray_end(self, rgba, states: tuple):
-        for e, s in zip(self.enhancers, states):
-            rgba = e.ray_end(rgba, s)
-        return rgba
 
 
 # =============================================================================================

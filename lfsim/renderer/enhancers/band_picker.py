@@ -23,6 +23,7 @@ import drjit as dr
 import numpy as np
 
 from ...errors import LfsimError
+from ._registry import register
 from .base import Enhancer, band4, check, finite, scale_opacity, smoothstep, trapezoid, vector3
 
 _TOOL = "band_picker"
@@ -82,7 +83,5 @@ class BandPicker(Enhancer):
         return scale_opacity(record, b + (1.0 - b) * context), state
 
 
-
-from . import register  # noqa: E402
 
 register("band_picker", BandPicker)

@@ -1,8 +1,9 @@
-"""The enhancer interface (SPEC §3 "Enhancers"): a plain value with three hooks.
+"""The enhancer interface (SPEC §3 "Enhancers"): a plain value with three hooks, the record it
+rewrites and the chain the ray caster runs.
 
 An enhancer is a frozen dataclass whose fields are the tool's parameters (its *constant state*,
-shared by all rays). The ray caster's :class:`~lfsim.renderer.raycaster.EnhancerChain` calls, per
-frame, inside the one fused kernel:
+shared by all rays). The ray caster's :class:`EnhancerChain` calls, per frame, inside the one fused
+kernel:
 
 ``ray_start(m, ray) -> state``             per-ray variable state (a PyTree; ``()`` for none)
 ``sample(record, state, active) -> (record, state)``   each segment, before shading/compositing
@@ -15,7 +16,7 @@ floats a tuple of ``Float``; bools and strings stay Python values and select the
 pose or threshold reuses the compiled kernel; a different chain (types, order, structural
 parameters, lengths of tuples) compiles a new one.
 
-The :class:`~lfsim.renderer.raycaster.SampleRecord` an enhancer sees and may rewrite: ``position``
+The :class:`SampleRecord` an enhancer sees and may rewrite: ``position``
 (world m), ``direction`` (unit, world; followed by refracted rays), ``t`` (m), ``scalar``,
 ``gradient`` (∇s per metre, world), ``c_alpha`` (premultiplied colour), ``alpha``, ``importance``,
 ``refraction``, ``material`` and, when the class sets ``needs_level_gradients``, ``fine_gradient``
@@ -31,11 +32,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, is_dataclass
 from types import SimpleNamespace
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import drjit as dr
 
 from ...errors import LfsimError
+from ..shading import Material
 
 
 class Enhancer:
@@ -80,9 +82,77 @@ class Enhancer:
         return rgba
 
 
-@dataclass(frozen=True)
-class PassThrough(Enhancer):
-    """Does nothing: a chain of them renders exactly what no chain does."""
+# =============================================================================================
+# The seam the ray caster calls: one record per segment, and the chain
+# =============================================================================================
+@dataclass
+class SampleRecord:
+    """One segment as enhancers see it, between sampling and shading.
+
+    position : Array3f world metres (segment end). direction : Array3f world unit ray direction.
+    t : Float metres along the ray. scalar : Float source units; gradient : Array3f ∇s per metre
+    (world axes; zero in unshaded kernels). c_alpha, alpha, importance, refraction : the
+    pre-integrated segment (Eq. 2). material : :class:`~lfsim.renderer.shading.Material`.
+    fine_gradient, coarse_gradient : Array3f ∇s per metre at the leaf's level and at its parent's
+    (the leaf's where it has no parent), unblended (``gradient`` is their blend by the level of
+    detail); only when an enhancer of the chain sets ``needs_level_gradients``, else None.
+    """
+
+    position: Any
+    direction: Any
+    t: Any
+    scalar: Any
+    gradient: Any
+    c_alpha: Any
+    alpha: Any
+    importance: Any
+    refraction: Any
+    material: Material
+    fine_gradient: Any = None
+    coarse_gradient: Any = None
+
+
+class EnhancerChain:
+    """Enhancers applied in order. Each provides ``ray_start(m, ray) -> state`` (a PyTree),
+    ``sample(record, state, active) -> (record, state)`` and ``ray_end(rgba, state) -> rgba``.
+
+    Parameters must enter the kernel as opaque values (``dr.opaque``), made in ``ray_start``: a
+    literal recompiles per value, and a literal 0 can fold loop state into a constant, which
+    ``dr.while_loop`` rejects.
+    """
+
+    def __init__(self, enhancers=()):
+        self.enhancers = tuple(enhancers)
+
+    def __repr__(self) -> str:
+        return f"EnhancerChain({', '.join(repr(e) for e in self.enhancers)})"
+
+    def needs(self, what: str) -> bool:
+        """Whether an enhancer sets ``needs_gradient`` / ``needs_level_gradients`` (``what``)."""
+        return any(getattr(e, f"needs_{what}", False) for e in self.enhancers)
+
+    def max_importance(self, bound):
+        """Bound on the importance after the chain (MImDA's termination test), given the TF's:
+        an enhancer that rewrites importance provides ``max_importance(bound)``."""
+        for e in self.enhancers:
+            bound = e.max_importance(bound) if hasattr(e, "max_importance") else bound
+        return bound
+
+    def ray_start(self, m, ray) -> tuple:
+        """``ray``: the walker's :class:`~lfsim.renderer.traversal.VoxelRay`."""
+        return tuple(e.ray_start(m, ray) for e in self.enhancers)
+
+    def sample(self, record: SampleRecord, states: tuple, active):
+        out = []
+        for e, s in zip(self.enhancers, states):
+            record, s = e.sample(record, s, active)
+            out.append(s)
+        return record, tuple(out)
+
+    def ray_end(self, rgba, states: tuple):
+        for e, s in zip(self.enhancers, states):
+            rgba = e.ray_end(rgba, s)
+        return rgba
 
 
 # =============================================================================================

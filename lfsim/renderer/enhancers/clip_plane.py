@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import drjit as dr
 
 from ..shading import Material
+from ._registry import register
 from .base import Enhancer, check, finite, scale_opacity, smoothstep, vector3
 
 _TOOL = "clip_plane"
@@ -71,7 +72,5 @@ class ClipPlane(Enhancer):
                                    shininess=mat.shininess)
         return record, state
 
-
-from . import register  # noqa: E402
 
 register("clip_plane", ClipPlane)

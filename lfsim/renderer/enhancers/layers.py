@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 
+from ._registry import register
 from .base import Enhancer, band4, check, finite, scale_opacity, trapezoid, vector3
 
 _TOOL = "view_layer"
@@ -64,7 +65,5 @@ class ViewLayer(Enhancer):
         b = trapezoid(record.scalar, k.band)
         return scale_opacity(record, dr.lerp(1.0, f, b)), state
 
-
-from . import register  # noqa: E402
 
 register("view_layer", ViewLayer)

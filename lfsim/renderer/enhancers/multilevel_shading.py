@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import drjit as dr
 
 from ..shading import Material
+from ._registry import register
 from .base import Enhancer, check, finite, vector3
 
 _TOOL = "multilevel_shading"
@@ -80,7 +81,5 @@ def _towards(g, view):
     n = g * dr.rsqrt(dr.maximum(dr.squared_norm(g), 1e-30))
     return dr.select(dr.dot(n, view) < 0.0, -n, n)
 
-
-from . import register  # noqa: E402
 
 register("multilevel_shading", MultilevelShading)

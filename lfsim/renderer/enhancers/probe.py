@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 
+from ._registry import register
 from .base import Enhancer, check, finite, smoothstep, vector3
 
 _TOOL = "probe"
@@ -88,7 +89,5 @@ class Probe(Enhancer):
         record.c_alpha = record.c_alpha * (opacity * intensity)
         return record, state
 
-
-from . import register  # noqa: E402
 
 register("probe", Probe)
