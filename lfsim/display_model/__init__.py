@@ -8,13 +8,13 @@ sample.
 
 from .display import Display, available_presets
 from .placement import Placement, index_to_model, transform_points
-from .projectors import Projector, pixel_to_screen
+from .projectors import MirrorPlane, Projector, VirtualCentre, pixel_to_screen
 from .rays import (RayBatch, eq1_origin, eq1_ray, generate_rays, reference_rays,
                    screen_point_h1)
 from .resolution import level_of_detail, spatial_resolution, vertical_resolution
 
 __all__ = [
     "Display", "available_presets", "Placement", "index_to_model", "transform_points",
-    "Projector", "pixel_to_screen", "RayBatch", "eq1_origin", "eq1_ray", "generate_rays",
+    "Projector", "MirrorPlane", "VirtualCentre", "pixel_to_screen", "RayBatch", "eq1_origin", "eq1_ray", "generate_rays",
     "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution", "vertical_resolution",
 ]
