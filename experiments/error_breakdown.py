@@ -18,7 +18,7 @@ prints one line per (display, eye), the mean per display, and names the part who
 most between the two: that is the reason for the difference in score. A control display, 72
 projectors with the 24-projector display's ``Phi`` (so the same ``s(z)``), tells whether that part
 follows the view count or the lobe width. Numbers and the settings go to
-``OUT/error_breakdown.json``.
+``OUT/error_breakdown.json``, the share maps of the middle eye to ``OUT/error_breakdown_maps.png``.
 
 Run: ``.venv/bin/python -m experiments.error_breakdown [--out error_breakdown_out] [--quick]``
 (``--quick``: tiny sizes, the smoke test). Uses only the public API.
@@ -76,13 +76,47 @@ def breakdown_for(store, count: int, tf, proj_res, eye_res, n_eyes: int,
         parts = error_breakdown(lf.renderer, display, images, cams)
     t2 = time.perf_counter()
     label = f"{count}" if phi_deg is None else f"{count}*"
+    middle = parts[len(parts) // 2]                 # for the figure
+    maps = {"ideal": middle.images["ideal"], "predicted": middle.images["predicted"],
+            **middle.maps}
     return {"display": repr(display), "count": count, "label": label,
             "phi_deg": display.angular_accuracy_deg,
             "pitch_deg": float(np.degrees(display.virtual_pitch)),
             "s_0.1m": float(display.spatial_resolution(0.1)),
             "pixel_m": display.screen_width / proj_res[0],
             "eyes": [b.summary() for b in parts],
-            "mean": _mean(parts), "seconds": {"light_field": t1 - t0, "breakdown": t2 - t1}}
+            "mean": _mean(parts), "seconds": {"light_field": t1 - t0, "breakdown": t2 - t1},
+            "_maps": maps}
+
+
+def plot_maps(results: list[dict], path: Path) -> None:
+    """One row per display (its middle eye): ideal and predicted views, then each part's share
+    map ``e . d_k`` on one colour scale per row (red adds error, blue cancels some)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    cols = ["ideal", "predicted", "geometric", "spatial", "angular", "coverage"]
+    fig = Figure(figsize=(2.6 * len(cols), 1.7 * len(results) + 0.4), dpi=110,
+                 layout="constrained")
+    FigureCanvasAgg(fig)
+    for r, res in enumerate(results):
+        maps = res["_maps"]
+        peak = max(float(maps["ideal"].max()), 1e-12)
+        lim = max(max(float(np.abs(maps[k]).max()) for k in cols[2:]), 1e-30)
+        for c, k in enumerate(cols):
+            ax = fig.add_subplot(len(results), len(cols), r * len(cols) + c + 1)
+            if c < 2:
+                ax.imshow(np.clip(maps[k] / peak, 0, 1), interpolation="nearest")
+            else:
+                im = ax.imshow(maps[k], cmap="RdBu_r", vmin=-lim, vmax=lim,
+                               interpolation="nearest")
+            share = "" if c < 2 else f" {100 * res['mean']['parts'][k]['fraction']:.0f} %"
+            ax.set_title(f"N={res['label']} {k}{share}", fontsize=8)
+            ax.set_axis_off()
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.suptitle("error share maps e.d_k of the middle eye (the shares sum to the MSE); % = mean "
+                 "share over the eyes", fontsize=9)
+    fig.savefig(path)
 
 
 def _mean(parts) -> dict:
@@ -168,10 +202,13 @@ def main(argv=None) -> int:
     print(f"(72* = 72 projectors with Phi = {results[0]['phi_deg']:g} deg, the 24-view lobe)")
     text = explain(results)
     print(text)
+    plot_maps(results, out / "error_breakdown_maps.png")
+    for r in results:
+        del r["_maps"]
     (out / "error_breakdown.json").write_text(json.dumps(
         {"volume": args.volume, "tf": args.tf, "projector_resolution": list(proj_res),
          "eye_resolution": list(eye_res), "results": results, "explanation": text}, indent=1))
-    print(f"numbers: {out / 'error_breakdown.json'}")
+    print(f"numbers: {out / 'error_breakdown.json'}, maps: {out / 'error_breakdown_maps.png'}")
     return 0
 
 

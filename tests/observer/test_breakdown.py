@@ -249,3 +249,28 @@ def test_coverage_is_all_outside_the_viewing_zone(full_parallax):
     assert edge.lit.any() and edge.unlit.any() and edge.share["coverage"] > 0
     assert np.all(edge.images["predicted"][edge.unlit] == 0)
     assert np.all(edge.maps["spatial"][edge.unlit] == 0)
+
+
+@pytest.mark.slow
+def test_eye_model_over_the_ideal_view(full_parallax):
+    """The thin-lens eye over the ideal-view renderer (another per-pinhole predictor): a 4 mm
+    pupil focused on the screen keeps the volume near the screen as sharp as the pinhole (these
+    25 mrad pixels); a 30 mm one focused 1.2 m in front of the screen blurs it by about 3 px
+    (c = 30 mm x |1/0.3 - 1/1.5| = 80 mrad)."""
+    from lfsim.observer import Eye
+
+    display, (b, *_), _, lf = full_parallax
+    pin = b.images["ideal"]
+
+    def render(cams):
+        return ideal_views(lf.renderer, cams, display.screen_size)
+
+    def detail(img):                                   # mean squared horizontal gradient
+        return float(np.mean(np.diff(img.astype(np.float64), axis=1) ** 2))
+
+    sharp = Eye.from_camera(b.camera, focus="screen", samples=16).view(render, display.screen_size)
+    blurred = Eye.from_camera(b.camera, focus=1.2, pupil_diameter=0.03,
+                              samples=32).view(render, display.screen_size)
+    assert np.abs(sharp.mean() - pin.mean()) < 0.02 * pin.mean()    # blur keeps the light
+    assert np.abs(blurred.mean() - pin.mean()) < 0.05 * pin.mean()
+    assert detail(sharp) > 0.8 * detail(pin) and detail(blurred) < 0.6 * detail(pin)
