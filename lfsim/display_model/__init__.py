@@ -15,6 +15,7 @@ from .resolution import level_of_detail, spatial_resolution, vertical_resolution
 
 __all__ = [
     "Display", "available_presets", "Placement", "index_to_model", "transform_points",
-    "Projector", "MirrorPlane", "VirtualCentre", "pixel_to_screen", "RayBatch", "eq1_origin", "eq1_ray", "generate_rays",
+    "Projector", "MirrorPlane", "VirtualCentre", "pixel_to_screen", "RayBatch", "eq1_origin",
+    "eq1_ray", "generate_rays",
     "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution", "vertical_resolution",
 ]

@@ -23,8 +23,9 @@ Three entry points: :func:`eq1_origin` / :func:`eq1_ray`, the slow, obvious NumP
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 

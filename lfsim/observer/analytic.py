@@ -114,7 +114,7 @@ def predict_radiance(display, images, cameras: Sequence[EyeCamera], *,
     elif images.shape[0] != display.projector_count:
         raise LfsimError(f"prepared images are for {images.shape[0]} projectors, the display has "
                          f"{display.projector_count}")
-    n_proj, ny, nx, _ = images.shape
+    _, ny, nx, _ = images.shape
     (W, H), (sw, sh) = cams[0].resolution, display.screen_size
 
     # ---- per-eye constants: position, frame, tangent of half the fov ------------------------
@@ -255,9 +255,8 @@ def reference_pixel(display, images, eye, screen_point, diffuser: Diffuser | Non
         fj = np.clip((display.screen_height / 2 - xp[1]) * ny / display.screen_height - 0.5, -0.5, ny - 0.5)
         i0, j0 = int(np.floor(fi)), int(np.floor(fj))
         a, b = fi - i0, fj - j0
-        c = lambda i, j: img[min(max(j, 0), ny - 1), min(max(i, 0), nx - 1)]  # noqa: E731
-        col = ((1 - a) * (1 - b) * c(i0, j0) + a * (1 - b) * c(i0 + 1, j0)
-               + (1 - a) * b * c(i0, j0 + 1) + a * b * c(i0 + 1, j0 + 1))
+        col = ((1 - a) * (1 - b) * _clamped(img, i0, j0) + a * (1 - b) * _clamped(img, i0 + 1, j0)
+               + (1 - a) * b * _clamped(img, i0, j0 + 1) + a * b * _clamped(img, i0 + 1, j0 + 1))
         e = np.array(p.position, float)
         e[0] = s * (e[0] - m * w)
         d_in = xp - e
@@ -267,6 +266,12 @@ def reference_pixel(display, images, eye, screen_point, diffuser: Diffuser | Non
         sec2 = 1 + (d_out[0] ** 2 + d_out[1] ** 2) / d_out[2] ** 2
         out += col * diffuser.transmittance * prof * sec2 ** 2
     return out
+
+
+def _clamped(img, i, j):
+    """Texel ``(i, j)`` of ``img`` (n_y, n_x, C), indices clamped to the image (edge texels)."""
+    ny, nx = img.shape[:2]
+    return img[min(max(j, 0), ny - 1), min(max(i, 0), nx - 1)]
 
 
 def _profile_np(delta, width, profile):

@@ -42,12 +42,13 @@ def test_phi_rule_from_the_ripple_formula():
     for n in (24, 36, 48, 72, 96, 144):
         p = 1.6 / (n * 0.8 / math.tan(math.radians(25.0)))         # W / (N D)
         phi = angular_accuracy_for_pitch(p)
-
-        def ripple(phi_deg):
-            sigma = 2 * math.tan(math.radians(phi_deg) / 2) / 2.354820045
-            return 2 * math.exp(-2 * math.pi ** 2 * sigma ** 2 / p ** 2)
-        assert ripple(phi) <= 0.04 < ripple(phi - 0.1), (n, phi)
+        assert _ripple(phi, p) <= 0.04 < _ripple(phi - 0.1, p), (n, phi)
     assert angular_accuracy_for_pitch(1.6 / (72 * 1.7156)) == 0.8
+
+
+def _ripple(phi_deg, p):
+    sigma = 2 * math.tan(math.radians(phi_deg) / 2) / 2.354820045     # FWHM -> sigma, slope units
+    return 2 * math.exp(-2 * math.pi ** 2 * sigma ** 2 / p ** 2)
 
 
 @pytest.mark.parametrize("n", [24, 36, 48, 72, 96, 144])

@@ -7,8 +7,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lfsim.display_model import (Display, eq1_origin, eq1_ray, generate_rays, reference_rays,
-                                 screen_point_h1)
+from lfsim.display_model import (
+    Display,
+    eq1_origin,
+    eq1_ray,
+    generate_rays,
+    reference_rays,
+    screen_point_h1,
+)
 from lfsim.errors import LfsimError
 
 
