@@ -21,7 +21,9 @@ image: it evaluates the emitter at ``x' = reflect(x)`` (the physical beam toward
 one that, reflected, reaches ``x``: same pixel, same path length ``r``), then traces the path in
 the scene: from ``x`` towards the mirror image, the first hit must lie on that mirror's plane
 (so the beam really meets the mirror's rectangle before anything else), and the leg from there to
-the projector must be free. The mirror is perfect
+the projector must be free. One reflection per path: every layout :class:`.Display` builds needs at most one
+(a split image is as wide as the screen; a whole-screen projector is folded once), while the
+analytic model's fold handles any number. The mirror is perfect
 (reflectance 1), and the light arrives at ``x`` along the reflected direction.
 
 Ambient light (a ``constant`` emitter, if the scene has one) is seen directly where rays miss
