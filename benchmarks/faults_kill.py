@@ -3,11 +3,12 @@
 One uninterrupted CLI build of a real volume gives the reference content digest, the build's
 wall time ``T`` (process start to exit) and the moment ``t_lock`` it takes the output lock (the
 interpreter has started: nothing is written before). Then, ``--kills`` times, a fresh build is
-started and killed with SIGKILL a random delay after it takes the lock: kill ``k`` of ``n`` falls
-uniformly in the ``k``-th of ``n`` equal parts of ``(0, T - t_lock)`` (seeded, stratified so that
-every phase is hit) (start-up time varies with the machine's load; the rest less), so the kills
-land in the statistics pass, the metadata writes, the work units and the final gather and
-manifest (``phase`` in the report). Each killed build is then finished the way a user would:
+started and killed with SIGKILL a random delay after it takes the lock (start-up time varies with
+the machine's load, the rest less): kill ``k`` of ``n`` falls uniformly in the ``k``-th of ``n``
+equal parts of ``(0, T - t_lock)`` (seeded; stratified so that every phase is hit: statistics,
+identity and metadata, the work units, the final gather and manifest). ``phase`` in the report
+is told from what the kill left: no store yet, progress files, or neither. Each killed build is
+then finished the way a user would:
 
 * the store exists (it becomes visible once its metadata is whole) -> ``--resume``;
 * it does not (killed before that) -> the same command again, without ``--resume``.
@@ -111,8 +112,8 @@ def main() -> None:
                 how = "--resume" if existed else "fresh build"
                 finish = _cmd(npy, out, args) + (["--resume"] if existed else [])
                 r = subprocess.run(finish, env=env, capture_output=True, text=True)
-            phase = ("statistics and metadata" if t_kill < t_store else
-                     "work units" if done is not None else "manifest and clean-up")
+            phase = ("before the store appeared (statistics, identity, metadata)" if not existed
+                     else "work units" if done is not None else "after the units (manifest)")
             trial = {"t_kill_s": round(t_kill, 3), "phase": phase,
                      "killed": rc_kill == -signal.SIGKILL,
                      "units_done_at_kill": done, "store_existed": existed, "finished_with": how,
