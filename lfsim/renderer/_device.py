@@ -1,7 +1,9 @@
-"""Uploading NumPy data to Dr.Jit arrays without triggering recompiles."""
+"""Uploading NumPy data to Dr.Jit arrays without triggering recompiles (any backend: the array
+type says which, and its element type says the NumPy dtype)."""
 
 from __future__ import annotations
 
+import drjit as dr
 import numpy as np
 
 
@@ -20,11 +22,12 @@ def aligned(a: np.ndarray, dtype) -> np.ndarray:
     return out
 
 
-_DTYPES = {"UInt32": np.uint32, "UInt": np.uint32, "Int32": np.int32, "Int": np.int32,
-           "Float": np.float32, "Float32": np.float32,
-           "Float64": np.float64, "UInt8": np.uint8, "UInt64": np.uint64}
+_DTYPES = {dr.VarType.UInt8: np.uint8, dr.VarType.Int32: np.int32, dr.VarType.UInt32: np.uint32,
+           dr.VarType.UInt64: np.uint64, dr.VarType.Float32: np.float32,
+           dr.VarType.Float64: np.float64}
 
 
 def to_device(array_type, a: np.ndarray):
-    """``array_type(a)`` from an aligned private copy (flat)."""
-    return array_type(aligned(a, _DTYPES[array_type.__name__]))
+    """``array_type(a)`` (a flat Dr.Jit array type of any backend, e.g. ``m.UInt32``) from an
+    aligned private copy of ``a`` in the matching dtype (flat)."""
+    return array_type(aligned(a, _DTYPES[dr.type_v(array_type)]))
