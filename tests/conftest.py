@@ -52,7 +52,8 @@ def m(backend_name):
 # The mode is on for the tests that use the ``jit_debug`` fixture (the kernel tests of
 # test_bounds.py, the pre-integration and atlas lookups). Not for the whole run: debug kernels
 # bake every array's size in for the checks, so each new cut or atlas size compiles a new kernel
-# (the kernel-reuse tests then fail by design) and the renderer tests ran ~5x longer.
+# (the kernel-reuse tests then fail by design), and kernel tests take ~2.3x the CPU time
+# (test_raycaster.py -k "coarser or reference or t_max", warm kernel cache: 7.6 s vs 3.3 s user).
 # LFSIM_JIT_DEBUG=1 turns it on for a whole run, to hunt for out-of-bounds reads anywhere.
 
 
