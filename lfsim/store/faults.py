@@ -78,7 +78,7 @@ def damage(t: Target, how: str, rng: np.random.Generator) -> None:
     if how not in HOW:
         raise ValueError(f"damage {how!r} is not one of {HOW}")
     data = bytearray(t.file.read_bytes())
-    lo, hi = t.span if t.is_brick else (0, len(data))
+    lo, hi = (t.span[0], t.span[0] + t.span[1]) if t.is_brick else (0, len(data))
     if how == "flip":
         data[int(rng.integers(lo, hi))] ^= 1 << int(rng.integers(8))
     elif how == "truncate":
@@ -89,7 +89,7 @@ def damage(t: Target, how: str, rng: np.random.Generator) -> None:
     else:                                  # drop the brick's entry from the shard index
         n = t.inner
         entries = shard_index(bytes(data), n).copy()
-        hit = np.flatnonzero((entries[:, 0] == lo) & (entries[:, 1] == hi))
+        hit = np.flatnonzero((entries[:, 0] == lo) & (entries[:, 1] == hi - lo))
         entries[hit] = ABSENT
         body = entries.astype("<u8").tobytes()
         data[-(16 * n + 4):] = body + crc32c.crc32c(body).to_bytes(4, "little")
@@ -100,6 +100,8 @@ def garble_document(path: Path, rng: np.random.Generator) -> None:
     """Damage a JSON document: random bytes, a flipped bit, or a changed value that parses."""
     path = Path(path)
     kind = int(rng.integers(3))
+    if kind == 2 and path.suffix != ".json":
+        kind = 1                           # the manifest's digest file is not JSON
     if kind == 0:
         path.write_bytes(rng.bytes(int(rng.integers(1, 300))))
     elif kind == 1:

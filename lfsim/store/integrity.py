@@ -138,10 +138,14 @@ def seal(root, manifest: dict) -> dict:
         "metadata": {d: sha256_file(root / d) for d in docs}, "chunks": chunks}}
     sealed[DIGEST_KEY] = canonical_digest(sealed)
     text = json.dumps(sealed, indent=1).encode()
-    name = Path(fmt.MANIFEST).name
-    fmt.write_bytes_atomic(root / BESIDE, f"{hashlib.sha256(text).hexdigest()}  {name}\n".encode())
+    fmt.write_bytes_atomic(root / BESIDE, _beside_line(text))
     fmt.write_bytes_atomic(root / fmt.MANIFEST, text)
     return sealed
+
+
+def _beside_line(manifest_bytes: bytes) -> bytes:
+    """The digest file's one line, exactly (``sha256sum`` format)."""
+    return f"{hashlib.sha256(manifest_bytes).hexdigest()}  {Path(fmt.MANIFEST).name}\n".encode()
 
 
 def load_manifest(root, *, check_documents: bool = True) -> dict:
@@ -167,11 +171,11 @@ def load_manifest(root, *, check_documents: bool = True) -> dict:
         raise LfsimError(f"{root}: manifest {fmt.MANIFEST} does not match its checksum (edited or "
                          "corrupt); rebuild the store")
     try:
-        beside = (root / BESIDE).read_text().split()[0]
-    except (OSError, IndexError, UnicodeDecodeError):
-        raise LfsimError(f"{root}: manifest checksum file {BESIDE} is missing or empty; "
+        beside = (root / BESIDE).read_bytes()
+    except OSError:
+        raise LfsimError(f"{root}: manifest checksum file {BESIDE} is missing; "
                          "rebuild the store") from None
-    if beside != hashlib.sha256(raw).hexdigest():
+    if beside != _beside_line(raw):
         raise LfsimError(f"{root}: manifest {fmt.MANIFEST} does not match {BESIDE}; rebuild the store")
     try:
         docs = dict(manifest["integrity"]["metadata"])

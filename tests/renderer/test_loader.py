@@ -137,3 +137,52 @@ def test_shutdown_and_errors(neghip_store):
             while time.monotonic() < deadline:
                 loader.take(1)
                 time.sleep(0.01)
+
+
+# -- missing or corrupt bricks (issue 11) -----------------------------------------------------------
+@pytest.fixture
+def damaged(neghip_store, tmp_path):
+    """A copy of the neghip store with one stored level-0 brick dropped from its shard index
+    (the index checksum still matches), and that brick's key."""
+    import shutil
+
+    from lfsim.store import faults
+    from lfsim.store.reader import BrickStore
+
+    out = tmp_path / "d.lfs"
+    shutil.copytree(neghip_store.path, out)
+    t = next(t for t in faults.targets(out) if t.is_brick and t.array == "lfsim/levels/0/bricks")
+    faults.damage(t, "delete", np.random.default_rng(0))
+    return BrickStore(out), int(pack_keys(0, *t.index))
+
+
+def test_missing_brick_is_an_error_by_default(damaged):
+    store, bad = damaged
+    with BrickLoader(store) as loader:
+        loader.request([bad], 1.0)
+        deadline = time.monotonic() + 10
+        with pytest.raises(LfsimError, match=r"level 0 brick .*lfsim verify"):
+            while time.monotonic() < deadline:
+                loader.counts                      # an emptied queue must not read as 'done'
+                time.sleep(0.01)
+
+
+def test_missing_brick_with_parent_policy_is_skipped_counted_and_not_retried(damaged, neghip_store):
+    from lfsim.renderer.loader import BrickReadWarning
+
+    store, bad = damaged
+    good = [k for k in some_keys(store, 4).tolist() if k != bad][:8]
+    with BrickLoader(store, on_missing="parent", batch=4) as loader:
+        with pytest.warns(BrickReadWarning, match="level 0 brick"):
+            loader.request([bad, *good], 1.0)
+            keys, bricks = take_all(loader, len(good))
+            assert loader.wait(5)
+        assert sorted(keys.tolist()) == sorted(good)     # the bad one is never handed out
+        for k, b in zip(keys.tolist(), bricks):
+            level, z, y, x = (int(v[0]) for v in unpack_keys(np.array([k], np.uint32)))
+            np.testing.assert_array_equal(b, neghip_store.read_bricks(level, [[z, y, x]])[0])
+        assert list(loader.failed) == [bad] and loader.stats.failed == 1
+        loader.request([bad], 2.0)                        # not retried: its parent stands in
+        assert loader.counts == {"pending": 0, "in_flight": 0, "ready": 0}
+    with pytest.raises(LfsimError, match="on_missing"):
+        BrickLoader(store, on_missing="zeros")
