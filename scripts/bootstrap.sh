@@ -16,6 +16,8 @@ fi
 compgen -G "/usr/lib/*/libEGL.so.1" >/dev/null || apt_pkgs+=(libegl1)
 compgen -G "/usr/lib/*/libEGL_mesa.so.0" >/dev/null || apt_pkgs+=(libegl-mesa0)
 compgen -G "/usr/lib/*/dri/swrast_dri.so" >/dev/null || apt_pkgs+=(libgl1-mesa-dri)
+# The study report's browser test: Playwright drives Debian's headless Chromium (no download)
+command -v chromium >/dev/null || apt_pkgs+=(chromium)
 python3 -m venv --help >/dev/null 2>&1 || apt_pkgs+=(python3-venv)
 python3 -c "import ensurepip" >/dev/null 2>&1 || apt_pkgs+=(python3-venv)
 if ((${#apt_pkgs[@]})); then
