@@ -100,22 +100,41 @@ def test_second_writer_fails_at_once_naming_the_first(npy, tmp_path):
     assert _names(tmp_path) == ["S.npy", "s.lfs"]
 
 
+_HELD_WRITER = """
+import os, sys, time
+from lfsim.store.build import BuildParams, preprocess
+from lfsim.volume.raw import NpySource
+
+class Held(NpySource):  # a slow reader: waits (60 s at most) until the test releases it
+    def _read(self, *region):
+        t0 = time.time()
+        while not os.path.exists(sys.argv[3]) and time.time() - t0 < 60:
+            time.sleep(0.01)
+        return super()._read(*region)
+
+preprocess(Held(sys.argv[1]), sys.argv[2], BuildParams(brick=8, workers=1))
+"""
+
+
 @pytest.mark.slow
-def test_two_writer_processes(volumes_dir, tmp_path):
-    npy = volumes_dir / "mni152_2009a_t1" / "mni152_2009a_t1.npy"
-    out = tmp_path / "s.lfs"
-    cmd = [sys.executable, "-m", "lfsim.cli", "preprocess", str(npy), "-o", str(out), "--brick", "8",
-           "--workers", "1"]
-    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+def test_two_writer_processes(npy, tmp_path):
+    out, release = tmp_path / "s.lfs", tmp_path / "release"
+    first = subprocess.Popen([sys.executable, "-c", _HELD_WRITER, str(npy), str(out), str(release)],
+                             stderr=subprocess.PIPE, text=True)
     lock = tmp_path / ".s.lfs.lock"
     deadline = time.time() + 60
     while not lock.exists() and time.time() < deadline:
         time.sleep(0.01)
-    second = subprocess.run(cmd + ["--force"], capture_output=True, text=True, timeout=60)
-    assert first.wait(timeout=300) == 0, first.stderr.read()
+    try:
+        second = subprocess.run([sys.executable, "-m", "lfsim.cli", "preprocess", str(npy), "-o",
+                                 str(out), "--brick", "8", "--force"], capture_output=True,
+                                text=True, timeout=120)
+    finally:
+        release.touch()
+    assert first.wait(timeout=120) == 0, first.stderr.read()
     assert second.returncode == 2
     err = second.stderr.strip()
-    assert "\n" not in err and f"pid {first.pid}" in err and "Traceback" not in err
+    assert "\n" not in err and f"lfsim pid {first.pid}" in err and "Traceback" not in err, err
     _digest(out)
 
 
