@@ -21,7 +21,12 @@ best steady frame (ms), and quality against the dense level-0 reference ray cast
 premultiplied RGB over black, and the sharpness ratios ``mean |∂I/∂y|`` / reference (vertical)
 and ``mean |∂I/∂x|`` / reference (horizontal), 1 = as sharp as level 0.
 
-    .venv/bin/python benchmarks/hpo_lod.py --out benchmarks/results/hpo_lod_cpu.json
+``--eye-view`` adds what an eye at ``V`` sees (``eye_view``, placement ``behind``): all projectors
+at ``--eye-size``, the analytic predictor (:func:`lfsim.observer.quality.perceived_views`, the
+screen's lobe Φ blurs horizontally), against the predicted view of a level-0 light field
+(``lod_bias = −20``): whether the vertical gain survives the display's optics.
+
+    .venv/bin/python benchmarks/hpo_lod.py --eye-view --out benchmarks/results/hpo_lod_cpu.json
 """
 
 from __future__ import annotations
@@ -41,12 +46,12 @@ MODES = ("isotropic", "anisotropic")
 
 
 def quality(img: np.ndarray, ref: np.ndarray) -> dict:
-    """PSNR (dB, peak 1) of RGB and the vertical / horizontal gradient-energy ratios; images
-    (n, H, W, 4)."""
+    """PSNR (dB, peak 1; None where identical) of RGB and the vertical / horizontal
+    gradient-energy ratios; images (n, H, W, 3 or 4)."""
     a, b = img[..., :3].astype(np.float64), ref[..., :3].astype(np.float64)
     mse = float(np.mean((a - b) ** 2))
     grad = lambda x, ax: float(np.mean(np.abs(np.diff(x, axis=ax))))  # noqa: E731
-    return {"psnr_db": round(10 * np.log10(1.0 / max(mse, 1e-20)), 2),
+    return {"psnr_db": round(10 * np.log10(1.0 / mse), 2) if mse > 0 else None,
             "vertical_sharpness": round(grad(a, 1) / grad(b, 1), 4),
             "horizontal_sharpness": round(grad(a, 2) / grad(b, 2), 4)}
 
@@ -74,6 +79,28 @@ def run_mode(store, display, tf, views, size, lod, repeat, placement):
         return out, lf.images, lfr
 
 
+def eye_view(store, display, tf, placement, size, eye_res) -> dict:
+    """Predicted eye view at V of each mode's full light field against a level-0 light field's."""
+    from lfsim.display_model.lightfield import render_lightfield
+    from lfsim.observer.eye import EyeCamera
+    from lfsim.observer.quality import perceived_views
+    from lfsim.renderer.raycaster import RenderSettings
+
+    cam = EyeCamera(tuple(display.observer), resolution=eye_res)
+    runs = {lod: dict(lod=lod) for lod in MODES}
+    runs["level0"] = dict(settings=RenderSettings(lod_bias=-20.0))
+    seen, out = {}, {"projector_resolution": list(size), "eye_resolution": list(eye_res)}
+    for name, kw in runs.items():
+        t0 = time.perf_counter()
+        lf = render_lightfield(store, display, tf, placement=placement, resolution=size, **kw)
+        out[f"{name}_bricks"] = lf.frames[-1].stats.working_set_bricks
+        out[f"{name}_render_s"] = round(time.perf_counter() - t0, 1)
+        seen[name] = perceived_views(display, lf.images, [cam])          # (1, H, W, 3)
+    for lod in MODES:
+        out[lod] = quality(seen[lod], seen["level0"])
+    return out
+
+
 def reference_images(lfr, store, volume, tf, n_views, size) -> np.ndarray:
     """The dense level-0 reference along the renderer's own rays, (n, H, W, 4)."""
     from lfsim.renderer.preintegration import PreintegratedTF
@@ -99,6 +126,8 @@ def main() -> None:
     ap.add_argument("--tf", default="moderately_opaque")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--placements", default="fit,behind", help="fit and/or behind")
+    ap.add_argument("--eye-view", action="store_true", help="also the predicted eye view at V")
+    ap.add_argument("--eye-size", default="100x300", help="WIDTHxHEIGHT per projector for it")
     ap.add_argument("--backend", default=None)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
@@ -147,7 +176,12 @@ def main() -> None:
             out["anisotropic_over_isotropic"] = {
                 "bricks": round(hpo["working_set_bricks"] / iso["working_set_bricks"], 3),
                 "frame_time": round(hpo["frame_ms_best"] / iso["frame_ms_best"], 3),
-                "psnr_gain_db": round(hpo["quality"]["psnr_db"] - iso["quality"]["psnr_db"], 2)}
+                "psnr_gain_db": (None if None in (hpo["quality"]["psnr_db"], iso["quality"]["psnr_db"])
+                                 else round(hpo["quality"]["psnr_db"] - iso["quality"]["psnr_db"], 2))}
+        if args.eye_view:
+            report["eye_view"] = eye_view(store, display, tf, placements["behind"],
+                                          tuple(int(v) for v in args.eye_size.split("x")),
+                                          (320, 360))
     text = json.dumps(report, indent=1)
     print(text)
     if args.out:
