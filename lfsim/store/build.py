@@ -175,6 +175,9 @@ def _check_output(out: Path, resume: bool, force: bool) -> str:
                          "or --force to replace it")
     if not is_store and (not out.is_dir() or any(out.iterdir())):
         raise LfsimError(f"{out} exists and is not an lfsim store; refusing to delete it with --force")
+    if out.is_symlink():  # the swap would move the link, not the store it points to
+        raise LfsimError(f"{out} is a symbolic link; give the store's real path "
+                         f"({out.resolve()}) to replace it with --force")
     return "replace"
 
 

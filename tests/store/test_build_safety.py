@@ -166,6 +166,15 @@ def test_force_replaces_in_one_swap(npy, tmp_path):
     assert _names(tmp_path) == ["S.npy", "ref.lfs", "s.lfs"]
 
 
+def test_force_through_a_symlink_is_refused(npy, tmp_path):
+    real = tmp_path / "real.lfs"
+    preprocess(NpySource(npy), real, PARAMS)
+    (tmp_path / "link.lfs").symlink_to(real)
+    with pytest.raises(LfsimError, match="symbolic link.*real path"):
+        preprocess(NpySource(npy), tmp_path / "link.lfs", PARAMS, force=True)
+    _digest(real)
+
+
 def test_source_changed_during_the_build_is_not_completed(npy, tmp_path, monkeypatch):
     out = tmp_path / "s.lfs"
     real = build_mod._Builder.run
