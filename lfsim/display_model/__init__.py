@@ -2,8 +2,9 @@
 
 Data flow: a :class:`Display` (configuration) gives its :class:`Projector` row; :func:`generate_rays`
 turns projectors into a :class:`RayBatch` for the ray caster; :class:`Placement` puts the volume in
-display metres; :func:`spatial_resolution` and :func:`level_of_detail` tell the loader how fine to
-sample.
+display metres; :func:`spatial_resolution` (horizontal), :func:`vertical_resolution` and
+:func:`level_of_detail` tell the loader how fine to sample; :func:`rig_picture` draws the rig in 3-D
+(:func:`rig_mesh` its geometry).
 """
 
 from .display import Display, available_presets
@@ -12,10 +13,12 @@ from .projectors import MirrorPlane, Projector, VirtualCentre, pixel_to_screen
 from .rays import (RayBatch, eq1_origin, eq1_ray, generate_rays, reference_rays,
                    screen_point_h1)
 from .resolution import level_of_detail, spatial_resolution, vertical_resolution
+from .rig import rig_mesh, rig_picture
 
 __all__ = [
     "Display", "available_presets", "Placement", "index_to_model", "transform_points",
     "Projector", "MirrorPlane", "VirtualCentre", "pixel_to_screen", "RayBatch", "eq1_origin",
     "eq1_ray", "generate_rays",
-    "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution", "vertical_resolution",
+    "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution",
+    "vertical_resolution", "rig_mesh", "rig_picture",
 ]
