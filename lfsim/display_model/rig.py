@@ -179,12 +179,14 @@ def _centres(display: Display) -> tuple[np.ndarray, np.ndarray]:
     """Centres of projection seen from the screen, (n, 3) m, and per centre ``(x0, x1,
     reflections)``: the screen interval it lights and how often its light was mirrored."""
     w = display.screen_width
+    # a whole-screen projector folded by a mirror: all its light comes from its mirror image
+    folded = [tuple(p.position) != tuple(p.physical_position) for p in display.projectors]
     if hasattr(display, "virtual_centres"):
         cs = display.virtual_centres()
         return (np.array([c.position for c in cs], np.float64),
-                np.array([(*c.screen_range, c.reflections) for c in cs], np.float64))
+                np.array([(*c.screen_range, max(c.reflections, folded[c.projector]))
+                          for c in cs], np.float64))
     e = np.array([p.position for p in display.projectors], np.float64)
-    folded = [p.position != p.physical_position for p in display.projectors]
     return e, np.array([(-w / 2, w / 2, float(f)) for f in folded], np.float64)
 
 

@@ -105,3 +105,17 @@ def test_rig_picture_checks_the_path_first(display, tmp_path):
     with pytest.raises(LfsimError, match="does not exist"):
         rig_picture(display, tmp_path / "missing" / "rig.png")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_whole_screen_mirrors_show_the_folded_centres():
+    """unsplit72: projectors beyond |x| = W/2 sit at their mirror images (physical positions
+    inside the cabinet) and all their light comes from the folded centre outside it."""
+    d = Display.preset("unsplit72")
+    mesh = rig_mesh(d)
+    w = d.screen_width
+    folded = [p for p in d.projectors if tuple(p.position) != tuple(p.physical_position)]
+    assert folded
+    virt = mesh["mirrored_projectors"].points
+    np.testing.assert_allclose(np.sort(virt[:, 0]), np.sort([p.position[0] for p in folded]))
+    assert (np.abs(virt[:, 0]) > w / 2).all()
+    assert np.abs(mesh["projectors"].points[:, 0]).max() <= w / 2 + 1e-9
