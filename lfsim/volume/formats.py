@@ -11,7 +11,8 @@ TIFF      one 2D page per z-slice; contiguous uncompressed stacks read with ``pr
           page; a stack with fewer pages than its metadata declares, or cut off, is refused
 .vtk      legacy STRUCTURED_POINTS; BINARY (big-endian) read with ``pread``, ASCII loaded
 .vti      XML ImageData, one piece, point scalars; raw or base64, inline or appended, plain or
-          zlib/lzma compressed: only the compressed blocks overlapping a region are inflated
+          zlib/lzma compressed: only the compressed blocks overlapping a region are inflated;
+          raw appended data read with ``pread``
 .slc      run-length encoded 8-bit slices, read whole, indexed at open, decoded per slice (LRU)
 ========  ========================================================================================
 """
@@ -25,6 +26,7 @@ import functools
 import gzip
 import lzma
 import mmap
+import os
 import re
 import threading
 import zlib
@@ -333,8 +335,11 @@ class VtiSource(FileSource):
     """A ``.vti`` file: the point scalar (``Scalars=`` or the first one-component array)."""
 
     def __init__(self, path, *, spacing=None):
+        # the memory map serves the parse only (closed below): later reads use pread, so a file
+        # cut while it is read is an error, not a SIGBUS
         with file_errors(path, "VTK XML"), open(path, "rb") as fh:
-            self._mm = mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            self._fd = os.open(path, os.O_RDONLY)
         app = mm.find(b"<AppendedData")
         end = app if app >= 0 else len(mm)
         _, top = _tag(mm, b"VTKFile", 0, end)
@@ -345,8 +350,11 @@ class VtiSource(FileSource):
         if len(re.compile(rb"<Piece\b").findall(mm, 0, end)) != 1:
             raise LfsimError(f"{path}: VTI files with several pieces are not supported; merge them")
         array, text = self._find_array(path, mm, end)
-        e = [int(v) for v in img.get("WholeExtent", "").split()]
-        if len(e) != 6:
+        try:
+            e = [int(v) for v in img.get("WholeExtent", "").split()]
+        except ValueError:
+            e = img.get("WholeExtent")
+        if not isinstance(e, list) or len(e) != 6:
             raise LfsimError(f"{path}: VTI ImageData has no valid WholeExtent (got {e})")
         shape = (e[5] - e[4] + 1, e[3] - e[2] + 1, e[1] - e[0] + 1)
         order = ">" if top.get("byte_order") == "BigEndian" else "<"
@@ -359,9 +367,15 @@ class VtiSource(FileSource):
         self.path, self._need = Path(path), int(np.prod(shape)) * stored.itemsize
         with file_errors(path, "VTK XML"):
             self._setup_payload(array, text, mm, app, stored)
+        mm.close()
         self._block = functools.lru_cache(max(1, _CACHE_BYTES // self._bs))(self._inflate_block)
-        sp = tuple(float(v) for v in img.get("Spacing", "1 1 1").split())
+        sp = check_spacing(img.get("Spacing", "1 1 1").split(), str(path))
         _setup(self, path, "vti", shape, stored, sp, spacing)
+
+    def __del__(self):
+        fd = self.__dict__.get("_fd")
+        if fd is not None:
+            os.close(fd)
 
     @staticmethod
     def _find_array(path, mm, end):
@@ -395,7 +409,7 @@ class VtiSource(FileSource):
             m = re.compile(rb"<AppendedData\b([^>]*)>\s*_").search(mm, app)
             base = m.end() + int(a["offset"])
             if _attrs(m.group(1)).get("encoding") == "raw":
-                read = lambda off, n: mm[base + off:base + off + n]  # noqa: E731
+                read = lambda off, n: os.pread(self._fd, n, base + off)  # noqa: E731
             else:
                 read = _b64_reader(_b64_text(mm, base), self._hdr, self._inflate is not None)
         else:

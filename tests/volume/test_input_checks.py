@@ -141,6 +141,41 @@ def test_slc_truncated_after_open_still_reads_what_was_opened(volumes_dir, tmp_p
     np.testing.assert_array_equal(src.read(*ALL), ref)
 
 
+def _vti(extent="0 29 0 19 0 15", spacing="1 1 1", data=None) -> bytes:
+    """A VTI with raw appended uint8 point scalars (what VTK writes without compression)."""
+    data = _stack(16).tobytes() if data is None else data
+    head = (f'<?xml version="1.0"?>\n<VTKFile type="ImageData" version="1.0" '
+            f'byte_order="LittleEndian" header_type="UInt32">\n<ImageData WholeExtent="{extent}" '
+            f'Origin="0 0 0" Spacing="{spacing}">\n<Piece Extent="{extent}">\n'
+            '<PointData Scalars="v">\n<DataArray type="UInt8" Name="v" format="appended" '
+            'offset="0"/>\n</PointData>\n</Piece>\n</ImageData>\n'
+            '<AppendedData encoding="raw">\n_')
+    return head.encode() + np.uint32(len(data)).tobytes() + data + b"\n</AppendedData>\n</VTKFile>\n"
+
+
+def test_vti_truncated_while_open_is_an_error_not_sigbus(tmp_path):
+    path = tmp_path / "v.vti"
+    path.write_bytes(_vti())
+    src = open_volume(path)
+    np.testing.assert_array_equal(src.read(*ALL), _stack(16))
+    os.truncate(path, path.stat().st_size - 5000)
+    with pytest.raises(LfsimError) as e:
+        src.read(*ALL)
+    one_line(e, str(path), "truncated")
+
+
+@pytest.mark.parametrize("extent, spacing, what", [
+    ("0 29 0 19 0 x", "1 1 1", "WholeExtent"), ("0 29 0 19", "1 1 1", "WholeExtent"),
+    ("0 29 0 19 0 15", "1 a 1", "spacing"), ("0 29 0 19 0 15", "1 0 1", "spacing"),
+])
+def test_bad_vti_header(tmp_path, extent, spacing, what):
+    path = tmp_path / "v.vti"
+    path.write_bytes(_vti(extent, spacing))
+    with pytest.raises(LfsimError) as e:
+        open_volume(path)
+    one_line(e, str(path), what)
+
+
 # -- broken headers --------------------------------------------------------------------------
 _VTK = ("# vtk DataFile Version 3.0\nt\nBINARY\nDATASET STRUCTURED_POINTS\nDIMENSIONS {dims}\n"
         "SPACING {sp}\nORIGIN 0 0 0\nPOINT_DATA 64\nSCALARS v unsigned_char 1\nLOOKUP_TABLE default\n")
