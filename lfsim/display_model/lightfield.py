@@ -247,6 +247,22 @@ class LightFieldRenderer:
     def set_transfer_function(self, tf: TransferFunction) -> None:
         self.renderer.set_transfer_function(tf)
 
+    def set_display(self, display: Display, *, resolution=None, lod: str = "isotropic") -> None:
+        """Re-target to another display of the same volume (new Eq. 1 rays and ``s(z)``; all its
+        projectors, no overlay). The working set stays: the next :meth:`converge` refines from
+        the current cut instead of from the root (a study's tasks reuse it, :mod:`lfsim.study`)."""
+        if not isinstance(display, Display):
+            raise LfsimError(f"display must be a Display (got {type(display).__name__})")
+        self.display = display
+        self.batch = generate_rays(display, None, resolution=_resolution(resolution),
+                                   module=self.module)
+        self.views = list(range(display.projector_count))
+        self.footprint = display_footprint(display, lod)
+        self.rays = Rays(self.batch.origin, self.batch.direction, self.footprint,
+                         width=self.batch.resolution[0])
+        self.cut_views = [View(self.footprint)]
+        self.overlay, self._overlay_hits = None, None
+
     # -- frames ----------------------------------------------------------------------------
     def frame(self) -> LightFieldFrame:
         """Render one frame of every view (the working set refines once)."""

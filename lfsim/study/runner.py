@@ -1,0 +1,283 @@
+"""Run a study on Dask distributed and gather its results into an xarray Dataset on Zarr.
+
+The run, as a list of stages::
+
+    DIR/results.zarr: the whole Dataset written once as a template (NaN, done = False), or,
+        with resume, opened and checked (same study digest) and its done mask read
+    DIR/volume.zarr: built from the study's source volume first (a store study skips this)
+    a Dask client: a LocalCluster of processes (one thread each) or --scheduler ADDRESS
+    one task per unfinished configuration (tasks.run_task) ──► as each finishes, in the parent:
+        region write of its values (ds.to_zarr(region=...)), then of its done flag
+    the final Dataset ──► DIR/results.csv, and the report (if lfsim.study.report imports)
+
+Resume: only the parent writes, one task's region at a time, and a task's ``done`` flag is
+written after its values, so a run killed at any moment leaves every configuration either done
+(values complete) or not done (redone by ``--resume``). A task's results depend only on its
+configuration (a re-targeted renderer converges to the same images as a fresh one: checked by
+``tests/study/test_runner.py``), so a resumed run ends with the dataset an uninterrupted run
+writes, the timing variables (``TIMINGS``) aside.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LfsimError
+from . import axes as ax
+
+RESULTS = "results.zarr"
+#: Zarr v2: its string and consolidated-metadata encodings are settled (v3's are not yet)
+ZARR_FORMAT = 2
+CSV = "results.csv"
+#: per-configuration variables that measure the run, not the display (differ between runs)
+TIMINGS = ("render_seconds", "task_seconds")
+
+
+# -- the template ------------------------------------------------------------------------------
+def config_dims(spec) -> tuple[str, ...]:
+    return tuple(d.name for d in spec.dims)
+
+
+def template(spec, backend_name: str, store_digest: str):
+    """The study's Dataset before any task: coordinates, NaN values, ``done`` False."""
+    import xarray as xr
+
+    from .. import __version__
+    from .tasks import empty_values
+
+    cdims, shape = config_dims(spec), spec.shape
+    obs = spec.observers
+    n_obs, labels = len(obs), obs.eye_labels
+    coords = {}
+    for d in spec.dims:
+        if len(d.axes) == 1:
+            coords[d.name] = (d.name, ax.coordinate(d.axes[0].values))
+        else:
+            coords[d.name] = (d.name, np.arange(len(d)))
+            coords.update({a.name: (d.name, ax.coordinate(a.values)) for a in d.axes})
+    eye_pos = obs.eye_positions()
+    coords.update(observer=("observer", np.arange(n_obs)), eye=("eye", np.array(labels)),
+                  position_x=("observer", obs.positions[:, 0]),
+                  position_y=("observer", obs.positions[:, 1]),
+                  position_z=("observer", obs.positions[:, 2]),
+                  ipd=("observer", obs.ipd), pupil=("observer", obs.pupil),
+                  eye_x=(("observer", "eye"), eye_pos[..., 0]),
+                  eye_y=(("observer", "eye"), eye_pos[..., 1]),
+                  eye_z=(("observer", "eye"), eye_pos[..., 2]))
+    per_dims = {"eye": cdims + ("observer", "eye"), "observer": cdims + ("observer",),
+                "config": cdims}
+    data = {}
+    for name, v in empty_values(spec).items():
+        per = spec.outputs()[name]
+        data[name] = (per_dims[per], np.broadcast_to(v, shape + v.shape).copy())
+    data["done"] = (cdims, np.zeros(shape, bool))
+    data["frames"] = (cdims, np.zeros(shape, np.int64))
+    for t in TIMINGS:
+        data[t] = (cdims, np.full(shape, np.nan))
+    attrs = {"study": json.dumps(spec.document, sort_keys=True), "study_digest": spec.digest,
+             "name": spec.name, "config_dims": list(cdims),
+             "metrics": list(spec.metrics), "store_digest": store_digest,
+             "lfsim_version": __version__, "backend": backend_name}
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _encoding(ds, cdims) -> dict:
+    """One chunk per configuration along the configuration dimensions: a task's region write
+    touches only its own chunks."""
+    out = {}
+    for name, v in ds.data_vars.items():
+        out[name] = {"chunks": tuple(1 if d in cdims else ds.sizes[d] for d in v.dims)}
+    return out
+
+
+# -- the region write --------------------------------------------------------------------------
+def write_result(path: Path, spec, result) -> None:
+    """Write one task's values into its region of the store, then its done flag."""
+    import xarray as xr
+
+    cdims, shape = config_dims(spec), spec.shape
+    idx = np.unravel_index(result.index, shape) if shape else ()
+    region = {d: slice(int(i), int(i) + 1) for d, i in zip(cdims, idx)}
+    one = (1,) * len(cdims)
+    n_obs, n_eye = len(spec.observers), len(spec.observers.eye_labels)
+    per_dims = {"eye": ("observer", "eye"), "observer": ("observer",), "config": ()}
+    data = {}
+    for name, per in spec.outputs().items():
+        v = np.asarray(result.values[name], np.float64)
+        data[name] = (cdims + per_dims[per], v.reshape(one + v.shape))
+    data["frames"] = (cdims, np.full(one, result.frames, np.int64))
+    data["render_seconds"] = (cdims, np.full(one, result.render_seconds))
+    data["task_seconds"] = (cdims, np.full(one, result.task_seconds))
+    full = {"observer": slice(0, n_obs), "eye": slice(0, n_eye)}
+    xr.Dataset(data).to_zarr(path, region={**region, **full}, mode="r+")
+    xr.Dataset({"done": (cdims, np.ones(one, bool))}).to_zarr(path, region=region, mode="r+")
+
+
+# -- the run -----------------------------------------------------------------------------------
+def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | None = None,
+              resume: bool = False, max_tasks: int | None = None, progress: bool = True):
+    """Run ``spec`` into ``out_dir`` (module docstring) and return the final Dataset (loaded).
+
+    ``scheduler``: a Dask scheduler address (default: a LocalCluster of ``workers`` processes,
+    default the CPU count on LLVM, 1 on CUDA). ``resume``: continue the run in ``out_dir``.
+    ``max_tasks``: stop after this many tasks of this run (the rest stay not done, as after a
+    kill). ``progress``: a tqdm bar and the dashboard address on stderr.
+    """
+    import xarray as xr
+
+    from .. import backend
+
+    out = Path(out_dir)
+    path = out / RESULTS
+    backend_name = backend.current()
+    _check_output(out, path, spec, resume)
+    out.mkdir(exist_ok=True)
+    _copy_study(spec, out)
+    spec = _ensure_store(spec, out)
+    if not path.exists():
+        from ..store.reader import BrickStore
+
+        digest = BrickStore(spec.store).manifest["content_digest"]
+        ds = template(spec, backend_name, digest)
+        ds.to_zarr(path, mode="w", encoding=_encoding(ds, config_dims(spec)),
+                  zarr_format=ZARR_FORMAT)
+    done = xr.open_zarr(path)["done"].values.ravel()
+    pending = [int(k) for k in np.flatnonzero(~done)]
+    if max_tasks is not None:
+        pending = pending[:max(0, int(max_tasks))]
+    if pending:
+        _schedule(spec, path, pending, int(done.sum()), done.size, backend_name, scheduler,
+                  workers, progress)
+    with xr.open_zarr(path) as stored:
+        ds = stored.load()
+    if bool(ds["done"].all()):
+        _write_csv(ds, out / CSV)
+        _report(ds, spec, out)
+    return ds
+
+
+def _check_output(out: Path, path: Path, spec, resume: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise LfsimError(f"-o {out} is a file; give a folder")
+    if not out.resolve().parent.is_dir():
+        raise LfsimError(f"-o {out}: folder {out.parent} does not exist; create it first")
+    if resume:
+        if not path.exists():
+            raise LfsimError(f"--resume: {path} does not exist; run without --resume first")
+        import xarray as xr
+
+        with xr.open_zarr(path) as ds:
+            if ds.attrs.get("study_digest") != spec.digest:
+                raise LfsimError(f"--resume: {path} holds another study (digest "
+                                 f"{str(ds.attrs.get('study_digest'))[:12]}..., this one "
+                                 f"{spec.digest[:12]}...); use a new -o folder")
+    elif path.exists():
+        raise LfsimError(f"{path} exists; pass --resume to continue that run, or give a new -o")
+
+
+def _copy_study(spec, out: Path) -> None:
+    from .._atomic import atomic_write
+
+    if spec.path is not None and not (out / "study.toml").exists():
+        text = spec.path.read_bytes()
+        atomic_write(out / "study.toml", lambda tmp: tmp.write_bytes(text))
+
+
+def _ensure_store(spec, out: Path):
+    """The study with a built store: a source volume is preprocessed into DIR/volume.zarr once
+    (an interrupted build resumes)."""
+    if spec.store is not None:
+        return spec
+    from ..store.build import BuildParams, preprocess
+    from ..volume.open import open_volume
+
+    target = out / "volume.zarr"
+    if not (target / "COMPLETE.json").exists():
+        resume = target.exists()
+        preprocess(open_volume(str(spec.source)), target, BuildParams(brick=spec.brick),
+                   resume=resume, progress=False)
+    return replace(spec, store=target)
+
+
+def _schedule(spec, path, pending, n_done, n_total, backend_name, scheduler, workers,
+              progress) -> None:
+    from distributed import Client, as_completed
+    from tqdm import tqdm
+
+    from .tasks import run_task
+
+    client, cluster = _client(scheduler, workers, backend_name)
+    try:
+        if progress:
+            print(f"lfsim: Dask dashboard at {client.dashboard_link}"
+                  if client.dashboard_link else "lfsim: Dask dashboard: none (install bokeh)",
+                  file=sys.stderr)
+        spec_f = client.scatter(spec, broadcast=True)
+        tag = spec.digest[:10]
+        futures = [client.submit(run_task, spec_f, k, backend_name, key=f"lfsim-study-{tag}-{k}",
+                                 pure=False) for k in pending]
+        bar = tqdm(total=n_total, initial=n_done, unit="config", file=sys.stderr,
+                   disable=not progress, desc=spec.name)
+        try:
+            for fut in as_completed(futures):
+                result = fut.result()             # a task's error stops the run (done stays)
+                write_result(path, spec, result)
+                bar.update(1)
+        finally:
+            bar.close()
+            for f in futures:
+                f.cancel()
+        if cluster is None:                       # a shared cluster: free its renderers
+            from .tasks import close_renderers
+            client.run(close_renderers)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _client(scheduler, workers, backend_name):
+    """A Dask client: to ``scheduler``, or to a new LocalCluster of ``workers`` processes."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if workers is not None:
+            raise LfsimError("--workers sizes a local cluster; with --scheduler the cluster "
+                             "has its own workers (drop --workers)")
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as e:
+            raise LfsimError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+    n = workers if workers is not None else (1 if backend_name == "cuda" else os.cpu_count() or 1)
+    if n < 1:
+        raise LfsimError(f"--workers {n} must be >= 1")
+    # the workers are fresh processes: same backend as here, the cores shared between them
+    os.environ["LFSIM_BACKEND"] = backend_name
+    os.environ["LFSIM_STUDY_THREADS"] = str(max(1, (os.cpu_count() or 1) // n))
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=":0", silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _write_csv(ds, path: Path) -> None:
+    """One row per (configuration, observer, eye): every coordinate and variable."""
+    from .._atomic import atomic_write
+
+    frame = ds.to_dataframe().reset_index()
+    atomic_write(path, lambda tmp: frame.to_csv(tmp, index=False))
+
+
+def _report(ds, spec, out: Path) -> None:
+    """The report engineer's hook: ``lfsim.study.report.write_report`` if it imports."""
+    try:
+        from .report import write_report
+    except ImportError:
+        return
+    write_report(ds, spec, out)
