@@ -1,6 +1,8 @@
 """Level of detail of a horizontal-parallax-only display (issue 10 §4): ``voxels_per_pixel`` and
-``lod_bias`` sharpen an edge monotonically, and the anisotropic footprint keeps an edge's vertical
-width constant with depth while the isotropic ``s(z)`` blurs it.
+``lod_bias`` sharpen an edge monotonically; the anisotropic footprint keeps an edge's vertical
+width constant with depth in the projector images, where the isotropic ``s(z)`` blurs it, and in
+the eye's predicted view the display's optics then blur horizontally by ``s(z)`` while vertical
+edges stay sharp.
 
 The scene: a plate (8 of 64 voxels thick) filled in one quadrant, ``x > 0`` and ``y > 0`` of the
 volume's centre, seen by every projector of an ``h = 0`` display as the pinhole view from ``V``
@@ -106,3 +108,35 @@ def test_anisotropic_lod_keeps_vertical_edges_sharp_at_every_depth(plate_store, 
     assert grow < s[1] / s[0]
     assert hpo[-0.6][1] == pytest.approx(hpo[-0.1][1], rel=0.15)
     assert hpo[-0.6][1] < 0.5 * iso[-0.6][1]
+
+
+@pytest.mark.slow
+def test_anisotropic_lod_in_the_eye_view_horizontal_follows_s_of_z(plate_store):
+    """What the eye at V sees (analytic predictor, all 72 projectors, h = 1): with the
+    anisotropic level of detail the display's own lobe Φ blurs horizontally by about s(z)
+    (8.5 → 36 mm from z = −0.1 to −0.5 m at Φ = 4°), while the vertical width stays that of the
+    projector rows (112 preview rows: 8 mm) at both depths."""
+    from lfsim.observer.eye import EyeCamera
+    from lfsim.observer.quality import perceived_views
+
+    display = dataclasses.replace(Display.preset("holovizio72"), angular_accuracy_deg=4.0)
+    cam = EyeCamera(tuple(display.observer), resolution=(480, 270))
+    widths = {}
+    for z in (-0.1, -0.5):
+        lf = render_lightfield(plate_store, display, TF,
+                               placement=Placement(position=(0.0, 0.0, z), scale=SIZE),
+                               resolution=(200, 112), culling=False, lod="anisotropic",
+                               settings=RenderSettings(**UNSHADED))
+        seen = perceived_views(display, lf.images, [cam])[0].mean(-1).astype(np.float64)
+        rows, cols = np.nonzero(seen > 0.5 * seen.max())
+        row, col = int(np.median(rows)), int(np.median(cols))
+        # an eye pixel is about W / 480 on the screen (the view just spans it), scaled to depth z
+        metres = display.screen_width / 480 * (display.observer_distance - z) / \
+            display.observer_distance
+        widths[z] = (rise_width(seen[row, :]) * metres, rise_width(seen[::-1, col]) * metres)
+    print("eye-view widths (h, v) m", widths)
+    s = spatial_resolution(-0.5, display.pixel_size, display.angular_accuracy_deg)
+    assert widths[-0.5][0] == pytest.approx(s, rel=0.3)
+    assert widths[-0.5][0] > 2.5 * widths[-0.1][0]
+    assert widths[-0.5][1] == pytest.approx(widths[-0.1][1], rel=0.3)
+    assert widths[-0.5][1] < 0.35 * widths[-0.5][0]
