@@ -275,6 +275,7 @@ def _quiet_warnings() -> None:
         if code is None or "zarr" not in code.co_filename:
             unraisable(u)
     sys.unraisablehook = drop_zarr_coroutines
+    warnings.filterwarnings("ignore", r"coroutine 'concurrent_map\.", RuntimeWarning)   # zarr's
     default = warnings.showwarning
 
     def show(message, category, filename, lineno, file=None, line=None):

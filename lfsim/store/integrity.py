@@ -208,14 +208,16 @@ def expected_chunks(manifest: dict, path: str) -> np.ndarray:
     return decode_bitmap(text, grid)
 
 
-def chunk_differences(root: Path, manifest: dict, path: str) -> list[str]:
-    """One line per chunk file of array ``path`` that is missing or should not be there."""
+def chunk_differences(root: Path, manifest: dict, path: str) -> list[tuple[tuple, str]]:
+    """``(chunk index, line)`` per chunk file of array ``path`` that is missing or should not
+    be there."""
     want = expected_chunks(manifest, path)
     have = chunk_files(Path(root) / path, want.shape)
-    out = [f"{path}: chunk c/{'/'.join(map(str, i))} is missing" for i in np.argwhere(want & ~have)]
-    out += [f"{path}: chunk c/{'/'.join(map(str, i))} was not written by the build"
-            for i in np.argwhere(have & ~want)]
-    return out
+
+    def lines(where, what):
+        return [(tuple(int(v) for v in i), f"{path}: chunk c/{'/'.join(map(str, i))} {what}")
+                for i in np.argwhere(where)]
+    return lines(want & ~have, "is missing") + lines(have & ~want, "was not written by the build")
 
 
 def check_chunks(root: Path, manifest: dict, path: str) -> None:
@@ -223,4 +225,4 @@ def check_chunks(root: Path, manifest: dict, path: str) -> None:
     diff = chunk_differences(root, manifest, path)
     if diff:
         more = f" (and {len(diff) - 1} more)" if len(diff) > 1 else ""
-        raise LfsimError(f"{root}: {diff[0]}{more}; {fix(root)}")
+        raise LfsimError(f"{root}: {diff[0][1]}{more}; {fix(root)}")

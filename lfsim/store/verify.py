@@ -38,9 +38,9 @@ def verify_store(store: BrickStore) -> VerifyReport:
         try:
             diff = integrity.chunk_differences(store.path, m, path)
         except LfsimError as e:
-            diff = [str(e)]
-        r.problems += diff
-        r.damaged += [(path, None)] * len(diff)
+            diff = [(None, str(e))]
+        for where, text in diff:
+            _problem(r, path, where, text)
     for level in store.lossless_levels:
         _read_chunks(store, str(level), r, "pyramid")
     for level in range(store.layout.levels):

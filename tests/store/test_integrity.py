@@ -59,7 +59,7 @@ def test_missing_per_brick_chunk_is_refused(copy, name, capsys):
     rc, _, err = run_cli([*RENDER, store_path, "-o", store_path.parent / "x.png"], capsys)
     one_line_error(rc, err, "is missing")
     report = BrickStore(store_path, check_documents=False).verify(raise_on_problem=False)
-    assert (f"lfsim/levels/0/{name}", None) in report.damaged
+    assert (f"lfsim/levels/0/{name}", (0, 0, 0)) in report.damaged
 
 
 def test_missing_brick_inside_a_shard_is_refused(copy):
