@@ -8,14 +8,19 @@ touched; the copy is imported first through ``PYTHONPATH``):
    alone, its tests run, and it is *killed* when they fail. The unmutated copy must pass first.
 2. **Tool run** (``--tool MODULE ...``, slow): ``cosmic-ray`` (``pip install cosmic-ray``, a
    benchmark-only dependency) generates every mutant of the given modules and runs the tests
-   mapped to each module (``TESTS`` below, ``-x``, fail fast). Score = killed / (killed + survived);
-   mutants that time out count as killed (cosmic-ray's convention), ones that break the import
-   count as killed too (an ``incompetent`` mutant is reported separately).
+   mapped to each module (``TESTS`` below, ``-x``, fail fast), on a seeded uniform sample of
+   ``--sample`` mutants per module (cosmic-ray generates ~1000 for one of these modules).
+   ``score`` = killed / sampled, where mutants that time out or that cosmic-ray could not run
+   (``incompetent``) count as killed; ``score_competent`` leaves those out. A mutant that makes
+   the code raise (``float | float``: TypeError) fails its tests and counts as killed, as it
+   would in any tool. Survivors are listed by line and operator. Before mutating, the exact test
+   command is run on the unmutated copy (``cosmic-ray baseline``) and must pass.
 
 Prints JSON and writes it to ``--out`` (default ``benchmarks/results/mutation_cpu.json``)::
 
     LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named
-    LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named --tool lfsim/store/bricking.py
+    LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named \
+        --tool lfsim/store/bricking.py lfsim/renderer/preintegration.py --sample 50
 
 Not part of the default test run: a tool run over one module takes minutes to tens of minutes.
 """
@@ -26,7 +31,10 @@ import argparse
 import json
 import os
 import platform
+import random
+import shlex
 import shutil
+import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -39,10 +47,16 @@ PYTEST = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", 
 
 #: test files that cover each module (the tool run's test command)
 TESTS = {
-    "lfsim/renderer/preintegration.py": ["tests/renderer/test_preintegration.py",
-                                         "tests/renderer/test_preintegration_quadrature.py",
-                                         "tests/renderer/test_bounds.py"],
-    "lfsim/store/bricking.py": ["tests/store/test_quantisation.py", "tests/store/test_build.py"],
+    "lfsim/renderer/preintegration.py": [
+        "tests/renderer/test_preintegration_quadrature.py",
+        "tests/renderer/test_bounds.py::test_preintegration_lookup_stays_in_bounds",
+        "tests/renderer/test_preintegration.py"],
+    "lfsim/store/bricking.py": ["tests/store/test_quantisation.py"] + [
+        f"tests/store/test_build.py::test_{t}" for t in (
+            "8bit_error_within_half_a_step", "uint8_bricks_reassemble_the_level_exactly",
+            "apron_equals_neighbour_interior", "empty_filtering_keeps_every_brick_above_threshold",
+            "summary_ranges_and_occupancy", "constant_bricks_are_not_divided_by",
+            "downsample2_is_the_box_filter", "lossless_pyramid_matches_reference")],
     "lfsim/renderer/mimda.py": ["tests/renderer/test_mimda.py"],
     "lfsim/display_model/resolution.py": ["tests/display_model/test_resolution.py"],
     "lfsim/observer/diffuser.py": ["tests/observer/test_diffuser.py"],
@@ -138,7 +152,7 @@ def check_scratch_is_imported(root: Path) -> None:
 def run_named(root: Path, timeout: float, only=None) -> dict:
     results, baselines = [], {}
     for mut in [m for m in NAMED if not only or m.name in only]:
-        tests = [t for t in NAMED_TESTS.get(mut.path) or TESTS[mut.path] if (root / t).exists()]
+        tests = [t for t in NAMED_TESTS.get(mut.path) or TESTS[mut.path] if (root / t.split("::")[0]).exists()]
         path = root / mut.path
         original = path.read_text()
         if original.count(mut.old) != 1:
@@ -164,19 +178,41 @@ def run_named(root: Path, timeout: float, only=None) -> dict:
     return {"mutations": results, "killed": killed, "total": len(results)}
 
 
-def run_tool(root: Path, module: str, timeout: float) -> dict:
-    """cosmic-ray over one module with its mapped tests; returns counts and the survivors."""
+def run_tool(root: Path, module: str, timeout: float, sample: int, seed: int) -> dict:
+    """cosmic-ray over one module with its mapped tests; returns counts and the survivors.
+
+    ``sample`` > 0 keeps that many of the generated mutants, drawn uniformly with ``seed``
+    (cosmic-ray makes ~1000 for a 170-line numeric module, most of them operator swaps): an
+    unbiased estimate of the score at a fraction of the time.
+    """
     if shutil.which("cosmic-ray", path=str(Path(sys.executable).parent)) is None:
         return {"module": module, "status": "cosmic-ray not installed (pip install cosmic-ray)"}
-    tests = [t for t in TESTS[module] if (root / t).exists()]
+    tests = [t for t in TESTS[module] if (root / t.split("::")[0]).exists()]
+    base, _, last = run_tests(root, tests, timeout)
+    if base != "passed":                         # every mutant would look killed
+        return {"module": module, "tests": tests, "status": f"baseline {base}: {last}"}
     cfg, db = root / f"cr-{Path(module).stem}.toml", root / f"cr-{Path(module).stem}.sqlite"
-    cmd = " ".join(PYTEST + tests)
+    cmd = shlex.join(PYTEST + tests)
     cfg.write_text(f'[cosmic-ray]\nmodule-path = "{module}"\ntimeout = {timeout}\n'
                    f'excluded-modules = []\ntest-command = "{cmd}"\n\n'
                    '[cosmic-ray.distributor]\nname = "local"\n')
     cr = str(Path(sys.executable).parent / "cosmic-ray")
     env, t0 = scratch_env(root), time.perf_counter()
+    # the test command exactly as cosmic-ray runs it must pass on the unmutated copy, else every
+    # mutant would count as killed
+    base = subprocess.run([cr, "baseline", str(cfg)], cwd=root, env=env, check=False,
+                          capture_output=True, text=True)
+    if base.returncode != 0:
+        return {"module": module, "tests": tests, "status": "cosmic-ray baseline failed: "
+                + (base.stdout + base.stderr).strip().splitlines()[-1][:300]}
     subprocess.run([cr, "init", str(cfg), str(db)], cwd=root, env=env, check=True, capture_output=True)
+    with sqlite3.connect(db) as con:                 # keep a seeded uniform sample of the mutants
+        jobs = sorted(r[0] for r in con.execute("SELECT job_id FROM work_items"))
+        generated = len(jobs)
+        if 0 < sample < generated:
+            drop = sorted(set(jobs) - set(random.Random(seed).sample(jobs, sample)))
+            for table in ("mutation_specs", "work_items"):
+                con.executemany(f"DELETE FROM {table} WHERE job_id = ?", [(j,) for j in drop])
     subprocess.run([cr, "exec", str(cfg), str(db)], cwd=root, env=env, check=True, capture_output=True)
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import TestOutcome, WorkerOutcome
@@ -185,16 +221,21 @@ def run_tool(root: Path, module: str, timeout: float) -> dict:
     counts: dict[str, int] = {}
     survivors = []
     for item, result in done:
-        key = str(result.test_outcome) if result.worker_outcome == WorkerOutcome.NORMAL \
-            else str(result.worker_outcome)
+        key = result.test_outcome.value if result.worker_outcome == WorkerOutcome.NORMAL \
+            else result.worker_outcome.value
         counts[key] = counts.get(key, 0) + 1
         if result.worker_outcome == WorkerOutcome.NORMAL and result.test_outcome == TestOutcome.SURVIVED:
             spec = item.mutations[0]
             survivors.append(f"{module}:{spec.start_pos[0]} {spec.operator_name} #{spec.occurrence}")
     total = len(done)
     survived = len(survivors)
-    return {"module": module, "tests": tests, "mutants": total, "survived": survived,
+    return {"module": module, "tests": tests, "generated": generated, "sampled": total,
+            "sample_seed": seed if 0 < sample < generated else None, "survived": survived,
             "killed": total - survived, "score": round((total - survived) / total, 4) if total else None,
+            # the same without mutants that do not even run (TypeError etc.: cosmic-ray's
+            # "incompetent"), the stricter figure
+            "score_competent": round(counts.get("killed", 0) / max(
+                1, counts.get("killed", 0) + survived), 4),
             "outcomes": counts, "survivors": survivors, "seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -204,6 +245,8 @@ def main(argv=None) -> None:
     ap.add_argument("--only", nargs="*", metavar="NAME", help="named mutations to apply (default all)")
     ap.add_argument("--tool", nargs="*", default=[], choices=sorted(TESTS), metavar="MODULE",
                     help="run cosmic-ray over these modules")
+    ap.add_argument("--sample", type=int, default=60, help="mutants per module (0: all)")
+    ap.add_argument("--seed", type=int, default=18)
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per test run")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "mutation_cpu.json")
     ap.add_argument("--keep", action="store_true", help="keep the scratch copy")
@@ -218,7 +261,7 @@ def main(argv=None) -> None:
         if args.named:
             report["named"] = run_named(root, args.timeout, args.only)
         if args.tool:
-            report["tool"] = {"name": "cosmic-ray", "modules": [run_tool(root, m, args.timeout)
+            report["tool"] = {"name": "cosmic-ray", "modules": [run_tool(root, m, args.timeout, args.sample, args.seed)
                                                                 for m in args.tool]}
     finally:
         if not args.keep:
