@@ -1,10 +1,59 @@
 """The light field as one multi-part OpenEXR file: one part per projector image, with its pose.
 
-Part ``k`` is named ``proj_NN`` after its projector index (``views[k]``, zero-padded to two digits,
-more if the display has more than 100 projectors) and holds that projector's image as the
-channels ``R, G, B, A`` (premultiplied, linear, rows top first: pixel ``(i, j)`` is
-``image[j, i]``, as :class:`.rays.RayBatch` orders lanes). Every part header carries:
+Part order
+----------
+Part ``k`` holds projector ``views[k]``: with the default ``views`` (the whole display) part ``k``
+is projector ``k``, left to right (``x`` increasing). The part is named ``proj_NN`` after its
+projector index (zero-padded to two digits, more if the display has more than 100 projectors) and
+its ``view`` attribute (OpenEXR's multi-part multi-view convention) carries the same name; OpenEXR
+takes the *first* part as the default view, which is the leftmost written projector. The
+**central view** is the projector nearest the screen's vertical mid-line (smallest ``|C_x|`` of
+:attr:`Projector.position`, the lower index on a tie: ``(N - 1) // 2`` for a symmetric row of
+``N``, 35 for ``holovizio72``); every part names it in ``lfsim.central_view``, so it is part
+``views.index(central)`` when it was written. Each part holds that projector's image as the
+channels ``R, G, B, A`` (premultiplied, linear Rec. 709, rows top first: pixel ``(i, j)`` is
+``image[j, i]``, as :class:`.rays.RayBatch` orders lanes).
 
+Standard attributes (OpenEXR "Standard Attributes", read by any EXR tool)
+------------------------------------------------------------------------
+==================================  =====================================================
+``worldToCamera``                   M44f, display metres -> the projector's camera space
+``worldToNDC``                      M44f, display metres -> normalised device coordinates
+``screenWindowCenter``              V2f, centre of the off-axis frustum on the ``z = 1`` plane
+``screenWindowWidth``               float, its width ``r - l`` (tangents)
+``pixelAspectRatio``                float, pixel width / height on the screen (4/3 for the
+                                    reference display's 2 x 1.5 mm pixels), so the window's
+                                    height derived from it is exactly ``t - b``
+``chromaticities``                  Chromaticities, CIE xy of linear Rec. 709 primaries and
+                                    D65 white (:data:`REC709_CHROMATICITIES`)
+``software``                        string, ``lfsim <version>``
+==================================  =====================================================
+
+What the camera attributes describe. A projector is written as a pinhole camera at its unfolded
+centre ``C`` (:attr:`Projector.position`) looking along ``+z`` (towards the screen and the
+viewers), image plane parallel to the screen, with the off-axis frustum ``[l, r] x [b, t]``
+(:attr:`Projector.frustum`: the unfolded image :attr:`Projector.image_range` ``x [-H/2, H/2]`` on
+the screen plane, seen from ``C``). Camera space, as OpenEXR defines it: origin at ``C``, ``+x``
+towards increasing pixel column, ``+y`` up, ``+z`` the viewing direction (points in front of the
+projector have ``z > 0``); with the identity :attr:`Projector.orientation` it is display space
+shifted by ``-C``. (A rear projector's image is the mirror image of what a camera at ``C`` would
+record, so this matrix is a proper rotation where a front camera's would flip an axis.) NDC is
+RenderMan's: ``(0, 0)`` the upper-left corner of the display window, ``(1, 1)`` its lower-right
+one, so pixel ``(i, j)``'s centre is at ``((i + 1/2) / n_x, (j + 1/2) / n_y)``; NDC ``z`` is
+``1 / z_camera`` (1/m), which keeps the matrix invertible. Matrices follow Imath's convention:
+row vectors, ``[x, y, z, 1] @ M``, then divide by the fourth component
+(:func:`camera_matrices` derives them).
+
+These attributes describe only the *direct* part of a mirror-split projector (SPEC §1,
+:mod:`.projectors`): a pixel whose unfolded beam passes a side mirror (``fold`` with ``m != 0``)
+reaches the screen from the mirror image ``E'`` of ``C``, not along the pinhole ray; the pinhole
+model still gives its *unfolded* screen point :meth:`Projector.unfolded_point`, and the mirror
+fold ``x -> (-1)^m (x - m W)`` maps that onto the real screen point. For the exact per-pixel
+model read the ``lfsim.*`` attributes (``lfsim.display`` rebuilds every
+:meth:`Projector.pixel_centres`).
+
+lfsim attributes (numbers as typed EXR attributes, tables as JSON, never ``repr()``)
+------------------------------------------------------------------------------------
 ==================================  =====================================================
 ``view``                            the part name (EXR's standard multi-view attribute)
 ``lfsim.projector.index``           int, projector index
@@ -18,6 +67,7 @@ channels ``R, G, B, A`` (premultiplied, linear, rows top first: pixel ``(i, j)``
 ``lfsim.projector.resolution``      V2i, ``(n_x, n_y)`` of the image (the file's, which may
                                     be a preview resolution, not the display's)
 ``lfsim.projector.mirrored``        int, 1 if the light reaches the screen via a side mirror
+``lfsim.central_view``              int, projector index of the central view (above)
 ``lfsim.display``                   string, the whole :class:`.Display` as JSON
                                     (:meth:`Display.to_dict`); the authoritative copy
 ``lfsim.display.observer``          V3d, the virtual observer ``V`` (m)
@@ -40,8 +90,6 @@ written to a temporary name in the target folder and renamed, so a failed write 
 from __future__ import annotations
 
 import json
-import os
-import secrets
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -54,6 +102,50 @@ from .provenance import HEADER, RenderRecord
 
 _DTYPES = {"float32": np.float32, "float16": np.float16}
 _HALF_MAX = float(np.finfo(np.float16).max)
+
+#: CIE 1931 xy of the Rec. 709 primaries and its D65 white (ITU-R BT.709-6, items 1.3 and 1.4), in
+#: the order of EXR's ``chromaticities`` attribute: red x, y, green x, y, blue x, y, white x, y
+REC709_CHROMATICITIES = (0.640, 0.330, 0.300, 0.600, 0.150, 0.060, 0.3127, 0.3290)
+
+
+def central_view(display: Display) -> int:
+    """Projector index of the display's central view: smallest ``|C_x|`` (lower index on a tie)."""
+    x = np.array([abs(p.position[0]) for p in display.projectors])
+    return int(np.flatnonzero(np.isclose(x, x.min(), rtol=0.0, atol=1e-12))[0])
+
+
+def camera_matrices(projector, width: int, height: int) -> dict:
+    """The standard EXR camera attributes of ``projector``'s image of ``width`` x ``height``.
+
+    Derivation (module docstring for the conventions). Camera space: ``q = (p - C) R`` for a
+    display point ``p`` (row vector), ``R`` = :attr:`Projector.orientation` (columns right, up,
+    forward), so ``worldToCamera = [[R, 0], [-C R, 1]]``. The frustum ``[l, r] x [b, t]`` holds
+    tangents ``q_x / q_z``, ``q_y / q_z``; NDC (``y`` down) is
+
+        ndc_x = (q_x / q_z - l) / (r - l),    ndc_y = (t - q_y / q_z) / (t - b),
+
+    i.e. with ``w = q_z`` the homogeneous rows ``(q_x - l q_z) / (r - l)``,
+    ``(t q_z - q_y) / (t - b)``, ``1`` (NDC ``z = 1 / q_z``) and ``q_z``: a projection matrix
+    ``P`` with ``worldToNDC = worldToCamera P`` (both in Imath's row-vector form).
+
+    Returns ``{'worldToCamera', 'worldToNDC'}`` (4x4 float32), ``screenWindowCenter`` (2,
+    float32), ``screenWindowWidth`` and ``pixelAspectRatio`` (float).
+    """
+    l, r, b, t = projector.frustum
+    rot = np.asarray(projector.orientation, dtype=np.float64)
+    c = np.asarray(projector.position, dtype=np.float64)
+    w2c = np.eye(4)
+    w2c[:3, :3], w2c[3, :3] = rot, -c @ rot
+    proj = np.zeros((4, 4))                        # row-vector form: out = q @ proj
+    proj[0, 0], proj[2, 0] = 1.0 / (r - l), -l / (r - l)
+    proj[1, 1], proj[2, 1] = -1.0 / (t - b), t / (t - b)
+    proj[3, 2] = 1.0                               # NDC z = 1 / q_z
+    proj[2, 3] = 1.0                               # w = q_z
+    return {"worldToCamera": w2c.astype(np.float32),
+            "worldToNDC": (w2c @ proj).astype(np.float32),
+            "screenWindowCenter": np.array([(l + r) / 2, (b + t) / 2], dtype=np.float32),
+            "screenWindowWidth": float(r - l),
+            "pixelAspectRatio": float(((r - l) / width) / ((t - b) / height))}
 
 
 def part_name(index: int, count: int) -> str:
@@ -92,12 +184,17 @@ def write_lightfield(path: str | Path, images, display: Display, views: Sequence
     """
     import OpenEXR
 
+    from .. import __version__
+
     images, views = _check_images(images, display, views, dtype)
     extra_json = _extra_json(extra)
     display_json = json.dumps(display.to_dict(), sort_keys=True)
+    common = {"chromaticities": REC709_CHROMATICITIES, "software": f"lfsim {__version__}",
+              "lfsim.central_view": central_view(display)}
     parts = []
     for k, view in enumerate(views):
         header = _part_header(display, view, images.shape[2], images.shape[1], display_json)
+        header.update(common)
         header.update(compression=OpenEXR.ZIP_COMPRESSION, type=OpenEXR.scanlineimage)
         if extra_json is not None:
             header["lfsim.extra"] = extra_json
@@ -203,6 +300,7 @@ def _part_header(display: Display, view: int, width: int, height: int, display_j
     p = display.projectors[view]
     l, r, b, t = p.frustum
     return {
+        **camera_matrices(p, width, height),
         "view": part_name(view, display.projector_count),
         "lfsim.projector.index": int(view),
         "lfsim.projector.position": np.array(p.position, dtype=np.float64),
@@ -241,16 +339,3 @@ def _rgba(part, path: Path) -> np.ndarray:
         raise LfsimError(f"{path}: part {part.name()!r} lacks channel(s) {', '.join(missing)}")
     return np.stack([ch[c].pixels for c in "RGBA"], axis=-1)
 
-
-def atomic_write(path: Path, write) -> None:
-    """Run ``write(tmp)`` on a temporary file beside ``path``, then rename it onto ``path``."""
-    if not path.parent.is_dir():
-        raise LfsimError(f"folder {path.parent} does not exist; create it first")
-    # a fresh name (not mkstemp) so the file gets the usual permissions
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -203,3 +204,114 @@ def test_malformed_headers_are_one_line_errors(tmp_path, small, edit, match, rec
         if record:
             exr.read_render_record(bad, headers)
     assert "\n" not in str(e.value) and str(bad) in str(e.value)
+
+
+# -- standard camera attributes (OpenEXR "Standard Attributes") ---------------------------------
+def _project(m44, points):
+    """Imath convention, independent of the module: row vector [x y z 1] @ M, divide by w."""
+    h = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ np.asarray(m44, np.float64)
+    return h[:, :3] / h[:, 3:4]
+
+
+@pytest.mark.parametrize("preset", ["holovizio72", "small"])
+def test_world_to_ndc_puts_a_direct_pixel_where_the_projector_does(tmp_path, preset):
+    from lfsim.display_model.projectors import fold
+
+    d = Display.preset(preset)
+    views = [0, d.projector_count // 3, d.projector_count - 1]
+    nx, ny = 40, 30                                          # a preview resolution: NDC scales
+    exr.write_lightfield(tmp_path / "lf.exr", _images(3, ny, nx), d, views)
+    _, _, _, headers = exr.read_lightfield(tmp_path / "lf.exr")
+    for view, h in zip(views, headers):
+        p = d.projectors[view]
+        p = dataclasses.replace(p, resolution=(nx, ny))
+        # direct pixels: the unfolded screen point needs no reflection (m == 0)
+        i, j = np.meshgrid(np.arange(nx), np.arange(ny))
+        direct = fold(p.unfolded_point(i, j)[..., 0], d.screen_width)[2] == 0
+        ii, jj = i[direct][::7], j[direct][::7]
+        e, s = p.pixel_centres(ii, jj)
+        np.testing.assert_allclose(e, np.broadcast_to(p.position, e.shape))  # direct: E' = C
+        for frac in (0.3, 1.0, 1.6):                         # before, on and behind the screen
+            q = e + frac * (s - e)
+            ndc = _project(h["worldToNDC"], q)
+            ci, cj = p.screen_to_pixel(s)                    # continuous pixel coordinates
+            np.testing.assert_allclose(ndc[:, 0] * nx - 0.5, ci, atol=2e-3)
+            np.testing.assert_allclose(ndc[:, 1] * ny - 0.5, cj, atol=2e-3)
+            np.testing.assert_allclose(ci, ii, atol=1e-9)
+            np.testing.assert_allclose(cj, jj, atol=1e-9)
+            cam = _project(h["worldToCamera"], q)
+            np.testing.assert_allclose(cam[:, 2], (q - e)[:, 2], rtol=1e-5)   # depth along +z
+            # screen window: the z = 1 plane of camera space, centre and width of the frustum
+            x1 = cam[:, 0] / cam[:, 2]
+            l, r, b, t = p.frustum
+            np.testing.assert_allclose(x1, l + (ii + 0.5) / nx * (r - l), atol=1e-5)
+        np.testing.assert_allclose(_project(h["worldToCamera"], np.array([p.position])), 0,
+                                   atol=1e-6)
+        l, r, b, t = p.frustum
+        np.testing.assert_allclose(h["screenWindowCenter"], ((l + r) / 2, (b + t) / 2), rtol=1e-6)
+        assert h["screenWindowWidth"] == pytest.approx(r - l, rel=1e-6)
+        # window height = width * (ny / nx) / pixelAspectRatio (OpenEXR) = t - b
+        assert h["screenWindowWidth"] * ny / nx / h["pixelAspectRatio"] == \
+            pytest.approx(t - b, rel=1e-6)
+
+
+def test_reflected_pixels_follow_the_fold_of_the_pinhole_point(tmp_path):
+    """A split projector's mirrored pixel: the pinhole model gives its unfolded point; folding it
+    across the mirror gives the screen point lfsim's per-pixel model lights."""
+    from lfsim.display_model.projectors import fold
+
+    d = Display.preset("holovizio72")
+    exr.write_lightfield(tmp_path / "lf.exr", _images(1, 6, 8), d, [0])
+    h = exr.read_lightfield(tmp_path / "lf.exr")[3][0]
+    p = dataclasses.replace(d.projectors[0], resolution=(8, 6))
+    i, j = np.arange(8), np.full(8, 2)
+    x_u = p.unfolded_point(i, j)
+    m = fold(x_u[:, 0], d.screen_width)[2]
+    assert (m != 0).any() and (m == 0).any()
+    ndc = _project(h["worldToNDC"], x_u)
+    np.testing.assert_allclose(ndc[:, 0] * 8 - 0.5, i, atol=1e-4)
+    folded = fold(x_u[:, 0], d.screen_width)[0]
+    np.testing.assert_allclose(folded, p.pixel_to_screen(i, j)[:, 0], atol=1e-12)
+
+
+def test_chromaticities_software_and_attribute_types(tmp_path, small):
+    import OpenEXR
+
+    import lfsim
+
+    path = exr.write_lightfield(tmp_path / "lf.exr", _images(2), small, [3, 4], render=_record(),
+                                extra={"volume": "neghip"})
+    headers = exr.read_lightfield(path)[3]
+    rec709_d65 = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)   # BT.709-6 / D65
+    for h in headers:
+        np.testing.assert_allclose(h["chromaticities"], rec709_d65, atol=1e-7)
+        assert OpenEXR.chromaticitiesToColorInteropID(h["chromaticities"]) == "lin_rec709_scene"
+        assert h["software"] == f"lfsim {lfsim.__version__}"
+        assert h["worldToCamera"].shape == h["worldToNDC"].shape == (4, 4)
+        assert h["lfsim.central_view"] == 3                  # small: 8 projectors -> (8 - 1) // 2
+    # the attributes' EXR types, read from the file's own header bytes: name\0type\0
+    raw = path.read_bytes()
+    for name, kind in (("worldToCamera", "m44f"), ("worldToNDC", "m44f"),
+                       ("screenWindowCenter", "v2f"), ("screenWindowWidth", "float"),
+                       ("chromaticities", "chromaticities"), ("software", "string"),
+                       ("pixelAspectRatio", "float")):
+        assert f"{name}\0{kind}\0".encode() in raw, name
+
+
+def test_central_view_of_the_reference_display():
+    d = Display.preset("holovizio72")
+    k = exr.central_view(d)
+    xs = [abs(p.position[0]) for p in d.projectors]
+    assert k == 35 and xs[k] == min(xs)
+
+
+def test_machine_readable_text_attributes_are_json(tmp_path, small):
+    path = exr.write_lightfield(tmp_path / "lf.exr", _images(1), small, [2], render=_record(),
+                                extra={"backend": "llvm"})
+    headers = exr.read_lightfield(path)[3]
+    texts = {k: v for k, v in headers[0].items() if k.startswith("lfsim.") and isinstance(v, str)}
+    assert set(texts) == {"lfsim.display", "lfsim.render", "lfsim.extra"}
+    for k, v in texts.items():
+        parsed = json.loads(v)                               # JSON, not repr()
+        assert isinstance(parsed, dict), k
+        assert "Placement(" not in v and "TransferFunction(" not in v and "array(" not in v
