@@ -26,11 +26,15 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import LfsimError
 from .display import Display
+
+if TYPE_CHECKING:                     # pyvista loads only when a rig is built
+    import pyvista as pv
 
 #: colour of each part in :func:`rig_picture`
 COLOURS = {"screen": "lightgrey", "mirrors": "lightsteelblue", "projectors": "black",
@@ -149,13 +153,13 @@ def _rectangle(centre, across, up) -> np.ndarray:
     return np.array([c - a - u, c + a - u, c + a + u, c - a + u])
 
 
-def _quads(pv, quads) -> "pv.PolyData":
+def _quads(pv, quads) -> pv.PolyData:
     points = np.concatenate(quads)
     faces = np.concatenate([[4, *range(4 * k, 4 * k + 4)] for k in range(len(quads))])
     return pv.PolyData(points, faces=faces)
 
 
-def _lines(pv, points, segments) -> "pv.PolyData":
+def _lines(pv, points, segments) -> pv.PolyData:
     lines = np.concatenate([[2, a, b] for a, b in segments])
     return pv.PolyData(np.asarray(points, np.float64), lines=lines)
 
@@ -190,7 +194,7 @@ def _centres(display: Display) -> tuple[np.ndarray, np.ndarray]:
     return e, np.array([(-w / 2, w / 2, float(f)) for f in folded], np.float64)
 
 
-def _frusta(pv, centres: np.ndarray, ranges: np.ndarray, height: float) -> "pv.PolyData":
+def _frusta(pv, centres: np.ndarray, ranges: np.ndarray, height: float) -> pv.PolyData:
     """Line pyramids from each centre to the corners of its lit screen interval."""
     points, segments = [], []
     for e, (x0, x1) in zip(centres, ranges):
@@ -202,7 +206,7 @@ def _frusta(pv, centres: np.ndarray, ranges: np.ndarray, height: float) -> "pv.P
     return _lines(pv, np.array(points, np.float64), segments)
 
 
-def _box(pv, index_to_display: np.ndarray, shape_zyx) -> "pv.PolyData":
+def _box(pv, index_to_display: np.ndarray, shape_zyx) -> pv.PolyData:
     """The 12 edges of the volume's index box ``[0, n]³`` placed in the display."""
     n = np.array(shape_zyx[::-1], np.float64)                      # (x, y, z)
     corners = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], np.float64) * n

@@ -68,7 +68,7 @@ def test_vertical_resolution_is_the_row_spacing_of_eq1_rays(h):
         for px, py in ((0.3, 0.2), (-0.7, -0.4)):
             p1, p2 = np.array([px, py, 0.0]), np.array([px, py + pitch, 0.0])
 
-            def origin(p):
+            def origin(p, e=e):
                 ox = (1 - h) * v[0] + h * (e[0] + (p[0] - e[0]) / (p[2] - e[2]) * (v[2] - e[2]))
                 return np.array([ox, v[1], v[2]])
             for z in (-0.6, -0.2, 0.0, 0.3, 0.6):
