@@ -352,8 +352,14 @@ class _Builder:
             down = downsample2(interior)
             target = tuple(slice(s.start // 2, s.start // 2 + n) for s, n in zip(vox, down.shape))
             writes.append(self.array(str(level + 1))[target].write(self._as_source_dtype(down)))
-        for w in writes:
-            w.result()
+        failed = []
+        for w in writes:  # wait for every write, even after one failed: none may land later,
+            try:          # in a store that was removed meanwhile
+                w.result()
+            except Exception as e:  # noqa: BLE001 -- re-raised below
+                failed.append(e)
+        if failed:
+            raise failed[0]
         self._record(level, unit, enc)
 
     def _reader(self, level: int):

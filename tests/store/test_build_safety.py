@@ -288,6 +288,7 @@ def test_full_disk_for_real(volumes_dir, tiny_fs):
     with pytest.raises(LfsimError) as e:
         preprocess(src, out, BuildParams(brick=16, workers=1))
     assert "disk full" in str(e.value) and str(out) in str(e.value) and "\n" not in str(e.value)
+    time.sleep(0.3)  # no write still in flight may land after the clean-up
     assert os.listdir(mnt) == []
 
 
