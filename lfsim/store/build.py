@@ -320,8 +320,13 @@ class _Builder:
                 todo = [u for u in self.layout.units(level) if not self.progress_file(level, u).exists()]
                 bar.update(len(self.layout.units(level)) - len(todo))
                 run = _run_unit if processes else self.unit
-                for _ in pool.map(run, [level] * len(todo), todo):
-                    bar.update(1)
+                try:
+                    for _ in pool.map(run, [level] * len(todo), todo):
+                        bar.update(1)
+                except BaseException:
+                    # stop at the first failure: drop the queued units, wait for the running ones
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)

@@ -175,6 +175,26 @@ def test_force_through_a_symlink_is_refused(npy, tmp_path):
     _digest(real)
 
 
+def test_first_failure_stops_the_build(tmp_path, monkeypatch):
+    """The queued units are dropped, not run to the end before the error is reported."""
+    calls, real = [0], build_mod._Builder.unit
+
+    def unit(self, level, u):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise LfsimError("unit failed")
+        real(self, level, u)
+    monkeypatch.setattr(build_mod._Builder, "unit", unit)
+    src = ArraySource(_vol(shape=(130, 130, 130)))
+    with pytest.raises(LfsimError, match="unit failed"):
+        preprocess(src, tmp_path / "s.lfs", BuildParams(brick=8, workers=2))
+    layout = build_mod.OctreeLayout(src.shape, 8, 2)
+    total = sum(len(layout.units(lv)) for lv in range(layout.levels))
+    # the workers had picked up a few more while the first unit's result was awaited
+    assert total == 39 and calls[0] <= 8, (calls[0], total)
+    assert not (tmp_path / "s.lfs").exists()
+
+
 def test_source_changed_during_the_build_is_not_completed(npy, tmp_path, monkeypatch):
     out = tmp_path / "s.lfs"
     real = build_mod._Builder.run
