@@ -9,7 +9,7 @@ import argparse
 import json
 import sys
 
-from .commands import display, lightfield, observe
+from .commands import display, lightfield, observe, study
 from .errors import LfsimError
 
 
@@ -254,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render(sub)
     lightfield.add_parser(sub)
     observe.add_parser(sub)
+    study.add_parser(sub)
     display.add_parser(sub)
     return parser
 
@@ -295,7 +296,7 @@ def main(argv=None) -> int:
             from . import backend
 
             backend.select(args.backend)
-        args.run(args)
+        status = args.run(args)  # a command may return 1 (a failed check)
     except LfsimError as e:
         print(f"lfsim: error: {e}", file=sys.stderr)
         return 2
@@ -305,7 +306,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("lfsim: interrupted", file=sys.stderr)
         return 130
-    return 0
+    return status if isinstance(status, int) else 0
 
 
 if __name__ == "__main__":

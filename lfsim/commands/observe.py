@@ -68,6 +68,11 @@ def add_parser(sub) -> None:
                    help="WIDTHxHEIGHT of projector images rendered here (default the display's; "
                    "with an EXR it must match the EXR's)")
     p.add_argument("--no-flip", action="store_true", help="skip FLIP (metric and map)")
+    g = p.add_argument_group("quality gate (exit status 1 when an eye fails; needs ideal views)")
+    g.add_argument("--min-psnr", type=float, default=None, help="every eye's PSNR >= this, dB")
+    g.add_argument("--min-ssim", type=float, default=None, help="every eye's SSIM >= this")
+    g.add_argument("--max-flip", type=float, default=None, help="every eye's FLIP <= this")
+    g.add_argument("--junit", default=None, help="write the gate's results as JUnit XML here")
     g = p.add_argument_group("placement (default: the EXR's, else fit the workspace)")
     g.add_argument("--position", type=_triple(float), default=None, help="X,Y,Z model centre, m")
     g.add_argument("--rotation", type=_triple(float), default=None, help="RX,RY,RZ degrees")
@@ -250,7 +255,51 @@ def _check_args(args):
         raise LfsimError(f"-o {out} is a file; give a folder to write into")
     if not out.resolve().parent.is_dir():
         raise LfsimError(f"-o {out}: folder {out.parent} does not exist; create it first")
+    _check_gate(args)
     return eyes, out
+
+
+def _check_gate(args) -> None:
+    gate = _gate(args)
+    if (gate or args.junit) and args.store is None:
+        raise LfsimError("--min-psnr/--min-ssim/--max-flip/--junit hold the eyes' metrics, which "
+                         "need the ideal views: add --store")
+    if args.max_flip is not None and args.no_flip:
+        raise LfsimError("--max-flip needs FLIP: drop --no-flip")
+    if args.junit is not None and not Path(args.junit).resolve().parent.is_dir():
+        raise LfsimError(f"--junit {args.junit}: folder {Path(args.junit).parent} does not exist")
+
+
+def _gate(args) -> list[tuple[str, str, float | None, float | None]]:
+    """``(label, metric, min, max)`` of every gate flag given."""
+    out = []
+    for flag, metric, lo, hi in (("min_psnr", "psnr", args.min_psnr, None),
+                                 ("min_ssim", "ssim", args.min_ssim, None),
+                                 ("max_flip", "flip", None, args.max_flip)):
+        if lo is not None or hi is not None:
+            out.append((f"{metric} {'>=' if lo is not None else '<='} {lo if lo is not None else hi:g}",
+                        metric, lo, hi))
+    return out
+
+
+def _hold_gate(args, record) -> int:
+    """Hold every eye to the gate flags; JUnit XML with ``--junit``; 1 if an eye fails."""
+    from ..study.checks import CheckResult, bounds_message, summary, write_junit
+
+    results = []
+    for label, metric, lo, hi in _gate(args):
+        for k, e in enumerate(record["eyes"]):
+            v = float(e.get(metric, float("nan")))    # no metric (black ideal view): fails
+            msg = bounds_message(np.array([v]), lo, hi, [f"eye {k}"])
+            results.append(CheckResult(label, f"eye {k} at {tuple(e['eye'])}", not msg, msg))
+    if args.junit:
+        write_junit(args.junit, "lfsim observe", results)
+    if not results:
+        return 0
+    failed = any(not r.passed for r in results)
+    print(f"{'FAIL' if failed else 'PASS'}: {summary(results)}",
+          file=sys.stderr if failed else sys.stdout)
+    return 1 if failed else 0
 
 
 # -- outputs ---------------------------------------------------------------------------------------
@@ -268,7 +317,7 @@ def _publish(stage: Path, out: Path) -> None:
         f.replace(out / f.name)
 
 
-def run(args) -> None:
+def run(args) -> int:
     eyes, out = _check_args(args)                      # bad input fails before any work
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.resolve().parent))
     try:
@@ -283,6 +332,7 @@ def run(args) -> None:
             m += f", FLIP {e['flip']:.4f} at {e['flip_ppd']:.3g} px/deg" if "flip" in e else ""
         print(f"eye {k} at ({', '.join(f'{v:g}' for v in e['eye'])}) m: {m}")
     print(f"{out}: {len(eyes)} eye(s), metrics.json{' and zone map' if args.zone else ''}")
+    return _hold_gate(args, record)
 
 
 def _observe(args, eyes, out: Path) -> dict:

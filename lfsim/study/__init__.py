@@ -117,8 +117,8 @@ Variables (float64, NaN where not computed, e.g. an ideal view that is black):
 * ``frames``, ``render_seconds``, ``task_seconds`` on ``config``: what each task cost. These
   timings are the only values that differ between two runs of one study.
 
-Attributes: ``study`` (the study as JSON), ``study_digest`` (sha256 of it: ``--resume`` refuses
-another study), ``config_dims``, ``metrics``, ``store_digest``, ``lfsim_version``, ``backend``.
+Attributes: ``study`` (the study as JSON), ``study_digest`` (sha256 of it less name, checks
+and golden: ``--resume`` refuses another study, but re-checks this one against new thresholds), ``config_dims`` (list), ``metrics`` (list), ``store_digest``, ``lfsim_version``, ``backend``.
 ``results.csv``: one row per (configuration, observer, eye) with every coordinate and variable
 (``ds.to_dataframe()``). DIR also holds ``study.toml`` (a copy) and with ``--check``
 ``junit.xml``.
@@ -149,7 +149,8 @@ After the last task, the runner calls ``lfsim.study.report.write_report(dataset,
 ``pathlib.Path``) if that module imports; until it exists nothing more is written.
 
 Execution: Dask distributed. By default a ``LocalCluster`` of ``--workers`` processes with one
-thread each (default: the CPU count on LLVM, 1 on CUDA); ``--scheduler tcp://HOST:PORT`` uses a
+thread each (default: the CPU count on LLVM, 1 on CUDA; ``--workers 0``: one worker thread in
+this process, for tests and debugging); ``--scheduler tcp://HOST:PORT`` uses a
 running cluster (on Slurm, start one with dask-jobqueue's ``SLURMCluster`` and pass its
 ``scheduler_address``). Each worker keeps one light-field renderer per volume (store, transfer
 function, placement, render settings) and re-targets it to each configuration's display, so the

@@ -256,8 +256,12 @@ def _client(scheduler, workers, backend_name):
         except (OSError, TimeoutError) as e:
             raise LfsimError(f"--scheduler {scheduler}: cannot connect ({e})") from None
     n = workers if workers is not None else (1 if backend_name == "cuda" else os.cpu_count() or 1)
-    if n < 1:
-        raise LfsimError(f"--workers {n} must be >= 1")
+    if n < 0:
+        raise LfsimError(f"--workers {n} must be >= 0 (0: one worker thread in this process)")
+    if n == 0:              # in-process: tests and debugging (kernels compiled once, here)
+        cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+        return Client(cluster), cluster
     # the workers are fresh processes: same backend as here, the cores shared between them
     os.environ["LFSIM_BACKEND"] = backend_name
     os.environ["LFSIM_STUDY_THREADS"] = str(max(1, (os.cpu_count() or 1) // n))

@@ -108,7 +108,10 @@ class StudySpec:
     # -- derived -------------------------------------------------------------------------
     @property
     def digest(self) -> str:
-        text = json.dumps(self.document, sort_keys=True, separators=(",", ":"))
+        """sha256 of what determines the results: the document less its checks and golden
+        reference (so a run can be re-checked against new thresholds with ``--resume --check``)."""
+        doc = {k: v for k, v in self.document.items() if k not in ("checks", "golden", "name")}
+        text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
 
     @property
