@@ -8,6 +8,8 @@ Stages (each a short function below):
 2. **light field**: render all 72 projector images of the ``holovizio72`` display (Eq. 1 rays,
    one shared working set) until the working set converges; ``lightfield.exr`` (one part per
    projector) and ``projectors.png`` (contact sheet).
+   ``rig.png`` draws the rig in 3-D (pyvista, off-screen): screen, side mirrors, physical and
+   mirrored projectors, a few frusta, the model's box, the viewing zone, V and the eyes.
 3. **observers**: five eyes at the virtual observer's height and distance, from one edge of the
    viewing zone to the other (the eyes that see the whole screen lit, :meth:`Display.viewing_zone`);
    for each, the predicted view (analytic observer) and the ideal view (the volume seen directly),
@@ -260,6 +262,16 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
+def draw_rig(display, store, placement, eyes, out: Path) -> None:
+    """rig.png: the display as built (screen, mirrors, physical and mirrored projectors, frusta,
+    the model's box, the viewing zone, V and the demo's eyes), drawn off-screen with pyvista."""
+    from lfsim.display_model import rig_picture
+
+    print("      drawing the rig: rig.png")
+    rig_picture(display, out / "rig.png", placement=placement, model_shape=tuple(store.layout.shape),
+                model_spacing=tuple(store.manifest["source"]["spacing_xyz"]), eyes=eyes)
+
+
 def run(args) -> str:
     from lfsim import backend
     from lfsim.cli import load_tf
@@ -278,6 +290,7 @@ def run(args) -> str:
     times["light field"] = time.perf_counter() - t0 - sum(times.values())
     try:
         row = eye_row(display)
+        draw_rig(display, store, lfr.placement, row, out)
         xs, zs = zone_grid(display, row, grid)
         fov = common_fov(display, [(x, display.observer_height, z) for x in xs for z in zs],
                          eye_res)
