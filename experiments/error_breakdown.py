@@ -20,14 +20,23 @@ projectors with the 24-projector display's ``Phi`` (so the same ``s(z)``), tells
 follows the view count or the lobe width. Numbers and the settings go to
 ``OUT/error_breakdown.json``, the share maps of the middle eye to ``OUT/error_breakdown_maps.png``.
 
-Run: ``.venv/bin/python -m experiments.error_breakdown [--out error_breakdown_out] [--quick]``
-(``--quick``: tiny sizes, the smoke test). Uses only the public API.
+Measured (LLVM, 2 shared cores, projectors 160 x 120, 3 eyes at V's distance, about 4 min): with
+eye images of 128 x 72 (13 mm per eye pixel on the screen) N = 72 scores 34.20 dB against
+35.64 dB for N = 24, 92 % of the difference in the spatial part, which follows Phi (72 views with
+the 24-view Phi: 35.78 dB); with 384 x 216 eye images (4.5 mm) N = 72 scores 38.35 dB against
+37.12 dB. The narrower lobe of 72 views gives a finer s(z) (2.9 mm at 0.1 m against 5.7 mm), and a
+coarse eye image renders the ideal view at a coarser level of detail than the display shows: the
+reference, not the display, made N = 72 look worse.
+
+Run: ``.venv/bin/python -m experiments.error_breakdown [--out error_breakdown_out] [--quick]
+[--eye-size W H]`` (``--quick``: tiny sizes, the smoke test). Uses only the public API.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -84,6 +93,8 @@ def breakdown_for(store, count: int, tf, proj_res, eye_res, n_eyes: int,
             "pitch_deg": float(np.degrees(display.virtual_pitch)),
             "s_0.1m": float(display.spatial_resolution(0.1)),
             "pixel_m": display.screen_width / proj_res[0],
+            "eye_pixel_m": 2 * math.tan(math.radians(fov) / 2) / eye_res[0]
+            * display.observer_distance,
             "eyes": [b.summary() for b in parts],
             "mean": _mean(parts), "seconds": {"light_field": t1 - t0, "breakdown": t2 - t1},
             "_maps": maps}
@@ -147,7 +158,9 @@ def explain(results: list[dict]) -> str:
                  f"{ra['pitch_deg']:.3g} -> {rb['pitch_deg']:.3g} deg, Phi {ra['phi_deg']:.3g} -> "
                  f"{rb['phi_deg']:.3g} deg, so s(z) = s0 + 2|z| tan(Phi/2) at z = 0.1 m "
                  f"{1e3 * ra['s_0.1m']:.2f} -> {1e3 * rb['s_0.1m']:.2f} mm, against a projector "
-                 f"pixel of {1e3 * ra['pixel_m']:.2f} mm on the screen at this resolution.")
+                 f"pixel of {1e3 * ra['pixel_m']:.2f} mm and an eye pixel of "
+                 f"{1e3 * ra['eye_pixel_m']:.2f} mm on the screen (the ideal view's level of "
+                 f"detail) at these resolutions.")
     c = rc["mean"]["parts"]
     lines.append(f"Control, 72 views with Phi = {rc['phi_deg']:.3g} deg: MSE "
                  f"{rc['mean']['total_mse']:.3g} ({rc['mean']['psnr_db']:.2f} dB); {worst} share "
@@ -159,12 +172,18 @@ def explain(results: list[dict]) -> str:
     lines.append(f"  So the {worst} part follows the "
                  + ("lobe width Phi (through s(z)), not the number of views."
                     if follows_phi else "number of views, not the lobe width Phi."))
-    if worst == "spatial" and follows_phi and rb["s_0.1m"] < rb["pixel_m"]:
-        ang = (a["parts"]["angular"]["share"], b["parts"]["angular"]["share"])
-        lines.append("  With the narrower lobe, s(z) is finer than a projector pixel: the renderer "
-                     "samples detail the projector pixel grid cannot carry (nothing prefilters "
-                     "it to the pixel), which is consistent with the spatial error growing, "
-                     f"while the angular share goes {ang[0]:.3g} -> {ang[1]:.3g}.")
+    ang = (a["parts"]["angular"]["share"], b["parts"]["angular"]["share"])
+    if worst == "spatial" and follows_phi and delta["spatial"] > 0 \
+            and rb["s_0.1m"] < rb["eye_pixel_m"]:
+        lines.append("  The narrower lobe makes s(z) finer than the eye pixel: the display draws "
+                     "detail that the ideal view, rendered at the eye pixel's level of detail, "
+                     "does not show, and that difference counts as spatial error. The reference "
+                     "is too coarse: use a finer eye image (--eye-size, or the eye at acuity, "
+                     "Eye.at_acuity) before comparing displays.")
+    elif worst == "spatial" and follows_phi and delta["spatial"] < 0:
+        lines.append("  The narrower lobe's finer s(z) brings the views closer to the ideal one "
+                     "(the eye pixel resolves that detail).")
+    lines.append(f"  The angular share goes {ang[0]:.3g} -> {ang[1]:.3g}.")
     return "\n".join(lines)
 
 
@@ -178,11 +197,14 @@ def main(argv=None) -> int:
     ap.add_argument("--empty-below", type=float, default=12.0)
     ap.add_argument("--tf", default="moderately_opaque", help="transfer function preset")
     ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    ap.add_argument("--eye-size", type=int, nargs=2, metavar=("W", "H"),
+                    help="eye image size (default 128 72; --quick 48 27)")
     args = ap.parse_args(argv)
     backend.select(None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     proj_res, eye_res, n_eyes = SIZES["quick" if args.quick else "cpu"]
+    eye_res = tuple(args.eye_size) if args.eye_size else eye_res
     store = build_store(Path(args.volume), out, args.empty_below)
     tf = TransferFunction.preset(args.tf)
     results = []
