@@ -79,8 +79,9 @@ class EyeCamera:
     target : (x, y, z)
         Point looked at, metres (default the screen centre).
     pupil_diameter : float
-        Diameter of the pupil in metres; 0 is a pinhole. Only the Mitsuba path models a pupil (a
-        thin lens focused on ``target``); the analytic predictor needs a pinhole.
+        Diameter of the pupil in metres; 0 is a pinhole. Only the Mitsuba path models this pupil
+        (its ``thinlens`` sensor, focused on ``target``); the analytic predictor needs a pinhole.
+        For a pupil over any per-pinhole predictor use :class:`Eye`.
     """
 
     position: tuple[float, float, float]
