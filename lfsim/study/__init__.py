@@ -114,11 +114,14 @@ Variables (float64, NaN where not computed, e.g. an ideal view that is black):
   :func:`lfsim.observer.breakdown.error_breakdown`;
 * plug-in metrics' outputs (c);
 * ``done`` (bool, ``config``): the task's results are written (the resume mask);
-* ``frames``, ``render_seconds``, ``task_seconds`` on ``config``: what each task cost. These
-  timings are the only values that differ between two runs of one study.
+* ``frames``, ``render_seconds``, ``task_seconds`` on ``config``: what each task cost
+  (``lfsim.study.runner.TIMINGS``). These are the only values that differ between two runs of
+  one study (``frames`` is fewer where a worker's renderer was converged for a similar display).
 
 Attributes: ``study`` (the study as JSON), ``study_digest`` (sha256 of it less name, checks
-and golden: ``--resume`` refuses another study, but re-checks this one against new thresholds), ``config_dims`` (list), ``metrics`` (list), ``store_digest``, ``lfsim_version``, ``backend``.
+and golden: ``--resume`` refuses another study, but re-checks this one against new
+thresholds), ``config_dims`` (list), ``metrics`` (list), ``store_digest``, ``lfsim_version``,
+``backend``.
 ``results.csv``: one row per (configuration, observer, eye) with every coordinate and variable
 (``ds.to_dataframe()``). DIR also holds ``study.toml`` (a copy) and with ``--check``
 ``junit.xml``.

@@ -36,8 +36,9 @@ RESULTS = "results.zarr"
 #: Zarr v2: its string and consolidated-metadata encodings are settled (v3's are not yet)
 ZARR_FORMAT = 2
 CSV = "results.csv"
-#: per-configuration variables that measure the run, not the display (differ between runs)
-TIMINGS = ("render_seconds", "task_seconds")
+#: per-configuration variables that measure the run, not the display (differ between runs:
+#: ``frames`` is fewer when the worker's renderer was already converged for a similar display)
+TIMINGS = ("frames", "render_seconds", "task_seconds")
 
 
 # -- the template ------------------------------------------------------------------------------
@@ -79,7 +80,7 @@ def template(spec, backend_name: str, store_digest: str):
         data[name] = (per_dims[per], np.broadcast_to(v, shape + v.shape).copy())
     data["done"] = (cdims, np.zeros(shape, bool))
     data["frames"] = (cdims, np.zeros(shape, np.int64))
-    for t in TIMINGS:
+    for t in TIMINGS[1:]:
         data[t] = (cdims, np.full(shape, np.nan))
     attrs = {"study": json.dumps(spec.document, sort_keys=True), "study_digest": spec.digest,
              "name": spec.name, "config_dims": list(cdims),
@@ -234,9 +235,9 @@ def _schedule(spec, path, pending, n_done, n_total, backend_name, scheduler, wor
             bar.close()
             for f in futures:
                 f.cancel()
-        if cluster is None:                       # a shared cluster: free its renderers
-            from .tasks import close_renderers
-            client.run(close_renderers)
+        from .tasks import close_renderers        # end the workers' loader threads
+
+        client.run(close_renderers)
     finally:
         client.close()
         if cluster is not None:
