@@ -110,5 +110,8 @@ def garble_document(path: Path, rng: np.random.Generator) -> None:
         path.write_bytes(bytes(data))
     else:                                  # still valid JSON: the case a parser cannot see
         doc = json.loads(path.read_text())
-        doc["attributes" if "attributes" in doc else "garbled"] = {"x": int(rng.integers(1 << 30))}
+        if "fill_value" in doc and rng.integers(2):
+            doc["fill_value"] = 1              # missing chunks would read as ones
+        else:
+            doc["attributes" if "attributes" in doc else "garbled"] = {"x": int(rng.integers(1 << 30))}
         path.write_text(json.dumps(doc))

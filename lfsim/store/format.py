@@ -11,7 +11,7 @@
         levels/L/
           bricks                uint8 brick atlas, brick (i,j,k) at [i*P:(i+1)*P, ...], P = B + 2·apron;
                                 one Zarr chunk per brick, sharded by work unit; empty and constant
-                                bricks are not written (read back as the fill value 0)
+                                bricks are not written (and never read: their flags say so)
           offset scale vmin vmax flags occupancy      per-brick arrays over the brick grid
         COMPLETE.json.sha256    digest of the manifest's bytes (sha256sum format)
         COMPLETE.json           completion manifest, written last: a store without it is refused

@@ -21,7 +21,7 @@ import tensorstore as ts
 from ..errors import LfsimError
 from . import format as fmt
 from . import integrity
-from .bricking import STORED
+from .bricking import EMPTY, STORED
 from .layout import OctreeLayout
 
 
@@ -175,8 +175,6 @@ class BrickStore:
 
     def assemble_level(self, level: int) -> np.ndarray:
         """The whole level rebuilt from its decoded brick interiors (empty bricks: NaN)."""
-        from .bricking import EMPTY
-
         lay, B, a = self.layout, self.layout.brick, self.layout.apron
         grid = lay.grid(level)
         out = np.full([g * B for g in grid], np.nan, np.float32)

@@ -57,6 +57,15 @@ def verify_store(store: BrickStore) -> VerifyReport:
     return r
 
 
+def _metadata_damaged(r: VerifyReport, path: str) -> bool:
+    """Whether array ``path``'s ``zarr.json`` was reported: then its chunks are not read (a
+    changed shape or codec would read garbage, or fail in ways that say nothing more)."""
+    if (f"{path}/zarr.json", None) not in r.damaged:
+        return False
+    _problem(r, path, None, f"{path}: not read (its zarr.json is damaged)")
+    return True
+
+
 def _problem(r: VerifyReport, path: str, where, text: str) -> None:
     r.problems.append(text)
     r.damaged.append((path, where))
@@ -80,6 +89,8 @@ def _documents(store: BrickStore, r: VerifyReport) -> None:
 
 def _read_chunks(store: BrickStore, path: str, r: VerifyReport, kind: str) -> None:
     """Read (decode and checksum) every chunk file of the unsharded array ``path``."""
+    if _metadata_damaged(r, path):
+        return
     try:
         arr = store._array(path)
         chunk = arr.chunk_layout.read_chunk.shape
@@ -106,6 +117,8 @@ def _bricks(store: BrickStore, level: int, r: VerifyReport) -> bytes:
     """Check every brick of ``level``; return the level's content digest (builder's order)."""
     lay, P = store.layout, store.layout.padded
     path = f"lfsim/levels/{level}/bricks"
+    if _metadata_damaged(r, path):
+        return b""
     try:
         lv = store._level_index(level)
     except LfsimError:

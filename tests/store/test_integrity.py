@@ -231,7 +231,7 @@ def test_invalid_bricks_metadata_under_verify_is_one_line_error(copy, capsys):
     (store_path / "lfsim/levels/0/bricks/zarr.json").write_text('{"zarr_format": 3,')
     rc, out, err = run_cli(["verify", store_path], capsys)
     one_line_error(rc, err, "levels/0/bricks/zarr.json")
-    assert "lfsim/levels/0/bricks: not read" in out
+    assert "lfsim/levels/0/bricks: not read (its zarr.json is damaged)" in out
 
 
 def test_unexpected_chunk_file_is_reported(copy):
