@@ -14,7 +14,7 @@ Resume: only the parent writes, one task's region at a time, and a task's ``done
 written after its values, so a run killed at any moment leaves every configuration either done
 (values complete) or not done (redone by ``--resume``). A task's results depend only on its
 configuration (a re-targeted renderer converges to the same images as a fresh one: checked by
-``tests/study/test_runner.py``), so a resumed run ends with the dataset an uninterrupted run
+``tests/study/test_tasks.py``), so a resumed run ends with the dataset an uninterrupted run
 writes, the timing variables (``TIMINGS``) aside.
 """
 
@@ -121,6 +121,21 @@ def write_result(path: Path, spec, result) -> None:
     xr.Dataset({"done": (cdims, np.ones(one, bool))}).to_zarr(path, region=region, mode="r+")
 
 
+def read_done(path: Path) -> np.ndarray:
+    """The done mask, flat (C order). A chunk that cannot be read (a kill during its write
+    tore it) counts as not done: that configuration runs again and rewrites it."""
+    import zarr
+
+    arr = zarr.open_array(str(path / "done"), mode="r")
+    flat = np.zeros(arr.size, bool)
+    for k, idx in enumerate(np.ndindex(*arr.shape)):
+        try:
+            flat[k] = bool(arr[idx])
+        except Exception:                       # torn chunk: redo (its values are rewritten)
+            flat[k] = False
+    return flat
+
+
 # -- the run -----------------------------------------------------------------------------------
 def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | None = None,
               resume: bool = False, max_tasks: int | None = None, progress: bool = True):
@@ -149,7 +164,7 @@ def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | Non
         ds = template(spec, backend_name, digest)
         ds.to_zarr(path, mode="w", encoding=_encoding(ds, config_dims(spec)),
                   zarr_format=ZARR_FORMAT)
-    done = xr.open_zarr(path)["done"].values.ravel()
+    done = read_done(path)
     pending = [int(k) for k in np.flatnonzero(~done)]
     if max_tasks is not None:
         pending = pending[:max(0, int(max_tasks))]

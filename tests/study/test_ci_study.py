@@ -82,3 +82,42 @@ def test_resume_after_a_stop_equals_the_uninterrupted_run(full_run, tmp_path, ca
     import xarray as xr
 
     xr.testing.assert_identical(a.drop_vars(TIMINGS), b.drop_vars(TIMINGS))
+
+
+def test_killed_run_resumes_to_the_uninterrupted_dataset(full_run, tmp_path):
+    """SIGKILL to the whole process group (the command and its Dask workers) once a
+    configuration is done; --resume redoes only the unfinished ones."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from lfsim.study.runner import TIMINGS, read_done
+
+    _, full = full_run
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "lfsim.cli", "study", str(CI), "-o", str(out),
+                             "--workers", "1", "--no-progress"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    done = np.zeros(4, bool)
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / "results.zarr" / "done" / ".zarray").exists():
+                done = read_done(out / "results.zarr")
+                if done.any():
+                    break
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)              # the group this test started
+        proc.wait()
+    done = read_done(out / "results.zarr")
+    if done.all():
+        pytest.skip("the run finished before the kill landed")
+    assert done.any()
+    assert main(["study", str(CI), "-o", str(out), "--workers", "0", "--resume",
+                 "--no-progress"]) == 0
+    import xarray as xr
+
+    xr.testing.assert_identical(_open(full).drop_vars(TIMINGS), _open(out).drop_vars(TIMINGS))
