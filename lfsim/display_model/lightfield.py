@@ -6,6 +6,7 @@ The frame as a list of stages::
     display, views ──► Eq. 1 rays of every pixel of every owned projector (one RayBatch)
     one VolumeRenderer: one brick cache, one cut, one spatial index for all views
         ──► one kernel over all views' rays ──► images (n, H, W, 4) + one visibility array
+    meshes (optional) ──► their depth clips the volume rays (occluding) or they shine through
     overlay (optional) ──► composited over each view (or its depth clips the volume rays)
 
 Level of detail. The display shows, at distance ``|z|`` from the screen, features no finer than
@@ -45,6 +46,7 @@ from ..renderer.transfer_function import TransferFunction
 from ..renderer.working_set import WorkingSetSettings
 from ..store.reader import BrickStore
 from .display import Display
+from .meshes import compose as compose_meshes, mesh_set
 from .overlays import Overlay, composite_overlay
 from .placement import Placement
 from .rays import RayBatch, generate_rays
@@ -124,7 +126,7 @@ class LightFieldFrame:
     views : projector index of each image. resolution : ``(W, H)``.
     frames : the renderer's :class:`~lfsim.renderer.renderer.Frame` of every frame rendered (the
         images are the last one's). per_view : one dict per view (see :meth:`per_view_stats`).
-    overlay_ms : time to trace the overlay (0 without one).
+    overlay_ms : time to trace the overlay and the meshes (0 without them).
     """
 
     images: np.ndarray
@@ -185,6 +187,9 @@ class LightFieldRenderer:
     culling : refine only what the last frame saw. enhancers : the ray caster's enhancer chain.
     overlay : an :class:`~.overlays.Overlay` drawn over every view (default none).
     overlay_depth : the overlay's depth clips the volume rays (default: it shines through).
+    meshes : :class:`~.meshes.MeshOverlay` surfaces (or a :class:`~.meshes.MeshSet`), traced along
+        the projector pixels' Eq. 1 rays and composited by depth (:mod:`.meshes`); ``'model'``
+        meshes follow ``placement``.
     module : Dr.Jit array namespace (default :func:`lfsim.backend.array_module`).
     lod : level-of-detail footprint, ``'isotropic'`` (``s(z)``) or ``'anisotropic'`` (vertical
         from the projector rows), see :func:`display_footprint`.
@@ -195,7 +200,7 @@ class LightFieldRenderer:
                  settings: RenderSettings = RenderSettings(),
                  working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
                  enhancers=(), overlay: Overlay | None = None, overlay_depth: bool = False,
-                 module=None, lod: str = "isotropic"):
+                 meshes=(), module=None, lod: str = "isotropic"):
         if not isinstance(display, Display):
             raise LfsimError(f"display must be a Display (got {type(display).__name__})")
         self.store = store if isinstance(store, BrickStore) else BrickStore(store)
@@ -216,13 +221,15 @@ class LightFieldRenderer:
                                        enhancers=enhancers, module=self.module)
         self.overlay, self.overlay_depth = overlay, bool(overlay_depth)
         self._overlay_hits, self.overlay_ms = None, 0.0
+        self.meshes, self._mesh_hits = mesh_set(meshes, self.placement), None
 
     def __repr__(self) -> str:
         nx, ny = self.batch.resolution
         return (f"LightFieldRenderer[{self.display.name}, views {_ranges(self.views)} at "
                 f"{nx}x{ny}, h={self.display.h:g}, {self.placement!r}, footprint {self.footprint}, "
                 f"overlay={'none' if self.overlay is None else len(self.overlay.glyphs)} glyphs"
-                f"{' (depth)' if self.overlay_depth else ''}, {self.renderer!r}]")
+                f"{' (depth)' if self.overlay_depth else ''}, "
+                f"meshes={len(self.meshes.meshes) if self.meshes else 0}, {self.renderer!r}]")
 
     def __enter__(self) -> "LightFieldRenderer":
         return self
@@ -243,6 +250,8 @@ class LightFieldRenderer:
         """Move the model (takes effect on the next frame; the cut follows)."""
         self.placement = placement
         self.renderer.set_geometry(placement_geometry(self.store, placement))
+        if self.meshes and any(m.frame == "model" for m in self.meshes.meshes):
+            self.meshes, self._mesh_hits = mesh_set(self.meshes.meshes, placement), None
 
     def set_transfer_function(self, tf: TransferFunction) -> None:
         self.renderer.set_transfer_function(tf)
@@ -262,6 +271,7 @@ class LightFieldRenderer:
                          width=self.batch.resolution[0])
         self.cut_views = [View(self.footprint)]
         self.overlay, self._overlay_hits = None, None
+        self._mesh_hits = None                                # the meshes stay; the rays changed
 
     # -- frames ----------------------------------------------------------------------------
     def frame(self) -> LightFieldFrame:
@@ -278,9 +288,21 @@ class LightFieldRenderer:
         return self._record(frames)
 
     def _t_max(self):
-        if self.overlay is None or not self.overlay_depth:
-            return None
-        return self._hits().t
+        t = self._hits().t if self.overlay is not None and self.overlay_depth else None
+        if self.meshes and self.meshes.occludes:
+            t_mesh = self._meshes_hits().t
+            t = t_mesh if t is None else dr.minimum(t, t_mesh)
+        return t
+
+    def _meshes_hits(self):
+        """The meshes along the (fixed) rays, traced once (their time adds to ``overlay_ms``)."""
+        if self._mesh_hits is None:
+            t0 = time.perf_counter()
+            self._mesh_hits = self.meshes.trace(self.batch)
+            dr.eval(self._mesh_hits.front, self._mesh_hits.occluder, self._mesh_hits.t)
+            dr.sync_thread()
+            self.overlay_ms += (time.perf_counter() - t0) * 1e3
+        return self._mesh_hits
 
     def _hits(self):
         """The overlay along the (fixed) rays, traced once."""
@@ -289,13 +311,15 @@ class LightFieldRenderer:
             self._overlay_hits = self.overlay.trace(self.batch)
             dr.eval(self._overlay_hits.rgba, self._overlay_hits.t)
             dr.sync_thread()
-            self.overlay_ms = (time.perf_counter() - t0) * 1e3
+            self.overlay_ms += (time.perf_counter() - t0) * 1e3
         return self._overlay_hits
 
     def _record(self, frames: list[Frame]) -> LightFieldFrame:
         nx, ny = self.batch.resolution
         images = frames[-1].output.image(nx, ny * len(self.views)).reshape(len(self.views), ny,
                                                                             nx, 4)
+        if self.meshes:
+            images = compose_meshes(images, *self._meshes_hits().images(len(self.views), (nx, ny)))
         if self.overlay is not None:
             over = self._hits().to_images(len(self.views), (nx, ny))
             images = composite_overlay(images, over, depth_test=self.overlay_depth)
@@ -310,8 +334,8 @@ def render_lightfield(store, display: Display, tf: TransferFunction, *,
                       settings: RenderSettings = RenderSettings(),
                       working_set: WorkingSetSettings = WorkingSetSettings(),
                       culling: bool = True, overlay: Overlay | None = None,
-                      overlay_depth: bool = False, converge: bool = True, frames: int = 1,
-                      module=None, lod: str = "isotropic") -> LightFieldFrame:
+                      overlay_depth: bool = False, meshes=(), converge: bool = True,
+                      frames: int = 1, module=None, lod: str = "isotropic") -> LightFieldFrame:
     """Render a still light field: until converged (``converge=True``), or ``frames`` frames.
 
     See :class:`LightFieldRenderer` for the parameters; the loader thread is closed on return.
@@ -321,7 +345,7 @@ def render_lightfield(store, display: Display, tf: TransferFunction, *,
     with LightFieldRenderer(store, display, tf, placement=placement, views=views,
                             resolution=resolution, settings=settings, working_set=working_set,
                             culling=culling, overlay=overlay, overlay_depth=overlay_depth,
-                            module=module, lod=lod) as r:
+                            meshes=meshes, module=module, lod=lod) as r:
         if converge:
             return r.converge()
         out = [r.frame() for _ in range(int(frames))]
