@@ -32,7 +32,7 @@ _PART_COLOURS = {"share_geometric": "#4c72b0", "share_spatial": "#55a868",
 MAX_PANELS = 12
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")                      # no display: files only
@@ -88,12 +88,12 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, (float, np.floating)) else str(v)
 
 
-def _save(fig, out_dir: Path, stem: str) -> str:
+def save(fig, out_dir: Path, stem: str) -> str:
     out_dir.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_dir / f"{stem}.png", dpi=110, bbox_inches="tight")
-    with _pyplot().rc_context({"svg.fonttype": "none"}):     # text as text: small, fast
+    with pyplot().rc_context({"svg.fonttype": "none"}):     # text as text: small, fast
         fig.savefig(out_dir / f"{stem}.svg", bbox_inches="tight")
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return stem
 
 
@@ -101,7 +101,7 @@ def _save(fig, out_dir: Path, stem: str) -> str:
 def metric_vs_axis(ds, metric: str, dim: str, out_dir: Path) -> str:
     """``metric`` against ``dim``: mean ± spread (observers, eyes and unplotted axes), one line per
     value of the longest other configuration dimension."""
-    plt = _pyplot()
+    plt = pyplot()
     others = sorted((d for d in config_dims(ds) if d != dim and ds.sizes[d] > 1),
                     key=lambda d: -ds.sizes[d])
     line_dim = others[0] if others else None
@@ -125,7 +125,7 @@ def metric_vs_axis(ds, metric: str, dim: str, out_dir: Path) -> str:
     axes.set_title(f"{metric} against {xname} (mean ± std over observers)")
     axes.grid(alpha=0.3)
     axes.legend(fontsize="small")
-    return _save(fig, out_dir, f"{metric}_vs_{dim}")
+    return save(fig, out_dir, f"{metric}_vs_{dim}")
 
 
 def _unit(metric: str) -> str:
@@ -146,7 +146,7 @@ def zone_grid(ds):
 
 def zone_maps(ds, metric: str, out_dir: Path) -> str:
     """``metric`` over the viewing zone, one panel per configuration (see the module doc)."""
-    plt = _pyplot()
+    plt = pyplot()
     dims = config_dims(ds)
     mean = ds[metric].mean([d for d in ds[metric].dims if d not in dims + ["observer"]],
                            skipna=True)
@@ -178,7 +178,7 @@ def zone_maps(ds, metric: str, out_dir: Path) -> str:
         ax_.axis("off")
     fig.colorbar(im, ax=axes, label=_unit(metric), shrink=0.8)
     fig.suptitle(f"{metric} over the viewing zone (mean over eyes and heights)")
-    return _save(fig, out_dir, f"zone_{metric}")
+    return save(fig, out_dir, f"zone_{metric}")
 
 
 def _extent(xs, zs):
@@ -201,7 +201,7 @@ def breakdown_means(ds) -> dict[str, np.ndarray]:
 
 def breakdown_bars(ds, out_dir: Path) -> str:
     """Stacked bars of the MSE shares per configuration (positives up, negatives down)."""
-    plt = _pyplot()
+    plt = pyplot()
     shares = breakdown_means(ds)
     labels = config_labels(ds)
     n = len(labels)
@@ -218,14 +218,14 @@ def breakdown_bars(ds, out_dir: Path) -> str:
     axes.set_ylabel("share of the MSE (image units²)")
     axes.set_title("Error breakdown per configuration (mean over observers; hatched: negative)")
     axes.legend(fontsize="small")
-    return _save(fig, out_dir, "breakdown")
+    return save(fig, out_dir, "breakdown")
 
 
 # -- population ------------------------------------------------------------------------------
 def distribution(ds, metric: str, out_dir: Path, thresholds=()) -> str:
     """Histogram of ``metric`` over every eye of every configuration; ``thresholds``: values
     drawn as vertical lines."""
-    plt = _pyplot()
+    plt = pyplot()
     v = ds[metric].values.ravel()
     v = v[np.isfinite(v)]
     fig, axes = plt.subplots(figsize=(6.0, 3.6))
@@ -237,4 +237,4 @@ def distribution(ds, metric: str, out_dir: Path, thresholds=()) -> str:
     axes.set_title(f"{metric} over {ds.sizes['observer']} observers")
     if len(thresholds):
         axes.legend(fontsize="small")
-    return _save(fig, out_dir, f"hist_{metric}")
+    return save(fig, out_dir, f"hist_{metric}")

@@ -35,6 +35,35 @@ BOOKKEEPING = ("done", "frames", "render_seconds", "task_seconds")
 PACKAGES = ("numpy", "drjit", "mitsuba", "dask", "xarray", "zarr", "matplotlib")
 
 
+#: plug-in sections: (fn, variables it draws itself); see :func:`register_section`
+_SECTIONS: list = []
+
+
+def register_section(fn, variables=()) -> None:
+    """Add an experiment's own part of the report: ``fn(ds, study, plot_dir)`` returns
+    ``(figures [(stem, caption)], sentences)`` or None when the Dataset is not its experiment;
+    ``variables`` (names or prefixes ending in ``*``) are left out of the generic plots. A metric
+    plug-in module registers its section on import, beside its metric."""
+    if all(f is not fn for f, _ in _SECTIONS):
+        _SECTIONS.append((fn, tuple(variables)))
+
+
+def _claimed(var: str) -> bool:
+    return any(var == v or (v.endswith("*") and var.startswith(v[:-1]))
+               for _, vs in _SECTIONS for v in vs)
+
+
+def sections(ds, study, plot_dir: Path) -> tuple[list, list]:
+    """Figures and sentences of every registered section that applies to ``ds``."""
+    figs, sentences = [], []
+    for fn, _ in _SECTIONS:
+        got = fn(ds, study, plot_dir)
+        if got:
+            figs += got[0]
+            sentences += got[1]
+    return figs, sentences
+
+
 def metric_vars(ds) -> list[str]:
     """Metric outputs in the Dataset: variables with an ``observer`` dimension (or per config),
     bookkeeping excluded, in the study's order."""
@@ -43,7 +72,7 @@ def metric_vars(ds) -> list[str]:
 
 def per_eye_metrics(ds) -> list[str]:
     return [v for v in metric_vars(ds) if "observer" in ds[v].dims and v not in plots.SHARES
-            and v != "flip_ppd" and np.isfinite(ds[v].values).any()]
+            and v != "flip_ppd" and not _claimed(v) and np.isfinite(ds[v].values).any()]
 
 
 # -- the hook --------------------------------------------------------------------------------
@@ -55,8 +84,9 @@ def write_report(dataset, study, out_dir) -> Path:
     tmp = out_dir / ".plots.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        figures = draw_plots(dataset, study, tmp)
-        page = render_html(dataset, study, figures, tmp, out_dir)
+        own, notes = sections(dataset, study, tmp)
+        figures = own + draw_plots(dataset, study, tmp)
+        page = render_html(dataset, study, figures, tmp, out_dir, notes)
         final = out_dir / "plots"
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)
@@ -120,6 +150,8 @@ def _trend(ds, var: str, dim: str) -> str:
         if verb == "rises" and inner.max() > y[-1] or verb == "falls" and inner.min() < y[-1]:
             k = int(np.argmax(y) if verb == "rises" else np.argmin(y))
             shape = f", passing {_v(y[k])} at {name} = {plots._fmt(x[k])} on the way"
+    if verb == "stays" and np.ptp(y) == 0:
+        return f"Mean {var} is {_v(y[0])} at every {name}."
     return (f"Mean {var} {verb} from {_v(y[0])} to {_v(y[-1])} as {name} goes "
             f"{plots._fmt(x[0])} → {plots._fmt(x[-1])} (averaged over observers, eyes and the "
             f"other axes){shape}.")
@@ -129,7 +161,7 @@ def _best_worst(ds, var: str) -> str:
     dims = plots.config_dims(ds)
     mean, _ = plots.spread(ds[var], dims)
     flat = np.atleast_1d(mean.transpose(*dims).values.ravel() if dims else mean.values)
-    if len(flat) < 2 or not np.isfinite(flat).any():
+    if len(flat) < 2 or not np.isfinite(flat).any() or np.nanmax(flat) == np.nanmin(flat):
         return ""
     labels = plots.config_labels(ds)
     lower_better = var in ("flip", "mse")
@@ -204,34 +236,21 @@ def _thresholds(study, metric: str) -> list[float]:
 
 
 # -- checks ----------------------------------------------------------------------------------
-def check_rows(ds, study) -> list[dict]:
-    """Each check of the study held against the Dataset: name, worst value, pass/fail.
+def check_rows(ds, study) -> list[list[str]]:
+    """The study's checks and golden comparisons held by the engine
+    (:func:`.checks.evaluate_checks`): ``[check, configuration, outcome, message]`` rows."""
+    if study is None or not (study.checks or study.golden):
+        return []
+    from .checks import evaluate_checks
 
-    ``over='all'``: every finite value of every eye; ``'mean'``: the mean over observers and eyes
-    of each configuration. NaN (not computed) is left out; a check with no value fails."""
-    rows = []
-    for c in getattr(study, "checks", ()):
-        if c.metric not in ds:
-            continue
-        da = ds[c.metric]
-        if c.over == "mean":
-            da, _ = plots.spread(da, plots.config_dims(ds))
-        v = np.atleast_1d(da.values).ravel()
-        v = v[np.isfinite(v)]
-        bad = np.zeros(len(v), bool)
-        if c.min is not None:
-            bad |= v < c.min
-        if c.max is not None:
-            bad |= v > c.max
-        worst = (v.min() if c.min is not None else v.max()) if len(v) else float("nan")
-        rows.append({"check": c.label, "values": len(v), "failing": int(bad.sum()),
-                     "worst": worst, "passed": bool(len(v)) and not bad.any()})
-    return rows
+    return [[r.classname, r.name, "pass" if r.passed else "FAIL", r.message]
+            for r in evaluate_checks(ds, study)]
 
 
 # -- the page --------------------------------------------------------------------------------
-def render_html(ds, study, figures, plot_dir: Path, out_dir: Path) -> str:
-    """The page's HTML text (images read from ``plot_dir``)."""
+def render_html(ds, study, figures, plot_dir: Path, out_dir: Path, notes=()) -> str:
+    """The page's HTML text (images read from ``plot_dir``; ``notes``: sentences of the
+    experiments' own sections, listed first among the findings)."""
     name = getattr(study, "name", None) or ds.attrs.get("study_name", "study")
     dims = plots.config_dims(ds)
     n_cfg = int(np.prod([ds.sizes[d] for d in dims])) if dims else 1
@@ -239,14 +258,14 @@ def render_html(ds, study, figures, plot_dir: Path, out_dir: Path) -> str:
             f"<p>{n_cfg} configuration(s) × {ds.sizes['observer']} observer(s) × "
             f"{ds.sizes['eye']} eye(s); swept: {_e(', '.join(dims) or 'nothing')}. "
             f"{_e(_duration(ds))}</p>",
-            "<h2>Findings</h2><ul>" + "".join(f"<li>{_e(s)}</li>" for s in findings(ds, study))
+            "<h2>Findings</h2><ul>" + "".join(f"<li>{_e(s)}</li>"
+                                              for s in list(notes) + findings(ds, study))
             + "</ul>"]
     rows = check_rows(ds, study)
     if rows:
-        body.append("<h2>Checks</h2>" + _table(
-            ["check", "values", "failing", "worst", "outcome"],
-            [[r["check"], r["values"], r["failing"], _v(r["worst"]),
-              "pass" if r["passed"] else "FAIL"] for r in rows]))
+        failed = sum(r[2] != "pass" for r in rows)
+        body.append(f"<h2>Checks</h2><p>{len(rows) - failed} of {len(rows)} passed.</p>"
+                    + _table(["check", "configuration", "outcome", "why"], rows))
     body.append("<h2>Plots</h2>")
     for stem, caption in figures:
         data = base64.b64encode((plot_dir / f"{stem}.png").read_bytes()).decode()
@@ -262,7 +281,7 @@ def render_html(ds, study, figures, plot_dir: Path, out_dir: Path) -> str:
 
 def _results_table(ds) -> str:
     dims = plots.config_dims(ds)
-    ms = [m for m in metric_vars(ds) if "observer" in ds[m].dims]
+    ms = [m for m in metric_vars(ds) if not _claimed(m)]
     labels = plots.config_labels(ds)
     cols = {}
     for m in ms:
@@ -272,7 +291,8 @@ def _results_table(ds) -> str:
     per_cfg = [v for v in ("frames", "task_seconds") if v in ds]
     rows = []
     for k, lab in enumerate(labels):
-        row = [lab] + [f"{_v(cols[m][0][k])} ± {_v(cols[m][1][k])}" for m in ms]
+        row = [lab] + [f"{_v(cols[m][0][k])} ± {_v(cols[m][1][k])}" if "observer" in ds[m].dims
+                       else _v(cols[m][0][k]) for m in ms]
         row += [_v(np.atleast_1d(ds[v].transpose(*dims).values.ravel())[k]) for v in per_cfg]
         rows.append(row)
     return _table(["configuration"] + ms + per_cfg, rows)

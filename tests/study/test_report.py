@@ -111,13 +111,15 @@ def test_findings_follow_the_numbers(tmp_path):
     assert "The angular part grows from 0.0074 to 0.0146" in flipped
 
 
-def test_checks_table_holds_each_check(tmp_path):
-    ds = _dataset()
-    rows = report.check_rows(ds, _study(tmp_path))
-    v = ds["psnr"].values
-    assert rows == [{"check": "psnr >= 21", "values": v.size, "failing": int((v < 21).sum()),
-                     "worst": v.min(), "passed": bool((v >= 21).all())}]
-    assert rows[0]["failing"] > 0                            # the model's N = 24 row fails
+def test_checks_table_holds_each_check(tmp_path, written):
+    rows = report.check_rows(_dataset(), _study(tmp_path))
+    psnr = _dataset()["psnr"]
+    expect = [bool((psnr.isel(projectors_count=i, observer_h=j) >= 21).all())
+              for i in range(len(COUNTS)) for j in range(len(HS))]
+    assert [r[2] == "pass" for r in rows] == expect
+    assert not all(expect) and any(expect)                  # the model's N = 24 rows fail
+    assert f"{len(rows) - expect.count(False)} of {len(rows)} passed" in \
+        (written / "report.html").read_text()
 
 
 # -- the page in a real browser -------------------------------------------------------------
