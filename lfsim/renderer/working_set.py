@@ -115,14 +115,15 @@ class WorkingSet:
                                        upload_budget=settings.upload_budget, atlas=settings.atlas)
         self.cut = Cut(store, geometry, voxels_per_pixel=settings.voxels_per_pixel,
                        invisible_frames=settings.invisible_frames, lod_bias=lod_bias)
-        self.loader = BrickLoader(store, batch=settings.loader_batch,
-                                  max_ready=settings.loader_max_ready,
-                                  on_missing=settings.on_missing_brick)
         root = self.cut.table.root
         self._root = np.array([root] if self.cut.table.flags[-1] == STORED else [], np.uint32)
         if len(self._root):                               # the one synchronous read
             self.cache.insert(self._root, store.read_bricks(lay.levels - 1, [[0, 0, 0]]))
             self.cache.pin(self._root)
+        # after the root: a root that cannot be read must not leave a loader thread behind
+        self.loader = BrickLoader(store, batch=settings.loader_batch,
+                                  max_ready=settings.loader_max_ready,
+                                  on_missing=settings.on_missing_brick)
         self.arrays: IndexArrays | None = None
         self.index: SpatialIndex | None = None
         self._pull: PullUp | None = None

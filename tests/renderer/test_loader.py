@@ -186,3 +186,23 @@ def test_missing_brick_with_parent_policy_is_skipped_counted_and_not_retried(dam
         assert loader.counts == {"pending": 0, "in_flight": 0, "ready": 0}
     with pytest.raises(LfsimError, match="on_missing"):
         BrickLoader(store, on_missing="zeros")
+
+
+def test_unreadable_root_is_an_error_and_leaves_no_loader_thread(m, neghip_store, tmp_path):
+    """The root has no parent to stand in for it, whatever the policy."""
+    import shutil
+
+    from lfsim.renderer.rays import VolumeGeometry
+    from lfsim.renderer.working_set import WorkingSet, WorkingSetSettings
+    from lfsim.store.reader import BrickStore
+
+    out = tmp_path / "r.lfs"
+    shutil.copytree(neghip_store.path, out)
+    top = neghip_store.layout.levels - 1
+    (out / f"lfsim/levels/{top}/bricks/c/0/0/0").unlink()
+    store = BrickStore(out)
+    geo = VolumeGeometry.centred(store.layout.shape, (1.0, 1.0, 1.0))
+    before = sum(t.name == "lfsim-brick-loader" for t in threading.enumerate())
+    with pytest.raises(LfsimError, match=f"level {top} brick"):
+        WorkingSet(store, geo, m, WorkingSetSettings(on_missing_brick="parent"))
+    assert sum(t.name == "lfsim-brick-loader" for t in threading.enumerate()) == before
