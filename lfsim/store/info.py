@@ -48,6 +48,8 @@ def _summary(store: BrickStore) -> dict:
         "build_seconds": m["build_seconds"],
         "content_digest": m["content_digest"],
         "manifest_sha256": m["manifest_sha256"],
+        "metadata_documents": len(m["integrity"]["metadata"]),
+        "chunk_files": sum(int(c["count"]) for c in m["integrity"]["chunks"].values()),
     }
 
 
@@ -74,4 +76,6 @@ def format_summary(s: dict) -> str:
         lines.append(f"{lv['level']:>5}  {f'{xs}x{ys}x{zs}':<18}  {f'{gx}x{gy}x{gz}':<12}  "
                      f"{lv['stored']:>6} {lv['empty']:>6} {lv['constant']:>6}  {e['rms']:>8.4g}  {e['max_abs']:>8.4g}")
     lines.append(f"params     {s['build_params']}, built in {s['build_seconds']:.1f} s")
+    lines.append(f"sealed     manifest sha256 {s['manifest_sha256'][:16]}…, {s['metadata_documents']} "
+                 f"metadata documents, {s['chunk_files']} chunk files ('lfsim verify' reads them all)")
     return "\n".join(lines)

@@ -123,3 +123,11 @@ def test_verify_lists_every_problem_not_just_the_first(neghip_store, tmp_path, c
     captured = capsys.readouterr()
     assert "2: chunk c/0/0/0 is missing" in captured.out and "levels/0/vmax" in captured.out
     assert len(captured.err.strip().splitlines()) == 1
+
+
+def test_info_shows_the_seal(neghip_store, capsys):
+    assert cli.main(["info", str(neghip_store.path)]) == 0
+    out = capsys.readouterr().out
+    m = neghip_store.manifest
+    files = sum(1 for p in neghip_store.path.rglob("*") if p.is_file() and "c" in p.relative_to(neghip_store.path).parts)
+    assert f"manifest sha256 {m['manifest_sha256'][:16]}" in out and f"{files} chunk files" in out
