@@ -151,6 +151,10 @@ def _add_render(sub) -> None:
     g.add_argument("--fov", type=float, default=30.0, help="vertical field of view, degrees")
     g.add_argument("--model-size", type=float, default=1.0,
                    help="longest edge of the volume in metres")
+    p.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
+                   help="surface mesh (OBJ, PLY, STL, GLB, glTF) drawn with the volume, "
+                   "repeatable; options frame=display|model, color=R,G,B, opacity=A, "
+                   "occludes=yes|no, scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
     g = p.add_argument_group("renderer")
     g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
     g.add_argument("--voxels-per-pixel", type=float, default=1.0, help="level-of-detail target")
@@ -204,6 +208,11 @@ def _run_render(args) -> None:
         raise LfsimError("--frames must be >= 0, --model-size and --cache-mb > 0")
     camera = PinholeCamera(position=args.eye, target=args.target, up=args.up, fov_deg=args.fov,
                            width=args.size[0], height=args.size[1])
+    from .display_model import Placement
+    from .display_model.meshes import compose, mesh_set, parse_mesh_spec
+
+    # the desktop world is the display frame; the model frame is the volume's, scaled to its size
+    meshes = mesh_set([parse_mesh_spec(s) for s in args.mesh], Placement(scale=args.model_size))
     tf = load_tf(args.tf)
     store = BrickStore(args.store)
     geometry = VolumeGeometry.centred(store.layout.shape, store.manifest["source"]["spacing_xyz"],
@@ -216,16 +225,21 @@ def _run_render(args) -> None:
     with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
                         culling=not args.no_culling, module=m) as renderer:
         rays, views = camera.rays(m), [View.of_camera(camera)]
+        hits = meshes.trace(rays) if meshes else None          # occluding meshes cut the rays
+        t_max = hits.t if hits is not None and meshes.occludes else None
         if args.frames:  # keep the last frame only (each holds its images) and the summaries
             summaries = []
             for _ in range(args.frames):
-                frame = renderer.frame(rays, views)
+                frame = renderer.frame(rays, views, t_max=t_max)
                 summaries.append(frame.summary())
         else:
-            frames = renderer.converge(rays, views)
+            frames = renderer.converge(rays, views, t_max=t_max)
             frame, summaries = frames[-1], [f.summary() for f in frames]
             del frames
-        save_image(args.output, frame.output.image(camera.width, camera.height))
+        image = frame.output.image(camera.width, camera.height)
+        if hits is not None:
+            image = compose(image, *(a[0] for a in hits.images(1, (camera.width, camera.height))))
+        save_image(args.output, image)
     last = summaries[-1]
     print(f"{args.output}: {len(summaries)} frames, {last['working_set_bricks']} bricks in the "
           f"working set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "

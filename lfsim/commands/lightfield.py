@@ -54,6 +54,10 @@ def add_parser(sub) -> None:
     g.add_argument("--cursor-size", type=float, default=0.06, help="cursor arm length, metres")
     g.add_argument("--overlay-depth", action="store_true",
                    help="the overlay's depth clips the volume (default: it shines through)")
+    g.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
+                   help="surface mesh (OBJ, PLY, STL, GLB, glTF) drawn in every view, repeatable; "
+                   "options frame=display|model, color=R,G,B, opacity=A, occludes=yes|no, "
+                   "scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
     g = p.add_argument_group("renderer")
     g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
     g.add_argument("--voxels-per-pixel", type=float, default=1.0,
@@ -130,6 +134,7 @@ def run(args) -> None:
     from ..display_model.contact_sheet import contact_sheet, save_png
     from ..display_model.exr import write_lightfield
     from ..display_model.lightfield import LightFieldRenderer, parse_views
+    from ..display_model.meshes import parse_mesh_spec
     from ..display_model.overlays import Overlay, cursor
     from ..display_model.provenance import RenderRecord
     from ..renderer.raycaster import RenderSettings
@@ -144,6 +149,7 @@ def run(args) -> None:
     display = load_display(args.display, h=args.h, phi=args.phi, fov=args.fov)
     views = None if args.views is None else parse_views(args.views, display.projector_count)
     tf = load_tf(args.tf)
+    meshes = [parse_mesh_spec(spec) for spec in args.mesh]   # loaded (and checked) before rendering
     store = BrickStore(args.store)
     placement = resolve_placement(store, display, args.position, args.rotation, args.scale)
     overlay = None if args.cursor is None else Overlay(cursor(args.cursor, size=args.cursor_size))
@@ -153,7 +159,7 @@ def run(args) -> None:
     with LightFieldRenderer(store, display, tf, placement=placement, views=views,
                             resolution=args.size, settings=settings, working_set=ws,
                             culling=not args.no_culling, overlay=overlay,
-                            overlay_depth=args.overlay_depth) as r:
+                            overlay_depth=args.overlay_depth, meshes=meshes) as r:
         if args.frames:
             outs = [r.frame() for _ in range(args.frames)]
             lf = outs[-1]
@@ -164,11 +170,13 @@ def run(args) -> None:
     if not lf.in_view:
         print(f"lfsim: warning: the model ({placement!r}) is outside every projector's view; "
               "the images are empty (move it with --position/--scale)", file=sys.stderr)
-    cursor_note = None if args.cursor is None else (
-        f"cursor at {tuple(args.cursor)} m, arms {args.cursor_size:g} m"
-        f"{', depth clips the volume' if args.overlay_depth else ''}")
+    overlays = None if args.cursor is None and not meshes else {   # JSON, not prose
+        "cursor": None if args.cursor is None else {"position_m": list(args.cursor),
+                                                    "size_m": args.cursor_size,
+                                                    "depth_clips_volume": args.overlay_depth},
+        "meshes": [mesh.to_dict() for mesh in meshes]}
     record = RenderRecord.of(store, placement, tf, settings, ws, culling=not args.no_culling,
-                             frames=len(lf.frames), overlay=cursor_note)
+                             frames=len(lf.frames), overlay=overlays)
     write_lightfield(args.output, lf.images, display, lf.views, render=record,
                      extra={"backend": backend.current(), "tf_spec": args.tf},
                      dtype="float16" if args.half else "float32")

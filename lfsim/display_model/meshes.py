@@ -1,4 +1,4 @@
-"""Surface meshes (OBJ, PLY, STL, GLB/glTF, loaded with trimesh) composited with the volume by depth.
+"""Surface meshes (OBJ, PLY, STL, GLB/glTF; loaded by trimesh) drawn with the volume by depth.
 
 An implant, a segmentation surface or a pointer inside a CT: a :class:`MeshOverlay` is a triangle
 mesh with a colour, an opacity and one choice, per mesh, of how it meets the volume:
@@ -314,7 +314,7 @@ def mesh_set(meshes, placement: Placement | None = None) -> MeshSet | None:
     return MeshSet(meshes, placement) if meshes else None
 
 
-# -- the command line's --mesh FILE[:key=value...] ---------------------------------------------------
+# -- the command line's --mesh FILE[:key=value...] ----------------------------------------------
 _SPEC_KEYS = ("frame", "color", "opacity", "occludes", "scale", "translate")
 
 
@@ -364,7 +364,7 @@ def _numbers(text: str, n: int) -> tuple:
     return v
 
 
-# -- tracing -----------------------------------------------------------------------------------------
+# -- tracing ------------------------------------------------------------------------------------
 def _trace(mi, scene, table, occludes, o, d, overlay: Overlay):
     """Follow up to ``overlay.layers`` surfaces per ray: shine-through ones are composited front
     to back into ``front``; the first occluding one ends the ray (its RGBA and distance)."""

@@ -39,7 +39,8 @@ class RenderRecord:
     placement : Placement. tf : TransferFunction. store_path : the store as the renderer was given
     it. store_digest : the store manifest's ``content_digest`` (SHA-256 hex). renderer : ``{'settings':
     RenderSettings fields, 'working_set': WorkingSetSettings fields, 'culling': bool, 'frames':
-    int, 'overlay': None or a description}``. version : the lfsim that rendered it.
+    int, 'overlay': None or a JSON table of the cursor and meshes}``. version : the lfsim that
+    rendered it.
     """
 
     placement: Placement
@@ -51,7 +52,7 @@ class RenderRecord:
 
     @classmethod
     def of(cls, store, placement, tf, settings, working_set, *, culling: bool = True,
-           frames: int = 0, overlay: str | None = None) -> RenderRecord:
+           frames: int = 0, overlay: dict | str | None = None) -> RenderRecord:
         """The record of a render of ``store`` (a :class:`BrickStore`) with these settings
         (``RenderSettings``, ``WorkingSetSettings``)."""
         from .. import __version__

@@ -15,6 +15,11 @@ the predicted one.
 To share the light field's renderer, take it from the light-field render process:
 ``LightFieldRenderer(store, display, tf, placement=...).renderer``
 (:mod:`lfsim.display_model.lightfield`).
+
+Surface meshes (:mod:`lfsim.display_model.meshes`) drawn in the light field are drawn here too:
+``ideal_views(..., meshes=lfr.meshes)`` traces them along the eye's rays, cuts the volume at
+occluding ones and lays shine-through ones over it, as the projectors' images do. (The Mitsuba
+prediction needs no mesh: it sees the projector images, which contain it.)
 """
 
 from __future__ import annotations
@@ -69,7 +74,7 @@ def eye_rays(cameras: Sequence[EyeCamera], screen_size: tuple[float, float], mod
 
 
 def ideal_views(renderer, cameras: Sequence[EyeCamera], screen_size: tuple[float, float], *,
-                max_frames: int = 100) -> np.ndarray:
+                max_frames: int = 100, meshes=None) -> np.ndarray:
     """What a perfect display shows each eye: ``(K, H, W, 3)`` float32 linear RGB.
 
     Parameters
@@ -81,6 +86,8 @@ def ideal_views(renderer, cameras: Sequence[EyeCamera], screen_size: tuple[float
         Eyes of one resolution and field of view.
     screen_size : (width, height)
         Screen size in metres (``Display.screen_size``); pixels whose ray misses the screen are 0.
+    meshes : MeshSet, optional
+        Surface meshes in display metres (e.g. ``LightFieldRenderer.meshes``), composited by depth.
 
     Returns
     -------
@@ -91,8 +98,14 @@ def ideal_views(renderer, cameras: Sequence[EyeCamera], screen_size: tuple[float
     cams = list(cameras)
     rays, views = eye_rays(cams, screen_size, renderer.module)
     W, H = cams[0].resolution
-    frames = renderer.converge(rays, views, max_frames=max_frames)
-    rgba = frames[-1].output.image(W, H * len(cams)).reshape(len(cams), H, W, 4)
+    if meshes:
+        from ..display_model.meshes import render_view
+
+        rgba = render_view(renderer, rays, views, meshes, max_frames=max_frames)[0]
+        rgba = rgba.reshape(len(cams), H, W, 4)
+    else:
+        frames = renderer.converge(rays, views, max_frames=max_frames)
+        rgba = frames[-1].output.image(W, H * len(cams)).reshape(len(cams), H, W, 4)
     masks = np.stack([screen_mask(c, screen_size) for c in cams])
     return np.where(masks[..., None], rgba[..., :3], 0.0).astype(np.float32)
 

@@ -201,7 +201,7 @@ def test_compose_is_front_over_volume_over_occluder():
         compose(v, f[..., :3], o)
 
 
-# -- files ------------------------------------------------------------------------------------------
+# -- files -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".glb", ".gltf"])
 def test_every_format_round_trips(tmp_path, suffix):
     src = _box((0.1, -0.2, 0.3), (0.2, 0.1, 0.05))
@@ -265,7 +265,7 @@ def test_parse_mesh_spec(tmp_path):
             parse_mesh_spec(f"{path}:{bad}")
 
 
-# -- the light field: Eq. 1 -------------------------------------------------------------------------
+# -- the light field: Eq. 1 ------------------------------------------------------------------------
 def test_light_field_puts_a_sphere_where_eq1_says(slab_store):
     """A small sphere centred at Q (z > 0): in projector k's image it appears around the pixel
     whose Eq. 1 ray passes through Q. Independently of the ray generator, at h = 1 (SPEC §2):
@@ -300,3 +300,70 @@ def test_light_field_puts_a_sphere_where_eq1_says(slab_store):
         assert abs(ci - i_exp) < 0.5 and abs(cj - j_exp) < 0.5, (v, ci, cj, i_exp, j_exp)
         centres.append(ci)
     assert abs(centres[0] - centres[1]) > 2                     # parallax: the views differ
+
+
+# -- the observer's ideal view ---------------------------------------------------------------------
+def test_ideal_view_draws_the_mesh_along_the_eye_rays(slab_store, m):
+    """An occluding box in front of the slab, seen by an eye: the ideal view is the mesh colour
+    where the eye's ray (its own pinhole, independent of the display) meets the box, inside the
+    screen; elsewhere it equals the ideal view without the mesh."""
+    from lfsim.observer.eye import EyeCamera
+    from lfsim.observer.ideal import ideal_views, screen_mask
+
+    display = Display.preset("small")
+    eye = EyeCamera(position=(0.2, 0.05, 1.5), resolution=(96, 54))
+    box = MeshOverlay(_box((0.02, 0.0, 0.2), (0.12, 0.08, 0.02)), color=GREEN)
+    geometry = VolumeGeometry.centred(slab_store.layout.shape, (1, 1, 1), 0.5)
+    with VolumeRenderer(slab_store, OPAQUE_RED, geometry, module=m) as r:
+        plain = ideal_views(r, [eye], display.screen_size)[0]
+        got = ideal_views(r, [eye], display.screen_size, meshes=MeshSet([box]))[0]
+    d = eye.ray_directions(display.screen_size)
+    o = np.array(eye.position)
+    t_face = (0.21 - o[2]) / d[..., 2]                          # front face z = 0.21
+    p = o + t_face[..., None] * d
+    inside = (np.abs(p[..., 0] - 0.02) < 0.059) & (np.abs(p[..., 1]) < 0.039)
+    inside &= screen_mask(eye, display.screen_size)
+    shade = AMBIENT + (1 - AMBIENT) * np.abs(d[..., 2])
+    assert inside.sum() > 10
+    np.testing.assert_allclose(got[inside], np.outer(shade[inside], GREEN), rtol=1e-4)
+    far = (np.abs(p[..., 0] - 0.02) > 0.07) | (np.abs(p[..., 1]) > 0.05)
+    assert far.sum() > 10 and plain[far].max() > 0.5            # the slab shows beside it
+    np.testing.assert_allclose(got[far], plain[far], atol=1e-6)
+
+
+# -- the command line ------------------------------------------------------------------------------
+def test_render_and_lightfield_commands_draw_meshes(slab_store, tmp_path, capsys):
+    import json
+
+    import OpenEXR
+
+    from lfsim.cli import main
+    from lfsim.display_model.exr import read_lightfield
+
+    mesh = tmp_path / "plate.stl"
+    _box((0, 0, 0), (300, 300, 50)).export(mesh)              # millimetres
+    spec = f"{mesh}:scale=0.001:translate=0,0,0.5:color=0,1,0"
+    out = tmp_path / "r.exr"
+    assert main(["render", str(slab_store.path), "-o", str(out), "--size", "48x32",
+                 "--eye", "0,0,2", "--fov", "30", "--tf", "moderately_opaque",
+                 "--mesh", spec]) == 0
+    rgba = OpenEXR.File(str(out)).channels()["RGBA"].pixels
+    d = CAMERA.directions_numpy()
+    shade = AMBIENT + (1 - AMBIENT) * np.abs(d[16, 24, 2])
+    np.testing.assert_allclose(rgba[16, 24], (0, shade, 0, 1), atol=1e-5)   # the plate, in front
+    lf = tmp_path / "lf.exr"
+    assert main(["lightfield", str(slab_store.path), "--display", "small", "-o", str(lf),
+                 "--size", "16x12", "--views", "3", "--frames", "1", "--mesh", spec]) == 0
+    images, _, _, headers = read_lightfield(lf)
+    assert images[0][..., 1].max() > 0.5                       # green in the view
+    record = json.loads(headers[0]["lfsim.render"])["renderer"]["overlay"]
+    assert record["cursor"] is None and record["meshes"][0]["source"] == str(mesh)
+    assert record["meshes"][0]["transform"][2][3] == 0.5 and record["meshes"][0]["occludes"]
+    capsys.readouterr()
+    assert main(["render", str(slab_store.path), "-o", str(out), "--mesh",
+                 f"{mesh}:colour=1,0,0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lfsim: error: --mesh") and err.count("\n") == 1
+    assert main(["render", str(slab_store.path), "-o", str(out), "--mesh",
+                 str(tmp_path / "missing.obj")]) == 2
+    assert "not found" in capsys.readouterr().err
