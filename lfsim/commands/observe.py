@@ -369,6 +369,8 @@ def _observe(args, eyes, out: Path) -> dict:
             lf_renderer = LightFieldRenderer(inp.store, display, inp.tf, placement=inp.placement,
                                              resolution=size, settings=settings, working_set=ws,
                                              culling=culling)
+            from ..display_model.meshes import meshes_from_record
+            meshes = meshes_from_record(rec, inp.placement)     # as the light field drew them
             if images is None:
                 lf = lf_renderer.converge()
                 images = lf.images
@@ -390,7 +392,8 @@ def _observe(args, eyes, out: Path) -> dict:
             if lf_renderer is not None:
                 from ..observer.ideal import ideal_views
 
-                ideal = ideal_views(lf_renderer.renderer, [cam], display.screen_size)[0]
+                ideal = ideal_views(lf_renderer.renderer, [cam], display.screen_size,
+                                    meshes=meshes)[0]
                 entry["files"] += _save_rgb(out, f"eye_{k:02d}_ideal", ideal)
                 if ideal.max() > 0:
                     entry.update(eye_metrics(view, ideal, cam, display.screen_size,

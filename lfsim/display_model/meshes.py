@@ -306,6 +306,23 @@ def render_view(renderer, rays, views, meshes: MeshSet | None, *, frames: int = 
     return image, out
 
 
+def meshes_from_record(record, placement: Placement | None) -> MeshSet | None:
+    """The meshes a light field was rendered with, from its :class:`.provenance.RenderRecord`
+    (``renderer.overlay.meshes``, as :meth:`MeshOverlay.to_dict` wrote them), re-loaded from their
+    files; ``None`` when the record has none. So ``lfsim observe`` draws them in the ideal view."""
+    overlay = (record.renderer.get("overlay") if record is not None else None) or {}
+    specs = overlay.get("meshes", []) if isinstance(overlay, dict) else []
+    out = []
+    for d in specs:
+        if not isinstance(d, dict) or not isinstance(d.get("source"), str):
+            raise LfsimError(f"the light field's render record holds a mesh without a file "
+                             f"({d!r}); re-render it with lfsim lightfield --mesh FILE")
+        out.append(MeshOverlay(d["source"], frame=d.get("frame", "display"),
+                               transform=d.get("transform"), color=tuple(d.get("color", (1, 1, 1))),
+                               opacity=d.get("opacity", 1.0), occludes=d.get("occludes", True)))
+    return mesh_set(out, placement)
+
+
 def mesh_set(meshes, placement: Placement | None = None) -> MeshSet | None:
     """``None`` for no meshes, a :class:`MeshSet` as it is, else a new one from the sequence."""
     if meshes is None or isinstance(meshes, MeshSet):

@@ -332,17 +332,18 @@ def test_ideal_view_draws_the_mesh_along_the_eye_rays(slab_store, m):
 
 
 # -- the command line ------------------------------------------------------------------------------
-def test_render_and_lightfield_commands_draw_meshes(slab_store, tmp_path, capsys):
-    import json
+def _plate(tmp_path):
+    mesh = tmp_path / "plate.stl"
+    _box((0, 0, 0), (300, 300, 50)).export(mesh)              # millimetres
+    return mesh, f"{mesh}:scale=0.001:translate=0,0,0.5:color=0,1,0"
 
+
+def test_render_command_draws_meshes(slab_store, tmp_path, capsys):
     import OpenEXR
 
     from lfsim.cli import main
-    from lfsim.display_model.exr import read_lightfield
 
-    mesh = tmp_path / "plate.stl"
-    _box((0, 0, 0), (300, 300, 50)).export(mesh)              # millimetres
-    spec = f"{mesh}:scale=0.001:translate=0,0,0.5:color=0,1,0"
+    mesh, spec = _plate(tmp_path)
     out = tmp_path / "r.exr"
     assert main(["render", str(slab_store.path), "-o", str(out), "--size", "48x32",
                  "--eye", "0,0,2", "--fov", "30", "--tf", "moderately_opaque",
@@ -351,14 +352,6 @@ def test_render_and_lightfield_commands_draw_meshes(slab_store, tmp_path, capsys
     d = CAMERA.directions_numpy()
     shade = AMBIENT + (1 - AMBIENT) * np.abs(d[16, 24, 2])
     np.testing.assert_allclose(rgba[16, 24], (0, shade, 0, 1), atol=1e-5)   # the plate, in front
-    lf = tmp_path / "lf.exr"
-    assert main(["lightfield", str(slab_store.path), "--display", "small", "-o", str(lf),
-                 "--size", "16x12", "--views", "3", "--frames", "1", "--mesh", spec]) == 0
-    images, _, _, headers = read_lightfield(lf)
-    assert images[0][..., 1].max() > 0.5                       # green in the view
-    record = json.loads(headers[0]["lfsim.render"])["renderer"]["overlay"]
-    assert record["cursor"] is None and record["meshes"][0]["source"] == str(mesh)
-    assert record["meshes"][0]["transform"][2][3] == 0.5 and record["meshes"][0]["occludes"]
     capsys.readouterr()
     assert main(["render", str(slab_store.path), "-o", str(out), "--mesh",
                  f"{mesh}:colour=1,0,0"]) == 2
@@ -367,3 +360,29 @@ def test_render_and_lightfield_commands_draw_meshes(slab_store, tmp_path, capsys
     assert main(["render", str(slab_store.path), "-o", str(out), "--mesh",
                  str(tmp_path / "missing.obj")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_lightfield_and_observe_commands_draw_meshes(slab_store, tmp_path):
+    """About 40 s on 2 cores with a cold kernel cache (the observer compiles its kernels)."""
+    import json
+
+    import OpenEXR
+
+    from lfsim.cli import main
+    from lfsim.display_model.exr import read_lightfield
+
+    mesh, spec = _plate(tmp_path)
+    lf = tmp_path / "lf.exr"
+    assert main(["lightfield", str(slab_store.path), "--display", "small", "-o", str(lf),
+                 "--size", "16x12", "--frames", "1", "--mesh", spec]) == 0
+    images, _, _, headers = read_lightfield(lf)
+    assert images[3][..., 1].max() > 0.5                       # green in a view
+    record = json.loads(headers[0]["lfsim.render"])["renderer"]["overlay"]
+    assert record["cursor"] is None and record["meshes"][0]["source"] == str(mesh)
+    assert record["meshes"][0]["transform"][2][3] == 0.5 and record["meshes"][0]["occludes"]
+    # observe redraws the recorded mesh in the ideal view (the prediction sees it in the images)
+    assert main(["observe", str(lf), "--store", str(slab_store.path), "--eye", "0,0,1.5",
+                 "-o", str(tmp_path / "eyes"), "--size", "32x18", "--no-flip"]) == 0
+    ideal = OpenEXR.File(str(tmp_path / "eyes" / "eye_00_ideal.exr")).channels()["RGBA"].pixels
+    assert ideal[9, 16, 1] > 0.5 and ideal[9, 16, 0] < 0.05     # the green plate, centre
