@@ -1,40 +1,39 @@
-"""Readers for self-describing volume files: NRRD, NIfTI, TIFF stacks, VTK (.vtk, .vti), SLC.
+"""Readers for self-describing volume files: NRRD, NIfTI, TIFF stacks, SLC (VTK's own files are
+read by VTK: :mod:`.vtk_source`).
 
-Each reader takes shape, dtype, byte order and spacing from the file's header (``spacing=``
-overrides it) and reads regions without loading the volume where the format allows:
+Each reader takes shape, dtype, byte order, spacing, unit and orientation from the file's header
+(``spacing=`` overrides it; conventions in :mod:`.orientation`) and reads regions without loading
+the volume where the format allows:
 
 ========  ========================================================================================
-NRRD      raw: ``pread`` reads (attached, detached, or a ``data file: fmt min max step`` series);
-          gzip/bzip2: streamed (sequential z order is cheap, going back restarts); ascii: loaded
+NRRD      header by pynrrd (``nrrd.read_header``); raw: ``pread`` reads (attached, detached, or a
+          ``data file: fmt min max step`` series); gzip/bzip2: streamed (sequential z order is
+          cheap, going back restarts); ascii: loaded by ``nrrd.read`` (in-memory limit applies)
 NIfTI     nibabel's array proxy (no memory map); array axes (i, j, k) read as (z, y, x) = (k, j, i)
 TIFF      one 2D page per z-slice; contiguous uncompressed stacks read with ``pread``, others per
-          page; a stack with fewer pages than its metadata declares, or cut off, is refused
-.vtk      legacy STRUCTURED_POINTS; BINARY (big-endian) read with ``pread``, ASCII loaded
-.vti      XML ImageData, one piece, point scalars; raw or base64, inline or appended, plain or
-          zlib/lzma compressed: only the compressed blocks overlapping a region are inflated;
-          raw appended data read with ``pread``
-.slc      run-length encoded 8-bit slices, read whole, indexed at open, decoded per slice (LRU)
+          page; a stack with fewer pages than its metadata declares, or cut off, is refused.
+          Spacing: x/y from OME ``PhysicalSize*``, else the resolution tags (pixels per unit;
+          inch and centimetre become millimetres, ImageJ's ``unit`` names a unitless one); z
+          from OME ``PhysicalSizeZ`` or ImageJ ``spacing``, else equal to x (cubic voxels)
+.slc      run-length encoded 8-bit slices, read whole, indexed at open, decoded per slice (LRU);
+          no library reads SLC, so this reader is lfsim's own
 ========  ========================================================================================
 """
 
 from __future__ import annotations
 
-import base64
 import bz2
 import contextlib
 import functools
 import gzip
-import lzma
-import mmap
-import os
 import re
 import threading
-import zlib
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import LfsimError
+from .orientation import check_orientation, nifti_orientation, normalise_unit, nrrd_orientation
 from .raw import ArraySource, FileArray, FileSource, RawSource, check_spacing, default_name, \
     file_errors, settle_dtype
 from .source import check_input, check_shape
@@ -57,8 +56,38 @@ def _retag(src: FileSource, fmt: str) -> FileSource:
 
 
 # -- NRRD ------------------------------------------------------------------------------------
+#: NRRD type names (NRRD0005 spec) -> NumPy type codes ("block" is not a number)
+_NRRD_TYPES = {name: code for code, names in {
+    "i1": "signed char,int8,int8_t", "u1": "uchar,unsigned char,uint8,uint8_t",
+    "i2": "short,short int,signed short,signed short int,int16,int16_t",
+    "u2": "ushort,unsigned short,unsigned short int,uint16,uint16_t",
+    "i4": "int,signed int,int32,int32_t", "u4": "uint,unsigned int,uint32,uint32_t",
+    "i8": "longlong,long long,long long int,signed long long,signed long long int,int64,int64_t",
+    "u8": "ulonglong,unsigned long long,unsigned long long int,uint64,uint64_t",
+    "f4": "float", "f8": "double"}.items() for name in names.split(",")}
+
+
+def _nrrd_dtype(path, h) -> np.dtype:
+    """The stored dtype an NRRD header declares (``type`` and ``endian``)."""
+    code = _NRRD_TYPES.get(str(h.get("type", "")).strip().lower())
+    if code is None:
+        raise LfsimError(f"{path}: NRRD type {h.get('type')!r} is not a number type lfsim reads")
+    order = {"big": ">", "little": "<"}.get(str(h.get("endian", "little")).lower(), "<")
+    return np.dtype((order if code[1] != "1" else "|") + code)
+
+
 def open_nrrd(path, *, spacing=None) -> FileSource:
     """A ``.nrrd`` / ``.nhdr`` file (3D, scalar)."""
+    src, h = _open_nrrd(path, spacing)
+    direction, src.space = nrrd_orientation(h, str(path))
+    src.orientation = check_orientation(direction, str(path))
+    units = [normalise_unit(u) for u in h.get("space units", [])]
+    src.unit = units[0] if units and all(u == units[0] for u in units) else None
+    return src
+
+
+def _open_nrrd(path, spacing) -> tuple[FileSource, dict]:
+    """The NRRD source and its header."""
     import nrrd
     path = Path(path)
     with file_errors(path, "NRRD"), open(path, "rb") as fh:
@@ -66,7 +95,7 @@ def open_nrrd(path, *, spacing=None) -> FileSource:
         for _ in range(int(h.get("line skip", h.get("lineskip", 0)))):
             fh.readline()
         start = fh.tell()
-        stored = nrrd.reader._determine_datatype(h)
+        stored = _nrrd_dtype(path, h)
         sizes, enc = [int(n) for n in h["sizes"]], h["encoding"].lower()
     if len(sizes) != 3:
         raise LfsimError(f"{path}: NRRD has {len(sizes)} axes (sizes {sizes}); lfsim reads 3D "
@@ -85,14 +114,17 @@ def open_nrrd(path, *, spacing=None) -> FileSource:
         src = RawSource(files, shape, stored.newbyteorder("="), byte_order=order, offset=skip,
                         spacing=override_or(spacing, sp), trailing_ok=files == [path])
         src.path, src.name = path, default_name(path)
-        return _retag(src, "nrrd")
+        return _retag(src, "nrrd"), h
     if enc in ("gzip", "gz", "bzip2", "bz2") and len(files) == 1 and skip >= 0:
         return CompressedNrrdSource(path, files[0], start if files == [path] else 0, skip, enc,
-                                    shape, stored, override_or(spacing, sp))
+                                    shape, stored, override_or(spacing, sp)), h
+    from .vtk_source import check_in_memory
+
+    check_in_memory(path, int(np.prod(shape)) * stored.itemsize, f"{enc} NRRD")
     with file_errors(path, "NRRD"):
         data, _ = nrrd.read(str(path), index_order="C")
     return _retag(ArraySource(data, spacing=override_or(spacing, sp), name=default_name(path),
-                              path=path), "nrrd")
+                              path=path), "nrrd"), h
 
 
 def override_or(override, header):
@@ -163,6 +195,9 @@ class NiftiSource(FileSource):
             img = nib.load(str(path), keep_file_open=True, mmap=False)
             proxy, zooms = img.dataobj, img.header.get_zooms()
             stored = img.get_data_dtype()
+            self.unit = normalise_unit(img.header.get_xyzt_units()[0])
+            self.orientation = check_orientation(nifti_orientation(img.affine, zooms), str(path))
+            self.space = "RAS"  # nibabel's affine maps voxels to RAS+ (scanner or template)
             if getattr(proxy, "slope", 1.0) != 1.0 or getattr(proxy, "inter", 0.0) != 0.0:
                 stored = np.dtype(np.float32)
         if len(img.shape) < 3 or any(n != 1 for n in img.shape[3:]):
@@ -201,7 +236,8 @@ class TiffSource(FileSource):
             if len(tif.series) == 1 and series.dataoffset is not None and series.size == \
                     len(pages) * first.size:
                 self._mm = FileArray(path, stored, (len(pages),) + first.shape, series.dataoffset)
-        _setup(self, path, "tiff", (len(pages),) + first.shape, stored, (1.0, 1.0, 1.0), spacing)
+            sp, self.unit = _tiff_spacing(tif, first)
+        _setup(self, path, "tiff", (len(pages),) + first.shape, stored, sp, spacing)
 
     def _read(self, z, y, x):
         with file_errors(self.path, "TIFF"):
@@ -210,6 +246,35 @@ class TiffSource(FileSource):
             with self._lock:
                 pages = [self._pages[k].asarray() for k in range(z.start, z.stop)]
             return np.stack([p[y, x] for p in pages])
+
+
+_RESUNIT_MM = {2: 25.4, 3: 10.0}  # TIFF ResolutionUnit inch, centimetre -> millimetres
+
+
+def _tiff_spacing(tif, page) -> tuple[tuple[float, float, float], str | None]:
+    """``((x, y, z) spacing, unit)`` from a TIFF's metadata (module docstring)."""
+    import tifffile
+
+    if tif.ome_metadata:
+        with contextlib.suppress(Exception):  # malformed OME-XML: fall back to the tags
+            px = tifffile.xml2dict(tif.ome_metadata)["OME"]["Image"]
+            px = (px[0] if isinstance(px, list) else px)["Pixels"]
+            if "PhysicalSizeX" in px:
+                sx = float(px["PhysicalSizeX"])
+                sp = (sx, float(px.get("PhysicalSizeY", sx)), float(px.get("PhysicalSizeZ", sx)))
+                return sp, normalise_unit(px.get("PhysicalSizeXUnit", "µm"))
+    rx, ry = page.get_resolution()
+    unit_mm = _RESUNIT_MM.get(int(page.resolutionunit))
+    ij = tif.imagej_metadata or {}
+    if unit_mm is not None:
+        sx, sy, unit = unit_mm / rx, unit_mm / ry, "millimeter"
+    elif (rx, ry) != (1, 1) or "spacing" in ij:
+        sx, sy, unit = 1 / rx, 1 / ry, normalise_unit(ij.get("unit"))
+    else:
+        return (1.0, 1.0, 1.0), None
+    sz = float(ij.get("spacing", sx)) * (unit_mm if unit_mm is not None and "spacing" in ij
+                                         else 1.0)
+    return (float(sx), float(sy), sz), unit
 
 
 @contextlib.contextmanager
@@ -248,241 +313,6 @@ def _check_tiff_complete(path, tif, pages, complaints) -> None:
                f"page {short[0]}'s pixels run past the end of the file ({size} bytes)" if short
                else f"its page chain is broken ({broken[0]})")
         raise LfsimError(f"{path}: TIFF stack is truncated or corrupt: {why}; copy the file again")
-
-
-# -- legacy VTK ------------------------------------------------------------------------------
-_VTK_TYPES = {"unsigned_char": "u1", "char": "i1", "signed_char": "i1", "short": "i2",
-              "unsigned_short": "u2", "int": "i4", "unsigned_int": "u4", "long": "i8",
-              "unsigned_long": "u8", "float": "f4", "double": "f8"}
-
-
-def open_vtk(path, *, spacing=None) -> FileSource:
-    """A legacy ``.vtk`` STRUCTURED_POINTS file with one point scalar (BINARY or ASCII)."""
-    path, f = Path(path), {}
-    with file_errors(path, "legacy VTK"), open(path, "rb") as fh:
-        head = [fh.readline().decode("latin-1").strip() for _ in range(2)]  # version, title
-        while "LOOKUP_TABLE" not in f:
-            line = fh.readline()
-            if not line:
-                raise LfsimError(f"{path}: VTK header ends before LOOKUP_TABLE; the file is "
-                                 "truncated or not STRUCTURED_POINTS point scalars")
-            words = line.decode("latin-1").split()
-            if words:  # keyword lines; the format line is a lone BINARY or ASCII
-                f[words[0].upper()] = words[1:] or words[0].upper()
-        start = fh.tell()
-    if not head[0].startswith("# vtk DataFile") or f.get("DATASET") != ["STRUCTURED_POINTS"]:
-        raise LfsimError(f"{path}: not a legacy VTK STRUCTURED_POINTS file (DATASET "
-                         f"{f.get('DATASET')}); convert it to .vti or .nrrd")
-    scalars = f.get("SCALARS", [])
-    if "POINT_DATA" not in f or len(f.get("DIMENSIONS", ())) != 3 or len(scalars) < 2 \
-            or scalars[2:] not in ([], ["1"]) or scalars[1] not in _VTK_TYPES:
-        raise LfsimError(f"{path}: VTK file needs DIMENSIONS and one-component POINT_DATA SCALARS "
-                         f"of a numeric type (got SCALARS {f.get('SCALARS')})")
-    nx, ny, nz = _numbers(path, "DIMENSIONS", f["DIMENSIONS"], int)
-    sp = check_spacing(_numbers(path, "SPACING", f.get("SPACING", f.get("ASPECT_RATIO", [1, 1, 1])),
-                                float), str(path))
-    check_shape((nz, ny, nx), str(path))
-    stored = np.dtype(">" + _VTK_TYPES[f["SCALARS"][1]])
-    if f.get("BINARY"):  # legacy binary is always big-endian
-        src = RawSource(path, (nz, ny, nx), stored.newbyteorder("="), byte_order="big",
-                        offset=start, spacing=override_or(spacing, sp), trailing_ok=True)
-        return _retag(src, "vtk")
-    with file_errors(path, "legacy VTK"), open(path, "rb") as fh:
-        fh.seek(start)
-        values = _ascii_values(fh.read(), stored)[:nx * ny * nz]
-    if values.size != nx * ny * nz:
-        raise LfsimError(f"{path}: ASCII VTK holds {values.size} values, DIMENSIONS need "
-                         f"{nx * ny * nz}; the file is truncated")
-    src = ArraySource(values.reshape(nz, ny, nx), spacing=override_or(spacing, sp),
-                      name=default_name(path), path=path)
-    return _retag(src, "vtk")
-
-
-def _numbers(path, key: str, words, kind) -> tuple:
-    """Three header numbers, or a one-line error naming the key."""
-    try:
-        values = tuple(kind(w) for w in words)
-    except ValueError:
-        values = ()
-    if len(values) != 3:
-        raise LfsimError(f"{path}: VTK {key} {' '.join(map(str, words))!r} is not three "
-                         f"{'integers' if kind is int else 'numbers'}; fix the header")
-    return values
-
-
-def _ascii_values(text: bytes, dtype: np.dtype) -> np.ndarray:
-    """Whitespace-separated numbers as a 1D array of ``dtype`` (native order)."""
-    kind = float if dtype.kind == "f" else int
-    return np.array([kind(v) for v in text.split()], dtype=dtype.newbyteorder("="))
-
-
-# -- VTK XML ImageData -----------------------------------------------------------------------
-_VTI_TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "i4",
-              "UInt32": "u4", "Int64": "i8", "UInt64": "u8", "Float32": "f4", "Float64": "f8"}
-_INFLATE = {"vtkZLibDataCompressor": zlib.decompress, "vtkLZMADataCompressor": lzma.decompress}
-
-
-def _attrs(tag: bytes) -> dict:
-    return {k.decode(): v.decode() for k, v in re.findall(rb'(\w+)\s*=\s*"([^"]*)"', tag)}
-
-
-def _tag(buf, name: bytes, start: int = 0, end: int | None = None):
-    m = re.compile(rb"<" + name + rb"\b([^>]*)>").search(buf, start, end or len(buf))
-    return (m, _attrs(m.group(1))) if m else (None, {})
-
-
-class VtiSource(FileSource):
-    """A ``.vti`` file: the point scalar (``Scalars=`` or the first one-component array)."""
-
-    def __init__(self, path, *, spacing=None):
-        # the memory map serves the parse only (closed below): later reads use pread, so a file
-        # cut while it is read is an error, not a SIGBUS
-        with file_errors(path, "VTK XML"), open(path, "rb") as fh:
-            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
-            self._fd = os.open(path, os.O_RDONLY)
-        app = mm.find(b"<AppendedData")
-        end = app if app >= 0 else len(mm)
-        _, top = _tag(mm, b"VTKFile", 0, end)
-        m_img, img = _tag(mm, b"ImageData", 0, end)
-        if top.get("type") != "ImageData" or m_img is None:
-            raise LfsimError(f"{path}: not a VTK XML ImageData file (VTKFile type "
-                             f"{top.get('type')!r})")
-        if len(re.compile(rb"<Piece\b").findall(mm, 0, end)) != 1:
-            raise LfsimError(f"{path}: VTI files with several pieces are not supported; merge them")
-        array, text = self._find_array(path, mm, end)
-        try:
-            e = [int(v) for v in img.get("WholeExtent", "").split()]
-        except ValueError:
-            e = img.get("WholeExtent")
-        if not isinstance(e, list) or len(e) != 6:
-            raise LfsimError(f"{path}: VTI ImageData has no valid WholeExtent (got {e})")
-        shape = (e[5] - e[4] + 1, e[3] - e[2] + 1, e[1] - e[0] + 1)
-        order = ">" if top.get("byte_order") == "BigEndian" else "<"
-        stored = np.dtype(order + _VTI_TYPES[array["type"]])
-        self._hdr = np.dtype(order + ("u8" if top.get("header_type") == "UInt64" else "u4"))
-        self._inflate = _INFLATE.get(top.get("compressor")) if "compressor" in top else None
-        if "compressor" in top and self._inflate is None:
-            raise LfsimError(f"{path}: VTI compressor {top['compressor']} is not supported "
-                             "(zlib and lzma are); rewrite the file with zlib or no compression")
-        self.path, self._need = Path(path), int(np.prod(shape)) * stored.itemsize
-        with file_errors(path, "VTK XML"):
-            self._setup_payload(array, text, mm, app, stored)
-        mm.close()
-        self._block = functools.lru_cache(max(1, _CACHE_BYTES // self._bs))(self._inflate_block)
-        sp = check_spacing(img.get("Spacing", "1 1 1").split(), str(path))
-        _setup(self, path, "vti", shape, stored, sp, spacing)
-
-    def __del__(self):
-        fd = self.__dict__.get("_fd")
-        if fd is not None:
-            os.close(fd)
-
-    @staticmethod
-    def _find_array(path, mm, end):
-        m_pd, pd = _tag(mm, b"PointData", 0, end)
-        stop = mm.find(b"</PointData>", m_pd.end() if m_pd else 0)
-        pos = m_pd.end() if m_pd else end
-        while m_pd is not None:
-            m, a = _tag(mm, b"DataArray", pos, stop if stop >= 0 else end)
-            if m is None:
-                break
-            close = m.end() if m.group(1).endswith(b"/") else mm.find(b"</DataArray>", m.end())
-            if close < 0:
-                raise LfsimError(f"{path}: VTI DataArray is not closed; the file is truncated")
-            pos = close
-            if a.get("Name") == pd.get("Scalars", a.get("Name")) and \
-                    a.get("NumberOfComponents", "1") == "1" and a.get("type") in _VTI_TYPES:
-                return a, (m.end(), close)
-        raise LfsimError(f"{path}: no one-component numeric point scalars in the VTI file "
-                         "(cell data and vectors are not read)")
-
-    def _setup_payload(self, a, text, mm, app, stored):
-        """Set ``self._fetch(off, n)`` (bytes of the decoded payload after its header) and the
-        block table."""
-        fmt, hs = a.get("format", "binary"), self._hdr.itemsize
-        if fmt == "ascii":
-            raw = _ascii_values(mm[text[0]:text[1]], stored).tobytes()
-            self._fetch, self._inflate, self._blocks, self._bs = \
-                (lambda off, n: raw[off:off + n]), None, None, max(len(raw), 1)
-            return
-        if fmt == "appended":
-            m = re.compile(rb"<AppendedData\b([^>]*)>\s*_").search(mm, app)
-            base = m.end() + int(a["offset"])
-            if _attrs(m.group(1)).get("encoding") == "raw":
-                read = lambda off, n: os.pread(self._fd, n, base + off)  # noqa: E731
-            else:
-                read = _b64_reader(_b64_text(mm, base), self._hdr, self._inflate is not None)
-        else:
-            read = _b64_reader(re.sub(rb"\s+", b"", mm[text[0]:text[1]]), self._hdr,
-                               self._inflate is not None)
-        if self._inflate is None:
-            n = int(np.frombuffer(read(0, hs), self._hdr)[0])
-            if n != self._need:
-                raise LfsimError(f"{self.path}: VTI array holds {n} bytes, WholeExtent needs "
-                                 f"{self._need}; the file is inconsistent or truncated")
-            self._fetch, self._blocks, self._bs = (lambda off, k: read(hs + off, k)), None, n
-            return
-        nb = int(np.frombuffer(read(0, hs), self._hdr)[0])
-        h = np.frombuffer(read(0, (3 + nb) * hs), self._hdr).astype(np.int64)
-        self._bs, last, sizes = int(h[1]), int(h[2]) or int(h[1]), h[3:]
-        if nb == 0 or (nb - 1) * self._bs + last != self._need:
-            raise LfsimError(f"{self.path}: VTI compressed blocks hold {(nb - 1) * self._bs + last}"
-                             f" bytes, WholeExtent needs {self._need}; the file is inconsistent")
-        self._blocks = np.concatenate([[0], np.cumsum(sizes)]) + (3 + nb) * hs
-        self._fetch = read
-
-    def _inflate_block(self, i: int) -> bytes:
-        c0, c1 = int(self._blocks[i]), int(self._blocks[i + 1])
-        data = self._fetch(c0, c1 - c0)
-        if len(data) != c1 - c0:
-            raise LfsimError(f"{self.path}: VTI compressed block {i} is cut off; the file is "
-                             "truncated")
-        return self._inflate(data)
-
-    def _bytes(self, a: int, b: int) -> bytes:
-        if self._blocks is None:
-            out = self._fetch(a, b - a)
-        else:
-            first, last = a // self._bs, (b - 1) // self._bs
-            out = b"".join(self._block(i) for i in range(first, last + 1))
-            out = out[a - first * self._bs:b - first * self._bs]
-        if len(out) != b - a:
-            raise LfsimError(f"{self.path}: VTI data ends at byte {a + len(out)} of {self._need}; "
-                             "the file is truncated")
-        return out
-
-    def _read(self, z, y, x):
-        plane = self.shape[1] * self.shape[2] * self.stored_dtype.itemsize
-        with file_errors(self.path, "VTK XML"):
-            buf = self._bytes(z.start * plane, z.stop * plane)
-        return np.frombuffer(buf, self.stored_dtype).reshape(-1, *self.shape[1:])[:, y, x]
-
-
-def _b64_text(mm, base: int) -> bytes:
-    """Base64 text of an appended array: up to the next character outside the alphabet."""
-    m = re.compile(rb"[A-Za-z0-9+/=]*").match(mm, base)
-    return m.group(0)
-
-
-def _b64_reader(text: bytes, hdr: np.dtype, compressed: bool):
-    """``read(off, n)`` over base64 ``text`` holding a header then data, encoded either as two
-    base64 runs (what VTK writes) or as one."""
-    hs = hdr.itemsize
-    nb = int(np.frombuffer(base64.b64decode(text[:12])[:hs], hdr)[0]) if compressed else 0
-    hbytes = (3 + nb) * hs if compressed else hs
-    hchars = 4 * -(-hbytes // 3)
-    if hbytes % 3 and text[hchars - 1:hchars] == b"=":  # header padded => encoded on its own
-        head, body = base64.b64decode(text[:hchars]), text[hchars:]
-        return lambda off, n: (head[off:off + n] if off + n <= hbytes
-                               else _b64_range(body, off - hbytes, n))
-    return lambda off, n: _b64_range(text, off, n)
-
-
-def _b64_range(text: bytes, off: int, n: int) -> bytes:
-    """Bytes ``[off, off+n)`` of the base64 ``text`` decoded, decoding only what covers them."""
-    c0 = 4 * (off // 3)
-    dec = base64.b64decode(text[c0:4 * -(-(off + n) // 3)])
-    return dec[off - 3 * (off // 3):off - 3 * (off // 3) + n]
 
 
 # -- SLC -------------------------------------------------------------------------------------

@@ -5,10 +5,16 @@ Formats, chosen by suffix, else by the file's first bytes (``format=`` forces on
 =======  ===================================  =======  =======================================
 raw      ``.raw .bin .dat`` (shape, dtype,    nifti    ``.nii .nii.gz .hdr .img``
          byte_order required)                 tiff     ``.tif .tiff``
-npy      ``.npy``                             vtk      ``.vtk`` (STRUCTURED_POINTS)
-nrrd     ``.nrrd .nhdr``                      vti      ``.vti``
-zarr     a folder (``.zarr``, OME-Zarr)       slc      ``.slc``
+npy      ``.npy``                             vtk      ``.vtk`` (legacy, read by VTK)
+nrrd     ``.nrrd .nhdr``                      vti/vtr  ``.vti .vtr`` (XML, read by VTK)
+zarr     a folder (``.zarr``, OME-Zarr)       mha      ``.mha .mhd`` (MetaImage, read by VTK)
+slc      ``.slc``
 =======  ===================================  =======  =======================================
+
+Formats a reader must load whole (legacy ``.vtk``, compressed MetaImage, ASCII NRRD) are refused
+above an in-memory limit (4 GiB, ``LFSIM_IN_MEMORY_GIB``); the others are read region by region.
+Every source reports ``spacing`` (x, y, z), ``unit``, ``orientation`` and ``space``
+(:mod:`lfsim.volume.orientation`); ``unit=`` sets the unit when the file has none or a wrong one.
 
 Non-finite values (float volumes only): ``nonfinite='reject'`` (default) raises on the first read
 of a region holding NaN/Inf (``validate=True`` scans the whole volume at open instead, and the
@@ -23,24 +29,30 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from .formats import NiftiSource, SlcSource, TiffSource, VtiSource, open_nrrd, open_vtk
+from .formats import NiftiSource, SlcSource, TiffSource, open_nrrd
+from .orientation import normalise_unit
 from .raw import NpySource, RawSource, check_spacing
 from .source import ValueStats, VolumeSource, check_input
+from .vtk_source import VtkSource
 from .zarr_source import ZarrSource
 
 _SUFFIXES = {".raw": "raw", ".bin": "raw", ".dat": "raw", ".npy": "npy", ".nrrd": "nrrd",
              ".nhdr": "nrrd", ".nii": "nifti", ".hdr": "nifti", ".img": "nifti", ".tif": "tiff",
-             ".tiff": "tiff", ".vtk": "vtk", ".vti": "vti", ".slc": "slc", ".zarr": "zarr"}
+             ".tiff": "tiff", ".vtk": "vtk", ".vti": "vti", ".vtr": "vtr", ".mha": "mha",
+             ".mhd": "mha", ".slc": "slc", ".zarr": "zarr"}
 _MAGIC = [(b"\x93NUMPY", "npy"), (b"NRRD", "nrrd"), (b"II*\0", "tiff"), (b"MM\0*", "tiff"),
-          (b"II+\0", "tiff"), (b"MM\0+", "tiff"), (b"# vtk DataFile", "vtk"), (b"11111", "slc")]
+          (b"II+\0", "tiff"), (b"MM\0+", "tiff"), (b"# vtk DataFile", "vtk"), (b"11111", "slc"),
+          (b"ObjectType = Image", "mha")]
 _READERS = {"npy": NpySource, "nrrd": open_nrrd, "nifti": NiftiSource, "tiff": TiffSource,
-            "vtk": open_vtk, "vti": VtiSource, "slc": SlcSource, "zarr": ZarrSource}
+            "vtk": VtkSource, "vti": VtkSource, "vtr": VtkSource, "mha": VtkSource,
+            "slc": SlcSource, "zarr": ZarrSource}
+_VTK_FORMATS = ("vtk", "vti", "vtr", "mha")
 POLICIES = ("reject", "zero", "clamp")
 
 
 def open_volume(path, *, shape=None, dtype=None, byte_order=None, spacing=None, offset: int = 0,
                 format: str | None = None, nonfinite: str = "reject",
-                validate: bool = False) -> VolumeSource:
+                validate: bool = False, unit: str | None = None) -> VolumeSource:
     """Open a volume file for region reads.
 
     Parameters
@@ -50,9 +62,10 @@ def open_volume(path, *, shape=None, dtype=None, byte_order=None, spacing=None, 
         ``'little'``/``'big'`` (required for multi-byte dtypes), header bytes to skip.
     spacing : ``(x, y, z)`` voxel size overriding the file's (raw files: default 1).
     format : force a reader (``'raw'``, ``'npy'``, ``'nrrd'``, ``'nifti'``, ``'tiff'``,
-        ``'vtk'``, ``'vti'``, ``'slc'``, ``'zarr'``) instead of guessing.
+        ``'vtk'``, ``'vti'``, ``'vtr'``, ``'mha'``, ``'slc'``, ``'zarr'``) instead of guessing.
     nonfinite : ``'reject'``, ``'zero'`` or ``'clamp'`` (module docstring).
     validate : scan the whole volume now and fail early on non-finite values (``'reject'``).
+    unit : length unit of the spacing (``'mm'``, ``'micrometer'``, ...), replacing the file's.
 
     Returns
     -------
@@ -74,11 +87,14 @@ def open_volume(path, *, shape=None, dtype=None, byte_order=None, spacing=None, 
         if given:
             raise LfsimError(f"{path}: {', '.join(given)} apply to raw files only; {fmt} files "
                              "carry them in their header (spacing= may still override)")
-        src = _READERS[fmt](path, spacing=spacing)
-        src._init = ((path,), {"spacing": spacing})       # reopened, not copied, when pickled
+        kw = {"spacing": spacing, **({"kind": fmt} if fmt in _VTK_FORMATS else {})}
+        src = _READERS[fmt](path, **kw)
+        src._init = ((path,), kw)                         # reopened, not copied, when pickled
     else:
         raise LfsimError(f"{path}: unknown format {fmt!r}; use one of raw, "
                          f"{', '.join(_READERS)}")
+    if unit is not None:
+        src.unit = normalise_unit(unit)
     if src.dtype.kind != "f":
         return src
     if validate and nonfinite == "reject":
@@ -101,6 +117,8 @@ def _guess(path: Path, shape) -> str:
     if head.startswith(b"<?xml") or head.startswith(b"<VTKFile"):
         if b'type="ImageData"' in head:
             return "vti"
+        if b'type="RectilinearGrid"' in head:
+            return "vtr"
     if len(head) >= 348 and head[344:347] in (b"n+1", b"ni1"):
         return "nifti"
     if head[:2] == b"\x1f\x8b":
@@ -131,6 +149,7 @@ class NonFiniteFilter(VolumeSource):
         self.inner, self.policy, self._range = inner, policy, None
         self.shape, self.dtype = inner.shape, inner.dtype
         self.spacing, self.name = inner.spacing, inner.name
+        self.unit, self.orientation, self.space = inner.unit, inner.orientation, inner.space
 
     @property
     def path(self):

@@ -2,7 +2,9 @@
 
 A source is a rectilinear scalar volume that is never loaded whole: callers read axis-aligned
 regions. Arrays are ``(z, y, x)`` with ``x`` varying fastest; spacing is given as ``(x, y, z)`` in
-the source's own unit (millimetres for medical data, 1.0 when unknown).
+the source's ``unit`` (1.0 when unknown). ``orientation`` and ``space`` place the array axes in the
+source's world frame (convention in :mod:`lfsim.volume.orientation`: columns of a 3×3 direction
+matrix, RAS+ when ``space == 'RAS'``).
 """
 
 from __future__ import annotations
@@ -36,13 +38,22 @@ class VolumeSource(ABC):
     """A scalar volume read region by region.
 
     Subclasses set ``shape`` (z, y, x), ``dtype`` (one of :data:`SUPPORTED_DTYPES`), ``spacing``
-    (x, y, z) and ``name``, and implement :meth:`_read`.
+    (x, y, z) and ``name``, where the file says so ``unit``, ``orientation`` and ``space``
+    (:mod:`lfsim.volume.orientation`), and implement :meth:`_read`.
     """
 
     shape: tuple[int, int, int]
     dtype: np.dtype
     spacing: tuple[float, float, float] = (1.0, 1.0, 1.0)
     name: str = "volume"
+    unit: str | None = None                       # OME-Zarr/UDUNITS length unit of the spacing
+    orientation: np.ndarray = np.eye(3)           # columns: world directions of array x, y, z
+    space: str | None = None                      # 'RAS' when the world is a patient frame
+
+    @property
+    def spacing_xyz(self) -> tuple[float, float, float]:
+        """Voxel size along x, y, z in :attr:`unit` (the same as :attr:`spacing`)."""
+        return tuple(self.spacing)
 
     # -- reading ---------------------------------------------------------------------------
     def read(self, z: slice, y: slice, x: slice) -> np.ndarray:
@@ -122,7 +133,9 @@ class VolumeSource(ABC):
     def describe(self) -> dict:
         """A JSON-able description (recorded in the store's build parameters)."""
         return {"name": self.name, "type": type(self).__name__, "shape_zyx": list(self.shape),
-                "dtype": self.dtype.name, "spacing_xyz": list(self.spacing)}
+                "dtype": self.dtype.name, "spacing_xyz": list(self.spacing), "unit": self.unit,
+                "orientation": (np.asarray(self.orientation, float).round(12) + 0.0).tolist(),
+                "space": self.space}
 
     def __repr__(self) -> str:
         z, y, x = self.shape

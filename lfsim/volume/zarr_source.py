@@ -8,6 +8,9 @@ Given a group, the array is chosen as follows:
   dataset's and the multiscale's ``scale`` transforms, in the axes' unit;
 * any other group: its only 3D array (an error lists the arrays when there are several).
 
+The unit is the x axis' ``unit`` (OME-Zarr names, e.g. ``micrometer``); orientation is identity
+(OME-Zarr 0.4/0.5 has no rotations), ``space`` None.
+
 Leading axes of size 1 of a plain array are dropped (``(1, z, y, x)`` reads as ``(z, y, x)``).
 """
 
@@ -18,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
+from .orientation import normalise_unit
 from .raw import FileSource, check_spacing, default_name, file_errors, settle_dtype
 from .source import check_shape
 
@@ -90,7 +94,7 @@ class ZarrSource(FileSource):
                 datasets[best].get("coordinateTransformations", []):
             if t.get("type") == "scale" and "scale" in t:
                 scale = scale * np.asarray(t["scale"], float)
-        self.unit = axes[-1].get("unit")
+        self.unit = normalise_unit(axes[-1].get("unit"))
         return arr, tuple(scale[-1:-4:-1]), datasets[best]["path"]
 
     # -- reading ---------------------------------------------------------------------------
@@ -99,5 +103,5 @@ class ZarrSource(FileSource):
             return np.asarray(self._arr[self._lead + (z, y, x)])
 
     def describe(self) -> dict:
-        return {**super().describe(), "dataset": self.dataset, "unit": self.unit,
+        return {**super().describe(), "dataset": self.dataset,
                 "chunks_zyx": list(self._arr.chunks[len(self._lead):])}

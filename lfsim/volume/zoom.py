@@ -70,6 +70,7 @@ class ZoomedSource(VolumeSource):
         self.shape = tuple(n * self.factor for n in base.shape)
         self.dtype = base.dtype
         self.spacing = tuple(s / self.factor for s in base.spacing)
+        self.unit, self.orientation, self.space = base.unit, base.orientation, base.space
         self.name = f"{base.name}_zoom{self.factor}"
         self._phases = _polyphase(self.factor)
         self._gain = _detail_gain(self.tile, self.factor, self.detail, self.seed) if detail else None

@@ -142,7 +142,8 @@ def test_slc_truncated_after_open_still_reads_what_was_opened(volumes_dir, tmp_p
 
 
 def _vti(extent="0 29 0 19 0 15", spacing="1 1 1", data=None) -> bytes:
-    """A VTI with raw appended uint8 point scalars (what VTK writes without compression)."""
+    """A VTI with raw appended uint8 point scalars, laid out as VTK writes it uncompressed (the
+    header is edited to make it bad; a good file is written by VTK in :func:`_vtk_vti`)."""
     data = _stack(16).tobytes() if data is None else data
     head = (f'<?xml version="1.0"?>\n<VTKFile type="ImageData" version="1.0" '
             f'byte_order="LittleEndian" header_type="UInt32">\n<ImageData WholeExtent="{extent}" '
@@ -153,11 +154,27 @@ def _vti(extent="0 29 0 19 0 15", spacing="1 1 1", data=None) -> bytes:
     return head.encode() + np.uint32(len(data)).tobytes() + data + b"\n</AppendedData>\n</VTKFile>\n"
 
 
+def _vtk_vti(path, vol):
+    """``vol`` (z, y, x) written by VTK as raw appended, uncompressed ImageData."""
+    import pyvista as pv
+    import vtk
+
+    img = pv.ImageData(dimensions=vol.shape[::-1])
+    img.point_data["v"] = vol.ravel()
+    w = vtk.vtkXMLImageDataWriter()
+    w.SetInputData(img)
+    w.SetFileName(str(path))
+    w.SetDataModeToAppended()
+    w.EncodeAppendedDataOff()
+    w.SetCompressorTypeToNone()
+    assert w.Write() == 1
+
+
 def test_vti_truncated_while_open_is_an_error_not_sigbus(tmp_path):
     path = tmp_path / "v.vti"
-    path.write_bytes(_vti())
+    _vtk_vti(path, _stack(16))
     src = open_volume(path)
-    np.testing.assert_array_equal(src.read(*ALL), _stack(16))
+    np.testing.assert_array_equal(src.read(slice(0, 2), *ALL[1:]), _stack(16)[:2])
     os.truncate(path, path.stat().st_size - 5000)
     with pytest.raises(LfsimError) as e:
         src.read(*ALL)
@@ -165,14 +182,14 @@ def test_vti_truncated_while_open_is_an_error_not_sigbus(tmp_path):
 
 
 @pytest.mark.parametrize("extent, spacing, what", [
-    ("0 29 0 19 0 x", "1 1 1", "WholeExtent"), ("0 29 0 19", "1 1 1", "WholeExtent"),
+    ("0 29 0 19 0 x", "1 1 1", "VTK"), ("0 29 0 19", "1 1 1", "VTK"),
     ("0 29 0 19 0 15", "1 a 1", "spacing"), ("0 29 0 19 0 15", "1 0 1", "spacing"),
 ])
 def test_bad_vti_header(tmp_path, extent, spacing, what):
     path = tmp_path / "v.vti"
     path.write_bytes(_vti(extent, spacing))
     with pytest.raises(LfsimError) as e:
-        open_volume(path)
+        open_volume(path).read(*ALL)
     one_line(e, str(path), what)
 
 
@@ -181,18 +198,20 @@ _VTK = ("# vtk DataFile Version 3.0\nt\nBINARY\nDATASET STRUCTURED_POINTS\nDIMEN
         "SPACING {sp}\nORIGIN 0 0 0\nPOINT_DATA 64\nSCALARS v unsigned_char 1\nLOOKUP_TABLE default\n")
 
 
-@pytest.mark.parametrize("dims, sp, what", [
-    ("4 4 x", "1 1 1", "DIMENSIONS"), ("4 4", "1 1 1", "DIMENSIONS"), ("4 4 4.5", "1 1 1", "DIMENSIONS"),
-    ("4 0 4", "1 1 1", "shape"), ("4 -4 4", "1 1 1", "shape"),
-    ("4 4 4", "1 one 1", "SPACING"), ("4 4 4", "1 1", "SPACING"), ("4 4 4", "1 -1 1", "spacing"),
-    ("4 4 4", "1 nan 1", "spacing"),
+@pytest.mark.parametrize("dims, sp", [
+    ("4 4 x", "1 1 1"), ("4 4", "1 1 1"), ("4 4 4.5", "1 1 1"), ("4 0 4", "1 1 1"),
+    ("4 -4 4", "1 1 1"), ("4 4 4", "1 one 1"), ("4 4 4", "1 1"), ("4 4 4", "1 -1 1"),
+    ("4 4 4", "1 nan 1"),
 ])
-def test_bad_vtk_header(tmp_path, dims, sp, what):
+def test_bad_vtk_header(tmp_path, dims, sp, capfd):
+    """VTK's reader parses the header; lfsim turns what it reports into one line, and VTK's own
+    log lines stay off stderr."""
     path = tmp_path / "v.vtk"
     path.write_bytes(_VTK.format(dims=dims, sp=sp).encode() + bytes(64))
     with pytest.raises(LfsimError) as e:
-        open_volume(path)
-    one_line(e, str(path), what)
+        open_volume(path).read(*ALL)
+    one_line(e, str(path))
+    assert "ERR|" not in capfd.readouterr().err
 
 
 @pytest.mark.parametrize("sizes", ["0 66 66", "66 0 66", "66 66 0"])

@@ -3,10 +3,9 @@ equal slices of the full array, spacing comes from the header, and bad input fai
 
 from __future__ import annotations
 
-import base64
 import json
+import os
 import shutil
-import zlib
 
 import numpy as np
 import pytest
@@ -153,78 +152,152 @@ def test_ome_zarr_picks_full_resolution(real_volume, tmp_path, version):
     assert src.describe()["unit"] == "micrometer"
 
 
-def _vti(path, array, spacing, *, appended: bool, compress: bool, ascii: bool = False,
-         joint: bool = False):
-    """Write a minimal VTK XML ImageData file the way VTK lays it out (``joint``: header and
-    data base64-encoded as one run, as some other writers do)."""
-    nz, ny, nx = array.shape
-    raw = np.ascontiguousarray(array, "<f4").tobytes()
-    if compress:
-        bs = 4096
-        blocks = [zlib.compress(raw[i:i + bs]) for i in range(0, len(raw), bs)]
-        head = np.array([len(blocks), bs, len(raw) % bs] + [len(b) for b in blocks], "<u4")
-        payload = [head.tobytes(), b"".join(blocks)]
-    else:
-        payload = [np.array([len(raw)], "<u4").tobytes(), raw]
-    comp = ' compressor="vtkZLibDataCompressor"' if compress else ""
-    if ascii:
-        fmt, inline = 'format="ascii"', " ".join(f"{v:.9g}" for v in array.ravel())
-    elif appended:
-        fmt, inline = 'format="appended" offset="0"', ""
-    else:
-        runs = [b"".join(payload)] if joint else payload
-        fmt, inline = 'format="binary"', b"".join(base64.b64encode(p) for p in runs).decode()
-    ext = f"0 {nx - 1} 0 {ny - 1} 0 {nz - 1}"
-    text = (f'<?xml version="1.0"?>\n<VTKFile type="ImageData" version="0.1" byte_order='
-            f'"LittleEndian" header_type="UInt32"{comp}>\n<ImageData WholeExtent="{ext}" '
-            f'Origin="0 0 0" Spacing="{" ".join(map(str, spacing))}">\n<Piece Extent="{ext}">\n'
-            f'<PointData Scalars="rho">\n<DataArray type="Float32" Name="other" '
-            f'NumberOfComponents="3" format="ascii"/>\n<DataArray type="Float32" Name="rho" {fmt}>'
-            f'{inline}</DataArray>\n</PointData>\n</Piece>\n</ImageData>\n')
-    tail = "</VTKFile>\n"
-    if appended:
-        data = b'<AppendedData encoding="raw">\n_' + b"".join(payload) + b"\n</AppendedData>\n"
-        path.write_bytes(text.encode() + data + tail.encode())
-    else:
-        path.write_text(text + tail)
+# -- VTK's files, written by VTK -------------------------------------------------------------
+#: a direction matrix (columns: world directions of array x, y, z): x -> -y, y -> +x, z -> +z
+DIRECTION = np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]])
 
 
-@pytest.mark.parametrize("layout", [dict(appended=True, compress=True),
-                                    dict(appended=True, compress=False),
-                                    dict(appended=False, compress=True, joint=True),
-                                    dict(appended=False, compress=False),
-                                    dict(appended=False, compress=False, joint=True),
-                                    dict(appended=False, compress=False, ascii=True)])
-def test_vti_layouts(real_volume, tmp_path, layout):
+def _image(ref, spacing, direction=None):
+    import pyvista as pv
+
+    img = pv.ImageData(dimensions=ref.shape[::-1], spacing=spacing, origin=(4.0, -2.0, 7.0))
+    img.point_data["vectors"] = np.zeros((ref.size, 3), np.float32)  # not the scalar to read
+    img.point_data["rho"] = ref.ravel()
+    img.point_data.active_scalars_name = "rho"
+    if direction is not None:
+        img.direction_matrix = direction
+    return img
+
+
+def _xml_writer(img, path, mode: str, compressor: str):
+    import vtk
+
+    w = vtk.vtkXMLImageDataWriter()
+    w.SetInputData(img)
+    w.SetFileName(str(path))
+    {"appended-raw": w.SetDataModeToAppended, "appended-base64": w.SetDataModeToAppended,
+     "binary": w.SetDataModeToBinary, "ascii": w.SetDataModeToAscii}[mode]()
+    w.SetEncodeAppendedData(mode == "appended-base64")
+    getattr(w, f"SetCompressorTypeTo{compressor}")()
+    w.SetBlockSize(4096)  # many blocks: a region inflates only some
+    assert w.Write() == 1
+
+
+@pytest.mark.parametrize("mode", ["appended-raw", "appended-base64", "binary", "ascii"])
+@pytest.mark.parametrize("compressor", ["None", "ZLib", "LZ4", "LZMA"])
+def test_vti_written_by_vtk(real_volume, tmp_path, mode, compressor):
+    if mode == "ascii" and compressor != "None":
+        pytest.skip("VTK writes ASCII uncompressed")
     ref = np.asarray(real_volume("hydrogen"))[:, :40, :50]
     p = tmp_path / "h.vti"
-    _vti(p, ref, (0.5, 1.5, 2.5), **layout)
+    _xml_writer(_image(ref, (0.5, 1.5, 2.5), DIRECTION), p, mode, compressor)
     src = open_volume(p)
     assert_reads(src, ref)
-    assert src.spacing == (0.5, 1.5, 2.5)
+    assert src.spacing == (0.5, 1.5, 2.5) and src.describe()["array"] == "rho"
+    np.testing.assert_array_equal(src.orientation, DIRECTION)
+    assert src.space is None and src.unit is None
+
+
+def test_vti_saved_by_pyvista_lz4(real_volume, tmp_path):
+    """The issue's case: pyvista's LZ4-compressed .vti."""
+    ref = np.asarray(real_volume("headsq"))
+    _image(ref, (3.2, 3.2, 1.5)).save(tmp_path / "h.vti", compression="lz4")
+    assert_reads(open_volume(tmp_path / "h.vti"), ref)
 
 
 def test_vti_appended_truncated(real_volume, tmp_path):
-    p = tmp_path / "h.vti"
-    _vti(p, np.asarray(real_volume("hydrogen")), (1, 1, 1), appended=True, compress=True)
-    src = open_volume(_truncate(p, tmp_path / "cut.vti", 0.5))
-    np.testing.assert_array_equal(src.read(slice(0, 2), *ALL[1:]), real_volume("hydrogen")[:2])
+    ref = np.asarray(real_volume("hydrogen"))
+    _xml_writer(_image(ref, (1, 1, 1)), tmp_path / "h.vti", "appended-raw", "ZLib")
     with pytest.raises(LfsimError) as e:
-        src.read(*ALL)
-    one_line(e, "cut.vti: VTI compressed block", "is cut off")
+        open_volume(_truncate(tmp_path / "h.vti", tmp_path / "cut.vti", 0.5)).read(*ALL)
+    one_line(e, "cut.vti", "VTK")
 
 
-def test_vtk_ascii_and_big_endian(real_volume, tmp_path):
-    ref = np.asarray(real_volume("headsq"))[:20]
-    head = ("# vtk DataFile Version 3.0\nheadsq\n{}\nDATASET STRUCTURED_POINTS\nDIMENSIONS 64 64 20"
-            "\nSPACING 3.2 3.2 1.5\nORIGIN 0 0 0\nPOINT_DATA 81920\nSCALARS v short 1\n"
-            "LOOKUP_TABLE default\n")
-    (tmp_path / "b.vtk").write_bytes(head.format("BINARY").encode() + ref.astype(">i2").tobytes())
-    (tmp_path / "a.vtk").write_text(head.format("ASCII") + " ".join(map(str, ref.ravel())))
-    for name in ("a.vtk", "b.vtk"):
-        src = open_volume(tmp_path / name)
-        assert_reads(src, ref)
-        assert src.spacing == (3.2, 3.2, 1.5)
+def test_vtr_written_by_vtk(real_volume, tmp_path):
+    import pyvista as pv
+    ref = np.asarray(real_volume("headsq"))
+    nz, ny, nx = ref.shape
+    grid = pv.RectilinearGrid(np.arange(nx) * 3.2, np.arange(ny) * 3.2, 10 + np.arange(nz) * 1.5)
+    grid.point_data["v"] = ref.ravel()
+    grid.save(tmp_path / "h.vtr")
+    src = open_volume(tmp_path / "h.vtr")
+    assert_reads(src, ref)
+    np.testing.assert_allclose(src.spacing, (3.2, 3.2, 1.5))
+    uneven = pv.RectilinearGrid(np.arange(nx) ** 2.0, np.arange(ny) * 1.0, np.arange(nz) * 1.0)
+    uneven.point_data["v"] = ref.ravel()
+    uneven.save(tmp_path / "u.vtr")
+    with pytest.raises(LfsimError) as e:
+        open_volume(tmp_path / "u.vtr")
+    one_line(e, "uneven x spacing", "resample")
+
+
+@pytest.mark.parametrize("binary", [True, False])
+@pytest.mark.parametrize("name", ["headsq", "hydrogen", "neghip"])  # int16, float32, uint8
+def test_legacy_vtk_written_by_vtk(real_volume, tmp_path, binary, name):
+    """VTK 9 writes legacy files (version 5.1) with METADATA blocks and, for uint8, ASCII
+    COLOR_SCALARS as fractions of 255: VTK's reader reads them all back exactly."""
+    ref = np.asarray(real_volume(name))
+    img = _image(ref, (3.2, 3.2, 1.5))
+    img.point_data.remove("vectors")
+    img.save(tmp_path / "v.vtk", binary=binary)
+    src = open_volume(tmp_path / "v.vtk")
+    assert_reads(src, ref)
+    assert src.spacing == (3.2, 3.2, 1.5)
+
+
+def test_legacy_vtk_in_memory_limit(real_volume, tmp_path, monkeypatch):
+    ref = np.asarray(real_volume("neghip"))
+    _image(ref, (1, 1, 1)).save(tmp_path / "v.vtk")
+    monkeypatch.setenv("LFSIM_IN_MEMORY_GIB", str(ref.nbytes / 2 / 2**30))
+    with pytest.raises(LfsimError) as e:
+        open_volume(tmp_path / "v.vtk")
+    one_line(e, "loaded whole", "in-memory limit", "Zarr", "--zoom", "LFSIM_IN_MEMORY_GIB")
+    monkeypatch.setenv("LFSIM_IN_MEMORY_GIB", str(2 * ref.nbytes / 2**30))
+    assert_reads(open_volume(tmp_path / "v.vtk"), ref)
+
+
+@pytest.mark.parametrize("suffix, compressed", [(".mhd", False), (".mha", False), (".mha", True)])
+def test_metaimage_written_by_vtk(real_volume, tmp_path, suffix, compressed):
+    import vtk
+    ref = np.asarray(real_volume("headsq"))
+    w = vtk.vtkMetaImageWriter()
+    w.SetInputData(_image(ref, (3.2, 3.2, 1.5), DIRECTION))
+    w.SetFileName(str(tmp_path / f"h{suffix}"))
+    w.SetCompression(compressed)
+    w.Write()
+    src = open_volume(tmp_path / f"h{suffix}")
+    assert_reads(src, ref)
+    assert src.spacing == (3.2, 3.2, 1.5) and src.describe()["format"] == "mha"
+    # VTK writes 'AnatomicalOrientation = ???': no patient frame, the direction as written
+    np.testing.assert_array_equal(src.orientation, DIRECTION)
+    assert src.space is None
+    slabbed = getattr(src, "_raw", None) is not None  # read with pread, not loaded whole
+    assert slabbed == (not compressed)
+    if suffix == ".mhd":
+        assert {p.suffix for p in src.inputs()} == {".mhd", ".raw"}
+        raw = tmp_path / "h.raw"
+        os.truncate(raw, raw.stat().st_size // 2)
+        with pytest.raises(LfsimError) as e:
+            open_volume(tmp_path / "h.mhd")
+        one_line(e, "h.raw", "truncated")
+
+
+def test_metaimage_with_anatomical_orientation_is_lps(real_volume, tmp_path):
+    """A MetaImage naming its orientation (as ITK writes it) lies in LPS: the RAS orientation
+    flips the world x and y rows."""
+    import vtk
+    ref = np.asarray(real_volume("neghip"))
+    w = vtk.vtkMetaImageWriter()
+    w.SetInputData(_image(ref, (1, 1, 1), DIRECTION))
+    w.SetFileName(str(tmp_path / "n.mhd"))
+    w.SetCompression(False)
+    w.Write()
+    hdr = tmp_path / "n.mhd"
+    hdr.write_text(hdr.read_text().replace("AnatomicalOrientation = ???",
+                                           "AnatomicalOrientation = RAI"))
+    src = open_volume(hdr)
+    assert src.space == "RAS"
+    np.testing.assert_array_equal(src.orientation, np.diag([-1.0, -1.0, 1.0]) @ DIRECTION)
 
 
 # -- dtype policy ----------------------------------------------------------------------------
@@ -327,8 +400,8 @@ def _truncate(src, dst, keep: float):
 def test_truncated_and_corrupt_files(orig, real_volume, tmp_path):
     cases = [
         (orig("embryo", "embryo.slc"), "e.slc", 0.5, "SLC slice"),
-        (orig("hydrogen", "hydrogen.vti"), "h.vti", 0.6, "VTI DataArray is not closed"),
-        (orig("ironprot", "ironProt.vtk"), "i.vtk", 0.5, "needs 314432 bytes"),
+        (orig("hydrogen", "hydrogen.vti"), "h.vti", 0.6, "VTK cannot read"),
+        (orig("ironprot", "ironProt.vtk"), "i.vtk", 0.5, "i.vtk"),
         (orig("neghip", "neghip.slc"), "n.slc", 0.0002, "not an SLC file"),
     ]
     for src, name, keep, expect in cases:
