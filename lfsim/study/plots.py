@@ -238,3 +238,30 @@ def distribution(ds, metric: str, out_dir: Path, thresholds=()) -> str:
     if len(thresholds):
         axes.legend(fontsize="small")
     return save(fig, out_dir, f"hist_{metric}")
+
+
+#: the per-observer quantities a population varies, as Dataset coordinates, and their labels
+OBSERVER_QUANTITIES = (("position_x", "lateral x (m)"), ("position_y", "height y (m)"),
+                       ("position_z", "distance z (m)"), ("ipd", "IPD (m)"))
+
+
+def varied_quantities(ds) -> list[tuple[str, str]]:
+    """The observer quantities that differ between observers."""
+    return [(c, lab) for c, lab in OBSERVER_QUANTITIES
+            if c in ds.coords and np.ptp(ds[c].values) > 0]
+
+
+def versus_observer(ds, metric: str, out_dir: Path) -> str:
+    """``metric`` (mean over eyes and configurations) against each varied observer quantity."""
+    plt = pyplot()
+    qs = varied_quantities(ds)
+    fig, axes = plt.subplots(1, len(qs), figsize=(3.2 * len(qs), 3.0), squeeze=False,
+                             sharey=True, layout="constrained")
+    m = ds[metric].mean([d for d in ds[metric].dims if d != "observer"], skipna=True).values
+    for ax_, (c, lab) in zip(axes[0], qs):
+        ax_.plot(ds[c].values, m, "o", ms=3, color="#4c72b0")
+        ax_.set_xlabel(lab)
+        ax_.grid(alpha=0.3)
+    axes[0, 0].set_ylabel(_unit(metric))
+    fig.suptitle(f"{metric} of each observer against what sets it apart")
+    return save(fig, out_dir, f"observers_{metric}")

@@ -71,8 +71,9 @@ def metric_vars(ds) -> list[str]:
 
 
 def per_eye_metrics(ds) -> list[str]:
-    return [v for v in metric_vars(ds) if "observer" in ds[v].dims and v not in plots.SHARES
-            and v != "flip_ppd" and not _claimed(v) and np.isfinite(ds[v].values).any()]
+    out = [v for v in metric_vars(ds) if "observer" in ds[v].dims and v not in plots.SHARES
+           and v != "flip_ppd" and not _claimed(v) and np.isfinite(ds[v].values).any()]
+    return sorted(out, key=lambda v: v == "mse")          # the breakdown's total after quality
 
 
 # -- the hook --------------------------------------------------------------------------------
@@ -111,6 +112,10 @@ def draw_plots(ds, study, plot_dir: Path) -> list[tuple[str, str]]:
         if ds.sizes["observer"] >= 20:
             figs.append((plots.distribution(ds, m, plot_dir, _thresholds(study, m)),
                          f"Distribution of {m} over every observer and eye."))
+            if plots.varied_quantities(ds):
+                figs.append((plots.versus_observer(ds, m, plot_dir),
+                             f"{m} of each observer (mean over its eyes) against its position "
+                             "and IPD."))
     if any(s in ds for s in plots.SHARES):
         figs.append((plots.breakdown_bars(ds, plot_dir),
                      "Error breakdown: each part's share of the mean squared error, per "
@@ -127,9 +132,12 @@ def findings(ds, study=None) -> list[str]:
         for d in dims:
             out.append(_trend(ds, m, d))
         out.append(_best_worst(ds, m))
+        if m != "mse":
+            out.append(_effects(ds, m, dims))
+            out += [_interaction(ds, m, a, b) for a in dims for b in dims if a != b]
     out += _breakdown_sentences(ds, dims)
     out += _population_sentences(ds, study)
-    return [s for s in out if s]
+    return list(dict.fromkeys(s for s in out if s))          # each sentence once
 
 
 def _along(ds, var: str, dim: str) -> tuple[np.ndarray, np.ndarray, str]:
@@ -171,6 +179,35 @@ def _best_worst(ds, var: str) -> str:
             f"{labels[worst]}.")
 
 
+def _effects(ds, var: str, dims) -> str:
+    """Which swept axis moves the metric most: the range of its mean along each axis."""
+    if len(dims) < 2:
+        return ""
+    spans = {plots.axis_values(ds, d)[1]: float(np.nanmax(y) - np.nanmin(y))
+             for d in dims for y in [_along(ds, var, d)[0]] if np.isfinite(y).any()}
+    order = sorted(spans, key=lambda k: -spans[k])
+    return (f"Of the swept axes, {order[0]} moves mean {var} most (by {_v(spans[order[0]])} over "
+            "its range), then " + ", then ".join(f"{k} ({_v(spans[k])})" for k in order[1:]) + ".")
+
+
+def _interaction(ds, var: str, a: str, b: str) -> str:
+    """A trade-off: the best value of axis ``b`` for the metric differs between values of ``a``."""
+    mean, _ = plots.spread(ds[var], [a, b])
+    table = mean.transpose(a, b).values
+    if not np.isfinite(table).any(axis=1).all():
+        return ""
+    lower_better = var in ("flip", "mse")
+    filled = np.where(np.isfinite(table), table, np.inf if lower_better else -np.inf)
+    best = np.argmin(filled, axis=1) if lower_better else np.argmax(filled, axis=1)
+    if len(set(best.tolist())) < 2:
+        return ""
+    xa, na = plots.axis_values(ds, a)
+    xb, nb = plots.axis_values(ds, b)
+    return (f"The best {nb} for mean {var} depends on {na}: " + ", ".join(
+        f"{plots._fmt(xb[j])} at {na} = {plots._fmt(xa[i])} ({_v(table[i, j])})"
+        for i, j in enumerate(best)) + ".")
+
+
 def _breakdown_sentences(ds, dims) -> list[str]:
     shares = plots.breakdown_means(ds)
     if not shares:
@@ -183,9 +220,15 @@ def _breakdown_sentences(ds, dims) -> list[str]:
     counts = {names[i][6:]: int((top == i).sum()) for i in range(len(names))}
     order = sorted(counts, key=lambda k: -counts[k])
     n = table.shape[1]
+    labels = plots.config_labels(ds)
+
+    def where(k):                 # name the configurations of a minority part (a few at most)
+        idx = [c for c in range(n) if names[top[c]][6:] == k]
+        return f" ({'; '.join(labels[c] for c in idx)})" if len(idx) <= 4 else ""
+
     out = [f"The {order[0]} part is the largest share of the error in {counts[order[0]]} of {n} "
-           "configuration(s)" + "".join(f"; {k} in {counts[k]}" for k in order[1:] if counts[k])
-           + "."]
+           "configuration(s)" + "".join(f"; {k} in {counts[k]}{where(k)}" for k in order[1:]
+                                        if counts[k]) + "."]
     total = np.nansum(table, axis=0)
     frac = {s[6:]: np.nansum(shares[s]) / np.nansum(total) for s in names if np.nansum(total) > 0}
     if frac:
@@ -216,12 +259,30 @@ def _population_sentences(ds, study) -> list[str]:
             ok &= v >= c.min
         if c.max is not None:
             ok &= v <= c.max
+        bound = " and ".join(([f">= {c.min:g}"] if c.min is not None else [])
+                             + ([f"<= {c.max:g}"] if c.max is not None else []))
         if len(v):
-            out.append(f"{100 * ok.mean():.1f} % of the {len(v)} eyes of "
-                       f"{ds.sizes['observer']} observers meet {c.label} "
+            out.append(_correlations(ds, c.metric))
+            out.append(f"{100 * ok.mean():.1f} % of the {len(v)} eyes "
+                       f"({ds.sizes['observer']} observers) have {c.metric} {bound} "
                        f"(median {c.metric} {_v(np.median(v))}, 5th–95th percentile "
                        f"{_v(np.percentile(v, 5))} – {_v(np.percentile(v, 95))}).")
     return out
+
+
+def _correlations(ds, var: str) -> str:
+    """Which observer quantity the metric follows most (Pearson r of the per-observer mean)."""
+    m = ds[var].mean([d for d in ds[var].dims if d != "observer"], skipna=True).values
+    r = {}
+    for c, lab in plots.varied_quantities(ds):
+        ok = np.isfinite(m)
+        if ok.sum() > 2 and np.ptp(m[ok]) > 0:
+            r[lab.split(" (")[0]] = float(np.corrcoef(ds[c].values[ok], m[ok])[0, 1])
+    if not r:
+        return ""
+    order = sorted(r, key=lambda k: -abs(r[k]))
+    return (f"Across observers, {var} follows {order[0]} most (r = {r[order[0]]:+.2f})"
+            + "".join(f", then {k} ({r[k]:+.2f})" for k in order[1:]) + ".")
 
 
 def _v(x) -> str:
