@@ -35,12 +35,13 @@ Ray tracing: Mitsuba 3 (already the observer's renderer), not trimesh's ray modu
 its BVH in C++ and intersects on the rays' own backend (``llvm_ad_rgb`` or ``cuda_ad_rgb``, OptiX
 on the GPU), taking the very Dr.Jit arrays of a :class:`.rays.RayBatch` or a camera's ``Rays``
 without a copy to the host; trimesh's intersector is CPU/NumPy only and needs ``embreex`` or
-``rtree`` besides (neither is a dependency). Measured on this 2-core CPU (``benchmarks/meshes.py``,
-all 72 views of ``holovizio72`` at 160x120 = 1.38 M Eq. 1 rays, a 5120-triangle sphere): Mitsuba
-80-140 ms per trace with depth and shading, trimesh + Embree 383-415 ms for the first hits alone (plus
-the copy of the rays to NumPy), the same hit or miss on every ray. trimesh is used to load,
-validate and hand over the triangles. The light field's rays are Eq. 1's (``RayBatch.origin``/``direction``), so a mesh is
-drawn with the multiple-centre-of-projection geometry of the volume, pixel for pixel.
+``rtree`` besides (neither is a dependency). Measured on this 2-core CPU
+(``benchmarks/meshes.py``: all 72 views of ``holovizio72`` at 160x120, 1.38 M Eq. 1 rays, a
+5120-triangle sphere): Mitsuba 80-140 ms per trace with depth and shading, trimesh + Embree
+383-415 ms for the first hits alone (plus copying the rays to NumPy), the same hit or miss on
+every ray. trimesh loads, validates and hands over the triangles. The light field's rays are
+Eq. 1's (``RayBatch.origin``/``direction``), so a mesh is drawn with the multiple-centre-of-
+projection geometry of the volume, pixel for pixel.
 
 The Mitsuba *observer* scene (:mod:`lfsim.observer.scene`) needs no mesh geometry: it predicts what
 an eye sees of the projector images, and those already contain the mesh. The *ideal* view
