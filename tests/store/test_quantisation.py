@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lfsim.store.bricking import EMPTY, STORED
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import ArraySource
@@ -104,3 +105,59 @@ def test_small_integer_range_is_lossless(tmp_path):
     _, decoded, codes = _level0(tmp_path, vol, "lossless")
     np.testing.assert_array_equal(decoded, vol.astype(np.float64))
     assert all(b.max() == 200 and b.min() == 0 for b in codes)
+
+
+# -- the per-brick summary the renderer's culling reads, and the build's error statistics ------
+def _windows(vol, B, a, grid):
+    """Each brick's window (interior + apron, edge-clamped past the volume), by brick index."""
+    full = np.pad(vol, [(a, g * B - n + a) for g, n in zip(grid, vol.shape)], mode="edge")
+    P = B + 2 * a
+    return {(z, y, x): full[z * B:z * B + P, y * B:y * B + P, x * B:x * B + P]
+            for z, y, x in np.ndindex(*grid)}
+
+
+@pytest.fixture(scope="module")
+def signed_store(tmp_path_factory):
+    """int16 with negative values (the 16-bit lookup-table path with a non-zero minimum), a shape
+    that is no multiple of the brick, and a low corner below ``empty_below`` (EMPTY bricks)."""
+    rng = np.random.default_rng(8)
+    vol = rng.integers(-1000, 2000, (20, 22, 27)).astype(np.int16)
+    vol[:12, :12, :12] = rng.integers(-1000, -900, (12, 12, 12))
+    out = tmp_path_factory.mktemp("q") / "signed.lfs"
+    preprocess(ArraySource(vol, name="signed"), out, BuildParams(brick=BRICK, empty_below=-800.0))
+    return vol, BrickStore(out)
+
+
+def test_occupancy_and_flags_against_the_voxels(signed_store):
+    """Bit b of a brick's occupancy is set iff a voxel of its window falls in bin b of the global
+    range (64 equal bins, ends clamped); an EMPTY brick (window max below ``empty_below``) gets
+    the bins from its min to its max."""
+    vol, store = signed_store
+    g0, g1 = float(vol.min()), float(vol.max())
+    assert tuple(store.value_range) == (g0, g1)
+    lay, lv = store.layout, store.index[0]
+    n_empty = 0
+    for (z, y, x), w in _windows(vol, lay.brick, lay.apron, lay.grid(0)).items():
+        bins = np.clip(((w.astype(np.float64) - g0) * 64 / (g1 - g0)).astype(int), 0, 63)
+        if w.max() < -800:
+            n_empty += 1
+            assert lv.flags[z, y, x] == EMPTY
+            want = sum(1 << b for b in range(bins.min(), bins.max() + 1))
+        else:
+            assert lv.flags[z, y, x] == STORED
+            want = sum(1 << int(b) for b in np.unique(bins))
+        assert int(lv.occupancy[z, y, x]) == want, (z, y, x)
+    assert n_empty >= 1
+
+
+def test_error_statistics_are_those_of_the_decoded_level(signed_store):
+    """The manifest's rms and max error of level 0 are those of the decoded bricks against the
+    source, over the voxels inside the volume of every non-empty brick."""
+    vol, store = signed_store
+    decoded = store.assemble_level(0).astype(np.float64)
+    kept = ~np.isnan(decoded)
+    err = decoded[kept] - vol[kept]
+    q = store.manifest["levels"][0]["quantization_error"]
+    assert q["max_abs"] == pytest.approx(np.abs(err).max(), rel=1e-5)
+    assert q["rms"] == pytest.approx(np.sqrt(np.mean(err ** 2)), rel=1e-5)
+    assert 0 < q["rms"] < q["max_abs"] <= 2999 / 510 + 1e-3
