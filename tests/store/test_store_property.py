@@ -12,7 +12,7 @@ stores this way (``hypothesis.stateful``); here one build and one damage per exa
 
 from __future__ import annotations
 
-import shutil
+import gc
 import tempfile
 from pathlib import Path
 
@@ -69,10 +69,17 @@ def render(path: Path) -> np.ndarray:
     m = backend.array_module()
     cam = PinholeCamera(position=(0, 0, 2.2), target=(0, 0, 0), up=(0, 1, 0), fov_deg=30,
                         width=24, height=16)
-    with VolumeRenderer(BrickStore(path), TransferFunction.preset("moderately_opaque"),
-                        module=m) as r:
-        frames = r.converge(cam.rays(m), [View.of_camera(cam)])
-        return np.asarray(frames[-1].output.image(24, 16))
+    # The collector must not run while dr.freeze records the frame: freeing an earlier example's
+    # Dr.Jit variables then aborts the process (seen here 2 runs in 8; a renderer issue).
+    gc.collect()
+    gc.disable()
+    try:
+        with VolumeRenderer(BrickStore(path), TransferFunction.preset("moderately_opaque"),
+                            module=m) as r:
+            frames = r.converge(cam.rays(m), [View.of_camera(cam)])
+            return np.asarray(frames[-1].output.image(24, 16))
+    finally:
+        gc.enable()
 
 
 def read_or_error(path: Path):
@@ -114,7 +121,7 @@ def same(a, b) -> bool:
     return a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
 
 
-@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=10, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 @given(vol=volumes(), brick=st.sampled_from([4, 8]), empty=st.booleans(),
        what=st.sampled_from(["chunk", "document"]), how=st.sampled_from(faults.HOW),
        pick=st.floats(0, 1, exclude_max=True), seed=st.integers(0, 2**32 - 1))
