@@ -9,7 +9,7 @@ import argparse
 import json
 import sys
 
-from .commands import display, lightfield, observe, study
+from .commands import display, lightfield, observe, sequence, study
 from .errors import LfsimError
 
 
@@ -269,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     lightfield.add_parser(sub)
     observe.add_parser(sub)
     study.add_parser(sub)
+    sequence.add_parser(sub)
     display.add_parser(sub)
     return parser
 

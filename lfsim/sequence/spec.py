@@ -1,0 +1,422 @@
+"""The sequence file: what moves over time, and how the frames are rendered.
+
+A TOML file (paths relative to it)::
+
+    store = "embryo.lfs"          # brick store (or --store on the command line)
+    mode = "desktop"              # or "lightfield"
+    fps = 30.0                    # displayed frames per second
+    duration = 2.0                # seconds (default: the last keyframe's time)
+    interpolation = "linear"      # positions: "linear" or "catmull_rom"; rotations: slerp
+    reconstruction = "none"       # or "quincunx" (SPEC §5; thresholds in [quincunx])
+    psnr_every = 10               # PSNR against a converged render at every k-th frame (0: never)
+    save_frames = false           # DIR/frames/NNNNN.png
+    tf = "moderately_opaque"      # initial transfer function: preset name or a table
+
+    [camera]                      # desktop image: width, height, fov_deg (vertical)
+    [display]                     # lightfield: preset, resolution = [W, H], views = [...]
+    [render]                      # RenderSettings keys;  [working_set]: WorkingSetSettings keys
+    [quincunx]                    # low, high: the ΔQ thresholds (colour units)
+
+    [[keyframe]]                  # any subset of the tracks, at a time in seconds
+    time = 0.0
+    model = { position = [0, 0, 0], rotation_deg = [0, 0, 0], scale = 1.0 }  # or quaternion
+    camera = { position = [0, 0, 2], target = [0, 0, 0], up = [0, 1, 0], fov_deg = 30 }
+    tools = [ { type = "probe", centre = [0, 0, 0], radius = 0.1 } ]   # the enhancer chain
+    tf = "transparent"            # preset name or control points
+
+    [tracker]                     # a 6-DOF log (lfsim.sequence.tracker) mapped onto the tracks
+    file = "log.csv"
+    map = { wand = "model", stylus = "tool:0", head = "camera" }
+    origin = [0, 0, 0]            # metres added to every tracked position, after ``scale``
+    scale = 1.0
+
+Conventions: metres, seconds, degrees; quaternions ``[x, y, z, w]`` (scipy's order) of unit
+norm; ``rotation_deg`` the :class:`~lfsim.display_model.placement.Placement` Euler angles about
+the fixed x, then y, then z axes (``R = Rz Ry Rx``). In desktop mode the model is placed in the
+camera's world (default: centred, longest edge 1 m); in light-field mode in display metres
+(default: the display's fitted placement). A track holds before its first and after its last key.
+
+Everything is read and validated before anything is rendered or written; a misspelt key, a
+non-increasing time, a bad quaternion or an unknown preset is one :class:`LfsimError` naming the
+key. (A ``[scene]`` table is reserved for scene files: it is rejected until they exist.)
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import LfsimError
+
+_TOP = {"store", "mode", "fps", "duration", "interpolation", "reconstruction", "psnr_every",
+        "save_frames", "tf", "camera", "display", "render", "working_set", "quincunx",
+        "keyframe", "tracker"}
+_TRACKS = ("model", "camera", "tools", "tf")
+MODES = ("desktop", "lightfield")
+INTERPOLATIONS = ("linear", "catmull_rom")
+
+
+# =============================================================================================
+# Records
+# =============================================================================================
+@dataclass(frozen=True)
+class ModelPose:
+    """position (m), quaternion ``[x, y, z, w]``, scale (m per model unit; None: the mode's
+    default)."""
+
+    position: tuple = (0.0, 0.0, 0.0)
+    quaternion: tuple = (0.0, 0.0, 0.0, 1.0)
+    scale: float | None = None
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Desktop camera: position, target, up (m) and vertical field of view (degrees)."""
+
+    position: tuple = (0.0, 0.0, 2.0)
+    target: tuple = (0.0, 0.0, 0.0)
+    up: tuple = (0.0, 1.0, 0.0)
+    fov_deg: float = 30.0
+
+
+@dataclass(frozen=True)
+class Key:
+    time: float
+    value: Any
+
+
+@dataclass(frozen=True)
+class TrackerMapping:
+    """A tracker log and what each device drives: ``'model'``, ``'camera'`` or ``'tool:N'``."""
+
+    file: Path
+    devices: dict
+    origin: tuple = (0.0, 0.0, 0.0)
+    scale: float = 1.0
+    log: dict = field(default_factory=dict)      # device -> tracker.DeviceTrack
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    path: Path | None
+    store: Path | None
+    mode: str
+    fps: float
+    duration: float
+    interpolation: str
+    reconstruction: Any                   # None or ReconstructionSettings
+    psnr_every: int
+    save_frames: bool
+    tf: Any                               # initial TransferFunction
+    camera: dict                          # width, height, fov_deg
+    display: Any                          # Display (lightfield) or None
+    resolution: tuple | None
+    views: tuple | None
+    render: Any                           # RenderSettings
+    working_set: Any                      # WorkingSetSettings
+    tracks: dict = field(default_factory=dict)    # name -> tuple[Key, ...]
+    tracker: TrackerMapping | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return max(1, int(round(self.duration * self.fps)))
+
+    def times(self) -> np.ndarray:
+        """Seconds of every displayed frame, ``i / fps``."""
+        return np.arange(self.n_frames) / self.fps
+
+
+# =============================================================================================
+# Loading
+# =============================================================================================
+def load_sequence(path, *, store=None) -> SequenceSpec:
+    """Read and validate a sequence file; ``store`` overrides its ``store`` key."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise LfsimError(f"sequence file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise LfsimError(f"cannot read sequence file {path}: {e}") from None
+    return parse_sequence(doc, path, store=store)
+
+
+def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> SequenceSpec:
+    from ..renderer.raycaster import RenderSettings
+    from ..renderer.reconstruction import ReconstructionSettings
+    from ..renderer.working_set import WorkingSetSettings
+
+    where = str(path) if path else "sequence"
+    base = path.parent if path else Path(".")
+    _unknown(doc, _TOP, where, "a [scene] table is not supported yet" if "scene" in doc else "")
+    mode = _choice(doc.get("mode", "desktop"), MODES, f"{where}: mode")
+    fps = _number(doc.get("fps", 30.0), f"{where}: fps", lo=0.0, lo_open=True)
+    interpolation = _choice(doc.get("interpolation", "linear"), INTERPOLATIONS,
+                            f"{where}: interpolation")
+    recon = _choice(doc.get("reconstruction", "none"), ("none", "quincunx"),
+                    f"{where}: reconstruction")
+    q = _table(doc.get("quincunx", {}), f"{where}: [quincunx]")
+    _unknown(q, {"low", "high"}, f"{where}: [quincunx]")
+    if q and recon != "quincunx":
+        raise LfsimError(f"{where}: [quincunx] is set but reconstruction = {recon!r}; "
+                         "set reconstruction = \"quincunx\" or drop [quincunx]")
+    reconstruction = ReconstructionSettings(**q) if recon == "quincunx" else None
+    psnr_every = _integer(doc.get("psnr_every", 10), f"{where}: psnr_every", lo=0)
+    save_frames = _bool(doc.get("save_frames", False), f"{where}: save_frames")
+    tf = parse_tf(doc.get("tf", "moderately_opaque"), f"{where}: tf")
+    render = RenderSettings.from_dict(_table(doc.get("render", {}), f"{where}: [render]"))
+    ws = _table(doc.get("working_set", {}), f"{where}: [working_set]")
+    _unknown(ws, set(WorkingSetSettings.__dataclass_fields__), f"{where}: [working_set]")
+    working_set = WorkingSetSettings(**ws)
+    camera, display, resolution, views = _view_setup(doc, mode, where)
+    tracks = _keyframes(doc.get("keyframe", []), mode, where)
+    tracker = _tracker(doc.get("tracker"), base, where)
+    _check_tool_targets(tracker, tracks, where)
+    last = max((k[-1].time for k in tracks.values()), default=0.0)
+    duration = _number(doc.get("duration", last if last > 0 else 1.0), f"{where}: duration",
+                       lo=0.0, lo_open=True)
+    store_path = Path(store) if store is not None else (
+        base / doc["store"] if "store" in doc else None)
+    if store_path is None:
+        raise LfsimError(f"{where}: no brick store: set store = \"PATH\" or pass --store")
+    if not store_path.exists():
+        raise LfsimError(f"{where}: store {store_path} does not exist")
+    return SequenceSpec(path=path, store=store_path, mode=mode, fps=fps, duration=duration,
+                        interpolation=interpolation, reconstruction=reconstruction,
+                        psnr_every=psnr_every, save_frames=save_frames, tf=tf, camera=camera,
+                        display=display, resolution=resolution, views=views, render=render,
+                        working_set=working_set, tracks=tracks, tracker=tracker)
+
+
+def parse_tf(value, where: str):
+    """A transfer function from a preset name or a table of control points."""
+    from ..renderer.transfer_function import TransferFunction
+
+    if isinstance(value, str):
+        if value not in TransferFunction.presets():
+            raise LfsimError(f"{where}: unknown transfer-function preset {value!r}; known: "
+                             f"{', '.join(TransferFunction.presets())}")
+        return TransferFunction.preset(value)
+    if isinstance(value, dict):
+        return TransferFunction.from_dict(value, name=str(value.get("name", "keyframe")))
+    raise LfsimError(f"{where}: a transfer function is a preset name or a table of control "
+                     f"points, got {value!r}")
+
+
+def _view_setup(doc, mode, where):
+    cam = _table(doc.get("camera", {}), f"{where}: [camera]")
+    _unknown(cam, {"width", "height", "fov_deg"}, f"{where}: [camera]")
+    camera = {"width": _integer(cam.get("width", 160), f"{where}: camera.width", lo=2),
+              "height": _integer(cam.get("height", 90), f"{where}: camera.height", lo=2),
+              "fov_deg": _number(cam.get("fov_deg", 30.0), f"{where}: camera.fov_deg",
+                                 lo=0.0, hi=180.0, lo_open=True, hi_open=True)}
+    disp = _table(doc.get("display", {}), f"{where}: [display]")
+    if mode == "desktop":
+        if disp:
+            raise LfsimError(f"{where}: [display] applies to mode = \"lightfield\"")
+        return camera, None, None, None
+    from ..display_model.display import Display, available_presets
+
+    _unknown(disp, {"preset", "resolution", "views"}, f"{where}: [display]")
+    preset = disp.get("preset", "holovizio72")
+    if preset not in available_presets():
+        raise LfsimError(f"{where}: unknown display preset {preset!r}; known: "
+                         f"{', '.join(available_presets())}")
+    display = Display.preset(preset)
+    resolution = None
+    if "resolution" in disp:
+        r = disp["resolution"]
+        if not (isinstance(r, list) and len(r) == 2):
+            raise LfsimError(f"{where}: display.resolution must be [W, H] (got {r!r})")
+        resolution = tuple(_integer(v, f"{where}: display.resolution", lo=2) for v in r)
+    views = None
+    if "views" in disp:
+        v = disp["views"]
+        if not (isinstance(v, list) and v):
+            raise LfsimError(f"{where}: display.views must be a non-empty list of projector "
+                             f"indices (got {v!r})")
+        views = tuple(_integer(i, f"{where}: display.views", lo=0,
+                               hi=display.projector_count - 1) for i in v)
+    return camera, display, resolution, views
+
+
+# =============================================================================================
+# Keyframes
+# =============================================================================================
+def _keyframes(frames, mode: str, where: str) -> dict:
+    if not isinstance(frames, list):
+        raise LfsimError(f"{where}: keyframes are [[keyframe]] tables")
+    tracks: dict = {name: [] for name in _TRACKS}
+    last = -math.inf
+    for i, kf in enumerate(frames):
+        w = f"{where}: keyframe {i + 1}"
+        kf = _table(kf, w)
+        _unknown(kf, {"time", *_TRACKS}, w)
+        if "time" not in kf:
+            raise LfsimError(f"{w}: missing time (seconds)")
+        t = _number(kf["time"], f"{w}: time", lo=0.0)
+        if t <= last:
+            raise LfsimError(f"{w}: time {t:g} s is not after the previous keyframe's "
+                             f"{last:g} s; keyframe times must increase")
+        last = t
+        if "camera" in kf and mode != "desktop":
+            raise LfsimError(f"{w}: camera keys apply to mode = \"desktop\" (the light field's "
+                             "rays are the display's)")
+        for name in _TRACKS:
+            if name in kf:
+                tracks[name].append(Key(t, _PARSE[name](kf[name], f"{w}: {name}")))
+    return {k: tuple(v) for k, v in tracks.items() if v}
+
+
+def _model(d, w) -> ModelPose:
+    d = _table(d, w)
+    _unknown(d, {"position", "rotation_deg", "quaternion", "scale"}, w)
+    if "rotation_deg" in d and "quaternion" in d:
+        raise LfsimError(f"{w}: give rotation_deg or quaternion, not both")
+    q = (0.0, 0.0, 0.0, 1.0)
+    if "quaternion" in d:
+        q = quaternion(d["quaternion"], f"{w}.quaternion")
+    elif "rotation_deg" in d:
+        from scipy.spatial.transform import Rotation
+        q = tuple(Rotation.from_euler("xyz", _vector(d["rotation_deg"], 3, f"{w}.rotation_deg"),
+                                      degrees=True).as_quat())
+    scale = _number(d["scale"], f"{w}.scale", lo=0.0, lo_open=True) if "scale" in d else None
+    return ModelPose(_vector(d.get("position", (0, 0, 0)), 3, f"{w}.position"), q, scale)
+
+
+def _camera(d, w) -> CameraPose:
+    d = _table(d, w)
+    _unknown(d, {"position", "target", "up", "fov_deg"}, w)
+    c = CameraPose(**{k: _vector(d[k], 3, f"{w}.{k}") for k in ("position", "target", "up")
+                      if k in d},
+                   **({"fov_deg": _number(d["fov_deg"], f"{w}.fov_deg", lo=0.0, hi=180.0,
+                                          lo_open=True, hi_open=True)} if "fov_deg" in d else {}))
+    from ..renderer.camera import PinholeCamera
+    PinholeCamera(c.position, c.target, c.up, c.fov_deg, 2, 2)     # degenerate views fail here
+    return c
+
+
+def _tools(d, w) -> tuple:
+    from ..renderer.enhancers._registry import chain_from_config
+    if not isinstance(d, list):
+        raise LfsimError(f"{w}: tools are a list of enhancer tables (type = ...)")
+    try:
+        chain_from_config(d)
+    except (TypeError, ValueError) as e:
+        raise LfsimError(f"{w}: {e}") from None
+    return tuple(dict(t) for t in d)
+
+
+_PARSE = {"model": _model, "camera": _camera, "tools": _tools, "tf": parse_tf}
+
+
+# =============================================================================================
+# Tracker mapping
+# =============================================================================================
+def _tracker(t, base: Path, where: str):
+    if t is None:
+        return None
+    w = f"{where}: [tracker]"
+    t = _table(t, w)
+    _unknown(t, {"file", "map", "origin", "scale"}, w)
+    if "file" not in t or "map" not in t:
+        raise LfsimError(f"{w}: needs file = \"log.csv\" and map = {{ DEVICE = \"model\" }}")
+    devices = _table(t["map"], f"{w}.map")
+    if not devices:
+        raise LfsimError(f"{w}.map is empty; map at least one device to model, camera or tool:N")
+    for dev, target in devices.items():
+        ok = target in ("model", "camera") or (
+            isinstance(target, str) and target.startswith("tool:") and target[5:].isdigit())
+        if not ok:
+            raise LfsimError(f"{w}.map: device {dev!r} -> {target!r}; targets are 'model', "
+                             "'camera' or 'tool:N' (N: index in the keyframes' tools)")
+    if list(devices.values()).count("model") > 1 or list(devices.values()).count("camera") > 1:
+        raise LfsimError(f"{w}.map: one device at most may drive the model, one the camera")
+    f = base / t["file"]
+    if not f.is_file():
+        raise LfsimError(f"{w}: tracker log {f} does not exist")
+    from .tracker import check_devices, read_log
+
+    log = read_log(f)
+    check_devices(log, devices, w)
+    return TrackerMapping(f, dict(devices), _vector(t.get("origin", (0, 0, 0)), 3, f"{w}.origin"),
+                          _number(t.get("scale", 1.0), f"{w}.scale", lo=0.0, lo_open=True), log)
+
+
+def _check_tool_targets(tracker, tracks: dict, where: str) -> None:
+    for dev, target in (tracker.devices.items() if tracker else ()):
+        if target.startswith("tool:"):
+            n = int(target[5:])
+            keys = tracks.get("tools", ())
+            if not keys or any(len(k.value) <= n for k in keys):
+                raise LfsimError(f"{where}: [tracker] device {dev!r} drives tool {n}, but not "
+                                 f"every keyframe's tools list has a tool {n} (count from 0)")
+
+
+# =============================================================================================
+# Value checks (one line each, naming the key)
+# =============================================================================================
+def quaternion(q, w: str) -> tuple:
+    """A unit quaternion ``[x, y, z, w]`` (norm within 1e-3 of 1, then normalised)."""
+    v = np.asarray(_vector(q, 4, w))
+    n = float(np.linalg.norm(v))
+    if abs(n - 1.0) > 1e-3:
+        raise LfsimError(f"{w}: quaternion {list(q)} has norm {n:.4g}; give a unit quaternion "
+                         "[x, y, z, w]")
+    return tuple(float(c) for c in v / n)
+
+
+def _unknown(d: dict, known: set, w: str, hint: str = "") -> None:
+    bad = sorted(set(d) - set(known))
+    if bad:
+        raise LfsimError(f"{w}: unknown key(s) {', '.join(bad)}; "
+                         f"{hint or 'known: ' + ', '.join(sorted(known))}")
+
+
+def _table(d, w: str) -> dict:
+    if not isinstance(d, dict):
+        raise LfsimError(f"{w} must be a table, got {d!r}")
+    return d
+
+
+def _choice(v, options, w: str) -> str:
+    if v not in options:
+        raise LfsimError(f"{w} {v!r} must be one of {', '.join(options)}")
+    return v
+
+
+def _bool(v, w: str) -> bool:
+    if not isinstance(v, bool):
+        raise LfsimError(f"{w} must be true or false (got {v!r})")
+    return v
+
+
+def _number(v, w: str, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (lo is None or (v > lo if lo_open else v >= lo))
+    ok = ok and (hi is None or (v < hi if hi_open else v <= hi))
+    if not ok:
+        rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, " \
+              f"{hi if hi is not None else 'inf'}{')' if hi_open else ']'}"
+        raise LfsimError(f"{w} = {v!r} must be a finite number in {rng}")
+    return float(v)
+
+
+def _integer(v, w: str, lo=None, hi=None) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or (lo is not None and v < lo) \
+            or (hi is not None and v > hi):
+        raise LfsimError(f"{w} = {v!r} must be an integer in [{lo}, {hi if hi is not None else 'inf'}]")
+    return int(v)
+
+
+def _vector(v, n: int, w: str) -> tuple:
+    if not (isinstance(v, (list, tuple)) and len(v) == n and all(
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+            for c in v)):
+        raise LfsimError(f"{w} must be {n} finite numbers (got {v!r})")
+    return tuple(float(c) for c in v)
