@@ -68,7 +68,10 @@ def _segments():
     a = rng.uniform(0.26, 0.36, 64)
     du = rng.choice([-1.0, 1.0], 64) * rng.uniform(1.5e-4, 9e-4, 64)
     extra = np.array([[0.999, 1.0], [1.0, 0.9995], [0.98, 1.0], [1.0, 1.07], [0.3, 0.95],
-                      [-0.1, 0.2], [1.0, 1.0], [0.9999, 1.0], [0.0, 0.0004], [0.5, 0.5]])
+                      [-0.1, 0.2], [1.0, 1.0], [0.9999, 1.0], [0.0, 0.0004], [0.5, 0.5],
+                      # ends within a cell below the importance kink at 0.625, where a lookup
+                      # one node too high integrates across the kink
+                      [0.62490, 0.7], [0.3, 0.62485]])
     u0 = np.concatenate([a, extra[:, 0]]).astype(np.float32).astype(np.float64)
     u1 = np.concatenate([a + du, extra[:, 1]]).astype(np.float32).astype(np.float64)
     return u0, u1
