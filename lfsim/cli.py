@@ -38,6 +38,8 @@ def _add_preprocess(sub) -> None:
     g.add_argument("--dtype", help="voxel type of a raw file (uint8, int16, uint16, float32, ...)")
     g.add_argument("--byte-order", choices=("little", "big"), help="byte order of multi-byte raw data")
     g.add_argument("--spacing", type=_triple(float), help="X,Y,Z voxel spacing (overrides the header)")
+    g.add_argument("--unit", help="length unit of the spacing, e.g. mm or micrometer (overrides "
+                   "the header's; recorded in the store)")
     g.add_argument("--nonfinite", choices=("reject", "zero", "clamp"), default="reject",
                    help="what to do with NaN/Inf voxels (default: reject)")
     g = p.add_argument_group("procedural zoom")
@@ -67,7 +69,8 @@ def open_source(args):
     from .volume.open import open_volume
 
     src = open_volume(args.source, shape=args.shape, dtype=args.dtype, byte_order=args.byte_order,
-                      spacing=args.spacing, nonfinite=args.nonfinite)
+                      spacing=args.spacing, nonfinite=args.nonfinite,
+                      unit=getattr(args, "unit", None))
     if args.zoom != 1:
         from .volume.zoom import ZoomedSource
 
@@ -144,7 +147,9 @@ def _add_render(sub) -> None:
     p.add_argument("--size", type=_size, default=(1024, 576), help="WIDTHxHEIGHT (default 1024x576)")
     p.add_argument("--tf", default="moderately_opaque",
                    help="transfer function: a preset name or a TOML file")
-    g = p.add_argument_group("camera (world metres; the model is centred at the origin)")
+    g = p.add_argument_group("camera (world metres; the model is centred at the origin and turned "
+                             "by its stored orientation: a patient-frame volume faces +z, "
+                             "superior up, so the default camera sees it from the front)")
     g.add_argument("--eye", type=_triple(float), default=(0.0, 0.0, 2.2), help="X,Y,Z")
     g.add_argument("--target", type=_triple(float), default=(0.0, 0.0, 0.0), help="X,Y,Z")
     g.add_argument("--up", type=_triple(float), default=(0.0, 1.0, 0.0), help="X,Y,Z")
@@ -196,7 +201,7 @@ def load_tf(spec: str):
 def _run_render(args) -> None:
     from . import backend
     from .imageio import save_image
-    from .renderer.camera import PinholeCamera
+    from .renderer.camera import PinholeCamera, oriented, view_rotation
     from .renderer.cut import View
     from .renderer.raycaster import RenderSettings
     from .renderer.rays import VolumeGeometry
@@ -215,8 +220,10 @@ def _run_render(args) -> None:
     meshes = mesh_set([parse_mesh_spec(s) for s in args.mesh], Placement(scale=args.model_size))
     tf = load_tf(args.tf)
     store = BrickStore(args.store)
-    geometry = VolumeGeometry.centred(store.layout.shape, store.manifest["source"]["spacing_xyz"],
-                                      args.model_size)
+    source = store.manifest["source"]
+    geometry = oriented(VolumeGeometry.centred(store.layout.shape, source["spacing_xyz"],
+                                               args.model_size),
+                        view_rotation(source.get("orientation"), source.get("space")))
     settings = RenderSettings(step=args.step, traversal=args.traversal)
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                             voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas,

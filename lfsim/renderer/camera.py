@@ -79,3 +79,36 @@ class PinholeCamera:
         o = m.Array3f(*(dr.opaque(m.Float, float(c)) for c in self.position))
         return Rays(origin=dr.zeros(m.Array3f, dr.width(d)) + o, direction=d,
                     footprint=self.footprint, width=self.width)
+
+
+# -- the default view of an oriented volume -------------------------------------------------------
+#: The renderer's world for a volume in a patient frame: +x the image's right, +y up, +z towards
+#: the default camera (at +z, looking at the origin). Rows take RAS+ to it: the patient faces the
+#: camera (viewed from anterior, +z = Anterior), superior up (+y = Superior), so the patient's left
+#: is on the image's right (+x = Left), as in a radiological front view. A proper rotation (det +1).
+RAS_TO_VIEW = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+
+
+def view_rotation(orientation=None, space: str | None = None) -> np.ndarray:
+    """3×3 matrix taking the directions of the array axes x, y, z to the renderer's world.
+
+    ``orientation`` and ``space`` as a volume source reports them (:mod:`lfsim.volume.orientation`:
+    columns of ``orientation`` are the world directions of the array axes). In a patient frame
+    (``space == 'RAS'``) the world is the anatomical front view :data:`RAS_TO_VIEW`, so the
+    default camera (``PinholeCamera()``: at +z, +y up) sees a head upright from the front;
+    otherwise the world is the file's own frame (identity for most files: array x to the right,
+    y up, seen from +z). A reflection (a left-handed array, e.g. NIfTI stored LAS) is kept, so the
+    picture is never mirrored.
+    """
+    d = np.eye(3) if orientation is None else np.asarray(orientation, float).reshape(3, 3)
+    return RAS_TO_VIEW @ d if space == "RAS" else d
+
+
+def oriented(geometry, rotation):
+    """``geometry`` (a :class:`~.rays.VolumeGeometry`) turned by ``rotation`` about the world origin
+    (where :meth:`VolumeGeometry.centred` puts the volume's centre)."""
+    from .rays import VolumeGeometry
+
+    m = np.eye(4)
+    m[:3, :3] = rotation
+    return VolumeGeometry(geometry.shape_zyx, m @ np.asarray(geometry.voxel_to_world, float))
