@@ -25,7 +25,6 @@ from .bricking import EMPTY, STORED
 from .layout import OctreeLayout
 
 
-
 @dataclass(frozen=True)
 class LevelIndex:
     """Per-brick arrays of one level, shape = brick grid (z, y, x)."""
@@ -119,7 +118,7 @@ class BrickStore:
             if tuple(arr.shape) != tuple(grid):
                 raise LfsimError(f"{self.path}: {path} has shape {tuple(arr.shape)}, the brick grid "
                                  f"is {grid}; {integrity.fix(self.path)}")
-            fields[name] = self._guard(lambda: arr.read().result(), f"level {level} {name} array")
+            fields[name] = self._guard(arr.read().result, f"level {level} {name} array")
         return LevelIndex(**fields)
 
     def _array(self, path: str, *, strict: bool = False, context=None) -> ts.TensorStore:
@@ -192,7 +191,7 @@ class BrickStore:
             raise LfsimError(f"{self.path}: level {level} of the lossless pyramid was not stored")
         integrity.check_chunks(self.path, self.manifest, str(level))
         arr = self._array(str(level))
-        return self._guard(lambda: arr.read().result(), f"lossless level {level}")
+        return self._guard(arr.read().result, f"lossless level {level}")
 
     # -- integrity ------------------------------------------------------------------------
     def content_digest(self) -> str:

@@ -20,7 +20,6 @@ from lfsim.store import faults, integrity
 from lfsim.store.bricking import STORED
 from lfsim.store.info import store_summary
 from lfsim.store.reader import BrickStore
-
 from tests.renderer._stores import neghip_store  # noqa: F401  (fixture)
 
 RENDER = ["--backend", "llvm", "render", "--size", "64x44", "--frames", "0"]  # reaches level 0

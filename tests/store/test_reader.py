@@ -21,7 +21,6 @@ from lfsim.errors import LfsimError
 from lfsim.store import integrity
 from lfsim.store.bricking import STORED
 from lfsim.store.reader import BrickStore
-
 from tests.renderer._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 
 
