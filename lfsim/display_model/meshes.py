@@ -110,7 +110,7 @@ def checked_mesh(mesh, source: str = "mesh") -> Any:
 
 
 # -- one mesh ----------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)            # identity: the transform is an array
 class MeshOverlay:
     """A surface mesh drawn with the volume (module docstring).
 
