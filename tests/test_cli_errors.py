@@ -48,7 +48,7 @@ def test_bad_vtk_header(capsys, tmp_path):
     path.write_bytes(b"# vtk DataFile Version 3.0\nt\nBINARY\nDATASET STRUCTURED_POINTS\n"
                      b"DIMENSIONS 4 4 four\nSPACING 1 1 1\nPOINT_DATA 64\n"
                      b"SCALARS v unsigned_char 1\nLOOKUP_TABLE default\n" + bytes(64))
-    fails_cleanly(capsys, ["preprocess", path, "-o", tmp_path / "s.lfs"], "DIMENSIONS")
+    fails_cleanly(capsys, ["preprocess", path, "-o", tmp_path / "s.lfs"], "dimensions")
 
 
 def test_slc_zero_dimension(capsys, tmp_path):
