@@ -73,15 +73,16 @@ def spread(da, keep: list[str]):
     return da.mean(drop, skipna=True), da.std(drop, skipna=True)
 
 
-def config_labels(ds) -> list[str]:
-    """One short label per configuration, C order over the configuration dimensions."""
+def config_labels(ds, with_names: bool = True) -> list[str]:
+    """One short label per configuration, C order over the configuration dimensions
+    (``name=value, ...``, or the values alone)."""
     dims = config_dims(ds)
     if not dims:
         return ["base"]
     grids = np.meshgrid(*[axis_values(ds, d)[0] for d in dims], indexing="ij")
-    names = [axis_values(ds, d)[1] for d in dims]
-    return [", ".join(f"{n}={_fmt(g.ravel()[k])}" for n, g in zip(names, grids))
-            for k in range(grids[0].size)] if grids else ["base"]
+    names = [f"{axis_values(ds, d)[1]}=" if with_names else "" for d in dims]
+    return [", ".join(f"{n}{_fmt(g.ravel()[k])}" for n, g in zip(names, grids))
+            for k in range(grids[0].size)]
 
 
 def _fmt(v) -> str:
@@ -203,9 +204,11 @@ def breakdown_bars(ds, out_dir: Path) -> str:
     """Stacked bars of the MSE shares per configuration (positives up, negatives down)."""
     plt = pyplot()
     shares = breakdown_means(ds)
-    labels = config_labels(ds)
+    dims = config_dims(ds)
+    # the values alone under each bar, the axes' names once on the x label
+    labels = config_labels(ds, with_names=False)
     n = len(labels)
-    fig, axes = plt.subplots(figsize=(max(6.0, 0.45 * n + 2), 4.5))
+    fig, axes = plt.subplots(figsize=(min(24.0, max(6.0, 0.3 * n + 2)), 4.5))
     up, down = np.zeros(n), np.zeros(n)
     for s, v in shares.items():
         v = np.nan_to_num(v)
@@ -214,7 +217,8 @@ def breakdown_bars(ds, out_dir: Path) -> str:
         axes.bar(np.arange(n), neg, bottom=down, color=_PART_COLOURS[s], hatch="//")
         up, down = up + pos, down + neg
     axes.axhline(0, color="k", lw=0.6)
-    axes.set_xticks(np.arange(n), labels, rotation=60, ha="right", fontsize=7)
+    axes.set_xticks(np.arange(n), labels, rotation=60, ha="right", fontsize=7 if n <= 40 else 5)
+    axes.set_xlabel(", ".join(axis_values(ds, d)[1] for d in dims) or "configuration")
     axes.set_ylabel("share of the MSE (image units²)")
     axes.set_title("Error breakdown per configuration (mean over observers; hatched: negative)")
     axes.legend(fontsize="small")

@@ -111,6 +111,32 @@ def test_findings_follow_the_numbers(tmp_path):
     assert "The angular part grows from 0.0074 to 0.0146" in flipped
 
 
+def test_tradeoff_sentences_from_an_interaction():
+    """A model where the best Phi depends on N (wide lobes help few projectors, hurt many): the
+    report names the best Phi per N and ranks the axes by how far they move the metric."""
+    counts, phis = [24, 72, 144], [0.4, 1.2, 2.4]
+    n, phi = np.meshgrid(counts, phis, indexing="ij")
+    best = np.interp(n, [24, 144], [2.4, 0.4])                    # the model's best Phi
+    psnr = 25 + 0.02 * n - 2.0 * (phi - best) ** 2
+    dims = ("projectors_count", "screen_angular_accuracy_deg", "observer", "eye")
+    ds = xr.Dataset({"psnr": (dims, psnr[:, :, None, None].repeat(2, 2))},
+                    coords={"projectors_count": counts, "screen_angular_accuracy_deg": phis,
+                            "observer": [0, 1], "eye": ["centre"],
+                            "position_x": ("observer", [0.0, 0.1]),
+                            "position_z": ("observer", [2.0, 2.0])},
+                    attrs={"config_dims": list(dims[:2])})
+    text = " ".join(report.findings(ds))
+    assert ("The best screen_angular_accuracy_deg for mean psnr depends on projectors_count: "
+            f"2.4 at projectors_count = 24 ({psnr[0, 2]:.4g}), 1.2 at projectors_count = 72 "
+            f"({psnr[1, 1]:.4g}), 0.4 at projectors_count = 144 ({psnr[2, 0]:.4g})") in text
+    span_n = np.ptp(psnr.mean(axis=1))
+    span_phi = np.ptp(psnr.mean(axis=0))
+    first, second = (("projectors_count", span_n), ("screen_angular_accuracy_deg", span_phi))[
+        ::1 if span_n > span_phi else -1]
+    assert (f"Of the swept axes, {first[0]} moves mean psnr most (by {first[1]:.4g} over its "
+            f"range), then {second[0]} ({second[1]:.4g})") in text
+
+
 def test_checks_table_holds_each_check(tmp_path, written):
     rows = report.check_rows(_dataset(), _study(tmp_path))
     psnr = _dataset()["psnr"]
