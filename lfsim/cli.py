@@ -213,17 +213,21 @@ def _run_render(args) -> None:
         raise LfsimError("--frames must be >= 0, --model-size and --cache-mb > 0")
     camera = PinholeCamera(position=args.eye, target=args.target, up=args.up, fov_deg=args.fov,
                            width=args.size[0], height=args.size[1])
-    from .display_model import Placement
+    import numpy as np
+
+    from .display_model import index_to_model
     from .display_model.meshes import compose, mesh_set, parse_mesh_spec
 
-    # the desktop world is the display frame; the model frame is the volume's, scaled to its size
-    meshes = mesh_set([parse_mesh_spec(s) for s in args.mesh], Placement(scale=args.model_size))
+    meshes = [parse_mesh_spec(s) for s in args.mesh]        # loaded and checked before rendering
     tf = load_tf(args.tf)
     store = BrickStore(args.store)
     source = store.manifest["source"]
     geometry = oriented(VolumeGeometry.centred(store.layout.shape, source["spacing_xyz"],
                                                args.model_size),
                         view_rotation(source.get("orientation"), source.get("space")))
+    # the desktop world is the display frame; 'model' meshes follow the volume, as it is oriented
+    meshes = mesh_set(meshes, np.asarray(geometry.voxel_to_world, float) @ np.linalg.inv(
+        index_to_model(store.layout.shape, source["spacing_xyz"])))
     settings = RenderSettings(step=args.step, traversal=args.traversal)
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                             voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas,

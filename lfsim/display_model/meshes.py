@@ -158,18 +158,19 @@ class MeshOverlay:
     def name(self) -> str:
         return Path(self.source).name if isinstance(self.source, (str, Path)) else "trimesh"
 
-    def vertices(self, placement: Placement | None = None) -> np.ndarray:
-        """Vertices in display metres, (V, 3) float64. A ``'model'`` mesh needs ``placement``."""
+    def vertices(self, placement=None) -> np.ndarray:
+        """Vertices in display metres, (V, 3) float64. A ``'model'`` mesh needs ``placement``: a
+        :class:`Placement` or the 4x4 model -> display matrix itself (e.g. an oriented volume's)."""
         m = self.transform
         if self.frame == "model":
             if placement is None:
                 raise LfsimError(f"mesh {self.name} is in the model frame: give the volume's "
                                  "placement, or use frame='display'")
-            m = placement.model_to_display() @ m
+            m = model_matrix(placement) @ m
         v = np.asarray(self.mesh.vertices, dtype=np.float64)
         return v @ m[:3, :3].T + m[:3, 3]
 
-    def glyph(self, placement: Placement | None = None) -> Mesh:
+    def glyph(self, placement=None) -> Mesh:
         """The :class:`.overlays.Mesh` glyph in display metres (identity placement if none)."""
         v = self.vertices(placement if placement is not None or self.frame == "display"
                           else Placement(scale=1.0))
@@ -220,11 +221,12 @@ class MeshSet:
     Parameters
     ----------
     meshes : sequence of MeshOverlay
-    placement : the volume's :class:`Placement` (needed by ``'model'`` meshes).
+    placement : the volume's :class:`Placement` or 4x4 model -> display matrix (needed by
+        ``'model'`` meshes).
     ambient : shading floor in [0, 1]. layers : surfaces followed per ray (>= 1).
     """
 
-    def __init__(self, meshes, placement: Placement | None = None, *, ambient: float = 0.3,
+    def __init__(self, meshes, placement=None, *, ambient: float = 0.3,
                  layers: int = 4):
         self.meshes = tuple(meshes)
         for m in self.meshes:
@@ -327,7 +329,19 @@ def meshes_from_record(record, placement: Placement | None) -> MeshSet | None:
     return mesh_set(out, placement)
 
 
-def mesh_set(meshes, placement: Placement | None = None) -> MeshSet | None:
+def model_matrix(placement) -> np.ndarray:
+    """The 4x4 model -> display matrix of a :class:`Placement`, or ``placement`` itself if it is
+    one (checked: finite, 4x4)."""
+    if isinstance(placement, Placement):
+        return placement.model_to_display()
+    m = np.asarray(placement, dtype=np.float64)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise LfsimError(f"a mesh placement is a Placement or a finite 4x4 model -> display "
+                         f"matrix (got {type(placement).__name__} of shape {m.shape})")
+    return m
+
+
+def mesh_set(meshes, placement=None) -> MeshSet | None:
     """``None`` for no meshes, a :class:`MeshSet` as it is, else a new one from the sequence."""
     if meshes is None or isinstance(meshes, MeshSet):
         return meshes or None

@@ -352,6 +352,13 @@ def test_render_command_draws_meshes(slab_store, tmp_path, capsys):
     d = CAMERA.directions_numpy()
     shade = AMBIENT + (1 - AMBIENT) * np.abs(d[16, 24, 2])
     np.testing.assert_allclose(rgba[16, 24], (0, shade, 0, 1), atol=1e-5)   # the plate, in front
+    # in the model frame the plate scales and moves with the volume (--model-size 2: its half
+    # width 0.15 -> 0.3 m, front face z 0.275 -> 0.55 m; column 32 looks at x = 0.21 m there)
+    assert main(["render", str(slab_store.path), "-o", str(out), "--size", "48x32",
+                 "--eye", "0,0,2", "--fov", "30", "--model-size", "2", "--mesh",
+                 f"{mesh}:frame=model:scale=0.001:translate=0,0,0.25:color=0,1,0"]) == 0
+    rgba = OpenEXR.File(str(out)).channels()["RGBA"].pixels
+    assert rgba[16, 32, 1] > 0.5 and rgba[16, 32, 0] == 0 and rgba[16, 40, 0] > 0.5
     capsys.readouterr()
     assert main(["render", str(slab_store.path), "-o", str(out), "--mesh",
                  f"{mesh}:colour=1,0,0"]) == 2
