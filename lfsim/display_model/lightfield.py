@@ -46,7 +46,8 @@ from ..renderer.transfer_function import TransferFunction
 from ..renderer.working_set import WorkingSetSettings
 from ..store.reader import BrickStore
 from .display import Display
-from .meshes import compose as compose_meshes, mesh_set
+from .meshes import compose as compose_meshes
+from .meshes import mesh_set
 from .overlays import Overlay, composite_overlay
 from .placement import Placement
 from .rays import RayBatch, generate_rays

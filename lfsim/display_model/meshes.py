@@ -85,7 +85,7 @@ def load_mesh(path) -> Any:
         raise LfsimError(f"mesh file {path} not found")
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
-    except Exception as e:          # trimesh raises many types (ValueError, KeyError, struct...)
+    except Exception as e:  # noqa: BLE001 -- trimesh raises many types (ValueError, KeyError...)
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise LfsimError(f"mesh {path}: not a readable {fmt} file ({msg})") from None
     return checked_mesh(mesh, str(path))

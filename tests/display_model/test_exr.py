@@ -8,8 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from lfsim.display_model import Display
-from lfsim.display_model import exr
+from lfsim.display_model import Display, exr
 from lfsim.errors import LfsimError
 
 

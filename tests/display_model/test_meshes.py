@@ -11,9 +11,15 @@ import pytest
 import trimesh
 
 from lfsim.display_model import Display, Placement
-from lfsim.display_model.lightfield import LightFieldRenderer, render_lightfield
-from lfsim.display_model.meshes import (MeshOverlay, MeshSet, compose, load_mesh,
-                                        parse_mesh_spec, render_view)
+from lfsim.display_model.lightfield import LightFieldRenderer
+from lfsim.display_model.meshes import (
+    MeshOverlay,
+    MeshSet,
+    compose,
+    load_mesh,
+    parse_mesh_spec,
+    render_view,
+)
 from lfsim.errors import LfsimError
 from lfsim.renderer.camera import PinholeCamera
 from lfsim.renderer.cut import View
@@ -286,7 +292,7 @@ def test_light_field_puts_a_sphere_where_eq1_says(slab_store):
     for k, v in enumerate(views):
         proj = display.projectors[v]
         e = np.array(proj.position)
-        vx, vy, vz = display.observer
+        _, vy, vz = display.observer
         o = np.array([e[0] + (q[0] - e[0]) * (vz - e[2]) / (q[2] - e[2]), vy, vz])
         p = o + (-o[2] / (q[2] - o[2])) * (q - o)
         u0, u1 = proj.image_range
