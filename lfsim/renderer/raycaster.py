@@ -37,6 +37,7 @@ enhancer changes shading only.
 
 from __future__ import annotations
 
+import gc
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -355,7 +356,16 @@ class RayCaster:
         if trace is not None or not self.freeze:
             rgba, samples, leaves, walker_trace = _frame(*args, trace=trace)
         else:
-            rgba, samples, leaves = self._frozen(*args)
+            # A garbage collection while dr.freeze records can free Dr.Jit variables of an earlier
+            # frame from inside the recording, which aborts the process (seen 2 in ~8 runs of the
+            # store property test); collection waits until the recording or replay returns.
+            gc_was_on = gc.isenabled()
+            gc.disable()
+            try:
+                rgba, samples, leaves = self._frozen(*args)
+            finally:
+                if gc_was_on:
+                    gc.enable()
             walker_trace = None
         return RenderOutput(rgba=rgba, visibility=visibility, samples=samples, leaves=leaves,
                             trace=walker_trace)
