@@ -39,8 +39,10 @@ Triangulation
 Left and right eyes at ``C_L``, ``C_R`` see a feature at screen points ``P_L``, ``P_R``; from
 above, the lines ``C_L -> P_L`` and ``C_R -> P_R`` meet at the perceived point (``z`` of the
 crossing, :func:`triangulate`). Outputs per observer: ``depth_error``, the largest
-``|Z_measured - Z'|`` over the features as a fraction of the true depth range ``max |Q_z|``; and
-``perceived_depth_f0`` ... (one per feature, metres) for the plot against the curve.
+``|Z_measured - Z'|`` over the features as a fraction of the true depth range ``max |Q_z|``;
+``perceived_depth_f0`` ... and ``true_depth_f0`` ... (one per feature, metres) for the report's
+plot against the curve (:func:`depth_section`, registered with :func:`.report.register_section`).
+``features_found`` (:mod:`.metrics_parallax`, per eye) says whether every feature was located.
 """
 
 from __future__ import annotations

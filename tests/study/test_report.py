@@ -82,6 +82,7 @@ def written(tmp_path_factory):
 
 
 # -- plots and findings ---------------------------------------------------------------------
+@pytest.mark.slow                   # ten figures, PNG and SVG: ~15 s on a busy 2-core CPU
 def test_plots_written_as_png_and_svg(written):
     page = written / "report.html"
     stems = {p.stem for p in (written / "plots").glob("*.png")}
@@ -94,6 +95,8 @@ def test_plots_written_as_png_and_svg(written):
     assert text.count("data:image/png;base64,") == len(stems)
     assert "ab" * 32 in text                                   # the store digest
     assert "a study for the report test" in text               # the study file's text
+    rows = report.check_rows(_dataset(), _study(written))
+    assert f"{sum(r[2] == 'pass' for r in rows)} of {len(rows)} passed" in text
     for pkg in ("numpy", "drjit", "mitsuba", "dask", "xarray"):
         assert f"<td>{pkg}</td>" in text
 
@@ -137,15 +140,13 @@ def test_tradeoff_sentences_from_an_interaction():
             f"range), then {second[0]} ({second[1]:.4g})") in text
 
 
-def test_checks_table_holds_each_check(tmp_path, written):
+def test_checks_table_holds_each_check(tmp_path):
     rows = report.check_rows(_dataset(), _study(tmp_path))
     psnr = _dataset()["psnr"]
     expect = [bool((psnr.isel(projectors_count=i, observer_h=j) >= 21).all())
               for i in range(len(COUNTS)) for j in range(len(HS))]
     assert [r[2] == "pass" for r in rows] == expect
     assert not all(expect) and any(expect)                  # the model's N = 24 rows fail
-    assert f"{len(rows) - expect.count(False)} of {len(rows)} passed" in \
-        (written / "report.html").read_text()
 
 
 # -- the page in a real browser -------------------------------------------------------------
@@ -156,6 +157,7 @@ def _browser():
     return sync_api
 
 
+@pytest.mark.slow
 def test_report_renders_in_headless_chromium(written, tmp_path):
     sync_api = _browser()
     page_path = written / "report.html"
