@@ -34,8 +34,8 @@ import numpy as np
 
 from ..errors import LfsimError
 from .orientation import check_orientation, nifti_orientation, normalise_unit, nrrd_orientation
-from .raw import ArraySource, FileArray, FileSource, RawSource, check_spacing, default_name, \
-    file_errors, settle_dtype
+from .raw import ArraySource, FileArray, FileSource, RawSource, check_in_memory, check_spacing, \
+    default_name, file_errors, settle_dtype
 from .source import check_input, check_shape
 
 _CACHE_BYTES = 64 << 20  # decoded slices/blocks kept per source
@@ -118,8 +118,6 @@ def _open_nrrd(path, spacing) -> tuple[FileSource, dict]:
     if enc in ("gzip", "gz", "bzip2", "bz2") and len(files) == 1 and skip >= 0:
         return CompressedNrrdSource(path, files[0], start if files == [path] else 0, skip, enc,
                                     shape, stored, override_or(spacing, sp)), h
-    from .vtk_source import check_in_memory
-
     check_in_memory(path, int(np.prod(shape)) * stored.itemsize, f"{enc} NRRD")
     with file_errors(path, "NRRD"):
         data, _ = nrrd.read(str(path), index_order="C")

@@ -4,8 +4,9 @@ Convention (every :class:`~.source.VolumeSource`):
 
 ``orientation``
     3×3 direction matrix ``D`` whose columns are the unit vectors, in the source's world frame,
-    along which the array's x, y, z indices grow (``world = origin + D · diag(spacing) · (x, y, z)``;
-    ``x`` is the fastest array axis, ``z`` the slowest). Identity when the source says nothing.
+    along which the array's x, y, z indices grow
+    (``world = origin + D · diag(spacing) · (x, y, z)``; ``x`` is the fastest array axis, ``z``
+    the slowest). Identity when the source says nothing.
 ``space``
     The world frame's name: ``'RAS'`` when the source places the volume in a patient frame, then
     ``D`` maps into RAS+ (world +x = patient Right, +y = Anterior, +z = Superior: nibabel's and

@@ -31,6 +31,7 @@ from .source import SUPPORTED_DTYPES, VolumeSource, check_dtype, check_input, ch
 _WIDE_INTS = tuple(np.dtype(t) for t in ("int32", "uint32", "int64", "uint64"))
 _NARROW_INTS = tuple(np.dtype(t) for t in ("uint8", "int8", "uint16", "int16"))
 _BYTE_ORDERS = {"little": "<", "big": ">"}
+_DEFAULT_LIMIT_GIB = 4.0  # whole loads above this are refused (LFSIM_IN_MEMORY_GIB)
 
 
 # -- shared by every file reader -------------------------------------------------------------
@@ -85,6 +86,26 @@ def file_errors(path, fmt: str):
         why = (str(e).strip().splitlines() or [""])[0][:200]
         raise LfsimError(f"{path}: cannot read this {fmt} file ({type(e).__name__}: {why}); "
                          "check that the file is complete and really is " + fmt) from e
+
+
+def in_memory_limit() -> int:
+    """Bytes a reader may load whole (``LFSIM_IN_MEMORY_GIB``, default 4 GiB)."""
+    text = os.environ.get("LFSIM_IN_MEMORY_GIB", "")
+    try:
+        gib = float(text) if text else _DEFAULT_LIMIT_GIB
+    except ValueError:
+        raise LfsimError(f"LFSIM_IN_MEMORY_GIB={text!r} is not a number of GiB") from None
+    return int(gib * 2**30)
+
+
+def check_in_memory(path, nbytes: int, fmt: str) -> None:
+    """Refuse to load ``nbytes`` whole above :func:`in_memory_limit`."""
+    limit = in_memory_limit()
+    if nbytes > limit:
+        raise LfsimError(f"{path}: a {fmt} file is loaded whole and this one holds "
+                         f"{nbytes / 2**30:.1f} GiB, above the {limit / 2**30:.1f} GiB in-memory "
+                         "limit; convert it to Zarr, raw NRRD or uncompressed .mhd (read in slabs),"
+                         " build a --zoom of a smaller volume, or raise LFSIM_IN_MEMORY_GIB")
 
 
 def default_name(path) -> str:

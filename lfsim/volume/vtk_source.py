@@ -1,4 +1,4 @@
-"""VTK's own files read by VTK: legacy ``.vtk``, XML ``.vti`` / ``.vtr``, MetaImage ``.mha`` / ``.mhd``.
+"""VTK's own files read by VTK: legacy ``.vtk``, XML ``.vti``/``.vtr``, MetaImage ``.mha``/``.mhd``.
 
 Every file is parsed by VTK's readers (``vtkDataSetReader``, ``vtkXMLImageDataReader``,
 ``vtkXMLRectilinearGridReader``, ``vtkMetaImageReader``); lfsim writes no parser of its own. How a
@@ -33,39 +33,17 @@ carry no length unit (``unit`` None).
 from __future__ import annotations
 
 import contextlib
-import os
 import threading
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import LfsimError
-from .raw import FileSource, RawSource, check_spacing, default_name, file_errors
 from .orientation import LPS_TO_RAS, check_orientation
+from .formats import _setup
+from .raw import FileSource, RawSource, check_in_memory, check_spacing, default_name, \
+    file_errors
 from .source import check_input
-
-_DEFAULT_LIMIT_GIB = 4.0
-
-
-def in_memory_limit() -> int:
-    """Bytes a reader may load whole (``LFSIM_IN_MEMORY_GIB``, default 4 GiB)."""
-    text = os.environ.get("LFSIM_IN_MEMORY_GIB", "")
-    try:
-        gib = float(text) if text else _DEFAULT_LIMIT_GIB
-    except ValueError:
-        raise LfsimError(f"LFSIM_IN_MEMORY_GIB={text!r} is not a number of GiB") from None
-    return int(gib * 2**30)
-
-
-def check_in_memory(path, nbytes: int, fmt: str) -> None:
-    """Refuse to load ``nbytes`` whole above :func:`in_memory_limit`."""
-    limit = in_memory_limit()
-    if nbytes > limit:
-        raise LfsimError(f"{path}: a {fmt} file is loaded whole and this one holds "
-                         f"{nbytes / 2**30:.1f} GiB, above the {limit / 2**30:.1f} GiB in-memory "
-                         "limit; convert it to Zarr, raw NRRD or uncompressed .mhd (read in slabs),"
-                         " build a --zoom of a smaller volume, or raise LFSIM_IN_MEMORY_GIB")
-
 
 @contextlib.contextmanager
 def vtk_errors(path, fmt: str):
@@ -103,6 +81,16 @@ def _numpy(array) -> np.ndarray:
     from vtkmodules.util.numpy_support import vtk_to_numpy
 
     return vtk_to_numpy(array)
+
+
+def _even_spacing(path, axis: int, coordinates) -> float:
+    """The step of a rectilinear grid's coordinate array, which must be even (relative 1e-4)."""
+    d = np.diff(_numpy(coordinates).astype(np.float64))
+    if d.size and not np.allclose(d, d.mean(), rtol=1e-4, atol=0):
+        raise LfsimError(f"{path}: rectilinear grid with uneven {'xyz'[axis]} spacing "
+                         f"({d.min():g} to {d.max():g}); lfsim reads regular grids: resample it "
+                         "(e.g. pyvista's sample) to ImageData")
+    return float(d.mean()) if d.size else 1.0
 
 
 def _scalars(path, data, name: str | None = None):
@@ -159,7 +147,6 @@ class VtkSource(FileSource):
         if anatomical:  # a MetaImage naming its anatomical orientation: ITK's LPS world
             direction, self.space = LPS_TO_RAS @ direction, "RAS"
         self.orientation = check_orientation(direction, str(path))
-        from .formats import _setup
         _setup(self, path, self.format, shape, stored, sp, spacing)
 
     # -- opening ---------------------------------------------------------------------------
@@ -238,13 +225,7 @@ class VtkSource(FileSource):
         for axis, get in enumerate(("GetXCoordinates", "GetYCoordinates", "GetZCoordinates")):
             ext = [e[0], e[0], e[2], e[2], e[4], e[4]]
             ext[2 * axis + 1] = e[2 * axis + 1]
-            c = _numpy(getattr(self._update(tuple(ext)), get)()).astype(np.float64)
-            d = np.diff(c)
-            if d.size and not np.allclose(d, d.mean(), rtol=1e-4, atol=0):
-                raise LfsimError(f"{self.path}: rectilinear grid with uneven {'xyz'[axis]} "
-                                 f"spacing ({d.min():g} to {d.max():g}); lfsim reads regular "
-                                 "grids: resample it (e.g. pyvista's sample) to ImageData")
-            sp.append(float(d.mean()) if d.size else 1.0)
+            sp.append(_even_spacing(self.path, axis, getattr(self._update(tuple(ext)), get)()))
         return tuple(sp)
 
     def _open_meta(self):
@@ -327,13 +308,8 @@ class VtkSource(FileSource):
         if out.IsA("vtkImageData"):
             sp = out.GetSpacing()
         else:  # the whole grid is in memory already: read the coordinates from it
-            sp = []
-            for axis, get in enumerate(("GetXCoordinates", "GetYCoordinates", "GetZCoordinates")):
-                d = np.diff(_numpy(getattr(out, get)()).astype(np.float64))
-                if d.size and not np.allclose(d, d.mean(), rtol=1e-4, atol=0):
-                    raise LfsimError(f"{self.path}: rectilinear grid with uneven {'xyz'[axis]} "
-                                     "spacing; resample it to a regular grid")
-                sp.append(float(d.mean()) if d.size else 1.0)
+            sp = [_even_spacing(self.path, axis, getattr(out, get)()) for axis, get in
+                  enumerate(("GetXCoordinates", "GetYCoordinates", "GetZCoordinates"))]
         return shape, data.dtype, sp, np.eye(3), False
 
     # -- reading ---------------------------------------------------------------------------

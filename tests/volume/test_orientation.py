@@ -16,12 +16,13 @@ from lfsim.cli import main
 from lfsim.volume.open import open_volume
 
 
-def _patient_volume():
+def _patient_volume(mirrored: bool = False):
     """A (z, y, x) = (k, j, i) volume whose affine stores i -> inferior, j -> left, k -> anterior
-    (no array axis along a patient axis' positive sense but k), with a bright block at the
-    superior end and one at the left side, both centred on the other axes."""
+    (``mirrored``: k -> posterior, a left-handed array), with a bright block at the superior end
+    and one at the left side, both centred on the other axes."""
     ni, nj, nk = 24, 20, 16
-    affine = np.array([[0.0, -1.5, 0, 15], [0, 0, 1.0, -8], [-2.0, 0, 0, 24], [0, 0, 0, 1]])
+    k = -1.0 if mirrored else 1.0
+    affine = np.array([[0.0, -1.5, 0, 15], [0, 0, k, -8], [-2.0, 0, 0, 24], [0, 0, 0, 1]])
     xyz = np.zeros((ni, nj, nk), np.uint8)   # nibabel's (i, j, k)
     xyz[4:8, 12:16, 5:11] = 1                # the body: a faint box, centred
     xyz[0:3, 8:12, 5:11] = 255               # superior end: i small (i runs inferior)
@@ -87,11 +88,14 @@ def test_tiff_spacing_from_metadata(tmp_path, kw, spacing, unit):
     assert src.unit == unit
 
 
-def test_default_render_shows_a_head_upright_from_the_front(tmp_path, capsys):
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_default_render_shows_a_head_upright_from_the_front(tmp_path, capsys, mirrored):
+    """Superior marker at the top, the patient's left on the image's right, also for a
+    left-handed array (a mirror in the affine must not mirror the picture)."""
     import nibabel as nib
     from PIL import Image
 
-    xyz, affine = _patient_volume()
+    xyz, affine = _patient_volume(mirrored)
     nib.save(nib.Nifti1Image(xyz, affine), tmp_path / "p.nii")
     store = tmp_path / "p.lfs"
     assert main(["preprocess", str(tmp_path / "p.nii"), "-o", str(store), "--brick", "8",
@@ -103,7 +107,6 @@ def test_default_render_shows_a_head_upright_from_the_front(tmp_path, capsys):
                  "--tf", "moderately_opaque"]) == 0
     img = np.asarray(Image.open(out).convert("L"), float)
     bright = img > img.max() * 0.5
-    rows, cols = np.nonzero(bright)
     h, w = img.shape
     top = bright[: h // 3, w // 3: 2 * w // 3].sum()       # superior marker: top, centre
     right = bright[h // 3: 2 * h // 3, 2 * w // 3:].sum()  # left marker: the image's right
