@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import backend
 from ..errors import LfsimError
-from .interpolate import blend_tf, blend_tools, camera_poses, model_poses, stepwise
+from .interpolate import blend_tf, blend_tools, camera_poses, model_poses, positions, stepwise
 from .spec import CameraPose, ModelPose, SequenceSpec
 
 
@@ -42,13 +42,15 @@ from .spec import CameraPose, ModelPose, SequenceSpec
 # =============================================================================================
 @dataclass(frozen=True)
 class FrameState:
-    """What one displayed frame shows: time (s), model pose, camera (desktop), tools, TF."""
+    """What one displayed frame shows: time (s), model pose, camera (desktop), tools, TF, and
+    the observer's eye (light field; display metres) or None."""
 
     time: float
     model: ModelPose
     camera: CameraPose | None
     tools: tuple
     tf: object
+    eye: tuple | None = None
 
 
 def frame_states(spec: SequenceSpec) -> list[FrameState]:
@@ -62,9 +64,13 @@ def frame_states(spec: SequenceSpec) -> list[FrameState]:
             else [default_cam] * len(t)) if spec.mode == "desktop" else [None] * len(t)
     tools = [stepwise(tr["tools"], x, blend_tools) if "tools" in tr else () for x in t]
     tfs = [stepwise(tr["tf"], x, blend_tf) if "tf" in tr else spec.tf for x in t]
+    eyes = ([tuple(e) for e in positions([k.time for k in tr["eye"]],
+                                          [k.value for k in tr["eye"]], t, spec.interpolation)]
+            if "eye" in tr else [None] * len(t))
     if spec.tracker is not None:
         models, cams, tools = _tracked(spec, t, models, cams, tools)
-    return [FrameState(float(t[i]), models[i], cams[i], tools[i], tfs[i]) for i in range(len(t))]
+    return [FrameState(float(t[i]), models[i], cams[i], tools[i], tfs[i], eyes[i])
+            for i in range(len(t))]
 
 
 def _tracked(spec, t, models, cams, tools):
@@ -235,11 +241,11 @@ class SequenceRun:
         image = self.recon.step(k, frame.output.rgba)
         return np.stack([np.asarray(c, np.float32) for c in image], -1).reshape(n, h, w, 4), frame
 
-    def converged(self, i: int) -> np.ndarray:
-        """The converged render of frame ``i``'s poses (full resolution, no reconstruction)."""
+    def _synced_reference(self):
+        """The reference renderer (own working set) with the interactive one's model, tools and
+        transfer function."""
         from ..renderer.renderer import VolumeRenderer
 
-        state = self.states[i]
         if self.reference is None:
             self.reference = VolumeRenderer(self.store, self.spec.tf,
                                             settings=self.spec.render,
@@ -249,14 +255,36 @@ class SequenceRun:
         ref.set_geometry(self.view.renderer.geometry)
         ref.set_enhancers(self.view.renderer.caster.chain.enhancers)
         ref.set_transfer_function(self.view.renderer.tf)
-        rays, views = self.view.rays(state)
+        return ref
+
+    def converged(self, i: int) -> np.ndarray:
+        """The converged render of frame ``i``'s poses (full resolution, no reconstruction)."""
+        ref = self._synced_reference()
+        rays, views = self.view.rays(self.states[i])
         w, h = self.view.size
         n = self.view.n_images
         frame = ref.converge(rays, views, max_frames=200)[-1]
         return frame.output.image(w, h * n).reshape(n, h, w, 4)
 
+    def eye_views(self, i: int, images: np.ndarray):
+        """``(predicted, ideal)`` ``(H, W, 3)`` views of frame ``i``'s eye: the analytic
+        prediction from the projector images (:func:`lfsim.observer.quality.perceived_views`)
+        and the volume seen directly (:func:`lfsim.observer.ideal.ideal_views`, converged)."""
+        from ..observer.eye import EyeCamera
+        from ..observer.ideal import ideal_views
+        from ..observer.quality import perceived_views
+
+        e, display = self.spec.eye, self.spec.display
+        cam = EyeCamera(self.states[i].eye, resolution=(e["width"], e["height"]),
+                        fov_deg=e["fov_deg"])
+        predicted = perceived_views(display, images, [cam])[0]
+        ideal = ideal_views(self._synced_reference(), [cam], display.screen_size)[0]
+        return predicted, ideal
+
     def frames(self):
-        """Yield ``(i, images, stats)`` for every frame (stats: one JSON-able dict)."""
+        """Yield ``(i, images, stats, shown)`` for every frame: stats one JSON-able dict, shown
+        the ``(H, W, 3)`` image to look at (desktop: the image; light field: the middle view, or
+        with an eye the predicted view beside the ideal one)."""
         every = self.spec.psnr_every
         last_end = time.perf_counter()
         for i in range(len(self.states)):
@@ -276,8 +304,14 @@ class SequenceRun:
             if every and i % every == 0:
                 ref = self.converged(i)
                 stats["psnr_db"] = psnr(images, ref)
+            shown = images[len(images) // 2][..., :3]
+            if self.states[i].eye is not None:
+                predicted, ideal = self.eye_views(i, images)
+                stats["eye"] = {"position": [round(c, 6) for c in self.states[i].eye],
+                                "psnr_db": psnr(predicted, ideal)}
+                shown = np.concatenate([predicted, ideal], axis=1)
             t2 = time.perf_counter()
-            yield i, images, stats
+            yield i, images, stats, shown
             stats["interval_ms"] = round((time.perf_counter() - last_end) * 1e3, 3) \
                 if i else round((t2 - t0) * 1e3, 3)
             last_end = time.perf_counter()
@@ -326,13 +360,13 @@ def run_sequence(spec: SequenceSpec, out, *, video=None, save_frames: bool | Non
         if save_frames:
             (tmp / "frames").mkdir()
         with SequenceRun(spec, module) as run:
-            def shown():                       # the displayed image: the middle view
+            def shown():
                 it = run.frames()
                 if progress:
                     from tqdm import tqdm
                     it = tqdm(it, total=len(run.states), unit="frame")
-                for i, images, stats in it:
-                    rgb8 = to_srgb8(images[len(images) // 2][..., :3])
+                for i, images, stats, image in it:
+                    rgb8 = to_srgb8(image)
                     if save_frames:
                         save_png(tmp / "frames" / f"{i:05d}.png", rgb8)
                     lines.append(stats)

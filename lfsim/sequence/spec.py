@@ -23,6 +23,10 @@ A TOML file (paths relative to it)::
     camera = { position = [0, 0, 2], target = [0, 0, 0], up = [0, 1, 0], fov_deg = 30 }
     tools = [ { type = "probe", centre = [0, 0, 0], radius = 0.1 } ]   # the enhancer chain
     tf = "transparent"            # preset name or control points
+    eye = [0.1, 0.0, 1.5]         # lightfield, all projectors: an observer's eye (display m)
+
+    [eye]                         # the eye's image: width, height, fov_deg (horizontal; default
+                                  # just wide enough for the screen)
 
     [tracker]                     # a 6-DOF log (lfsim.sequence.tracker) mapped onto the tracks
     file = "log.csv"
@@ -55,8 +59,8 @@ from ..errors import LfsimError
 
 _TOP = {"store", "mode", "fps", "duration", "interpolation", "reconstruction", "psnr_every",
         "save_frames", "tf", "camera", "display", "render", "working_set", "quincunx",
-        "keyframe", "tracker"}
-_TRACKS = ("model", "camera", "tools", "tf")
+        "keyframe", "tracker", "eye"}
+_TRACKS = ("model", "camera", "tools", "tf", "eye")
 MODES = ("desktop", "lightfield")
 INTERPOLATIONS = ("linear", "catmull_rom")
 
@@ -115,6 +119,7 @@ class SequenceSpec:
     tf: Any                               # initial TransferFunction
     camera: dict                          # width, height, fov_deg
     display: Any                          # Display (lightfield) or None
+    eye: dict | None                      # the eye image (width, height, fov_deg) or None
     resolution: tuple | None
     views: tuple | None
     render: Any                           # RenderSettings
@@ -175,6 +180,7 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
     working_set = WorkingSetSettings(**ws)
     camera, display, resolution, views = _view_setup(doc, mode, where)
     tracks = _keyframes(doc.get("keyframe", []), mode, where)
+    eye = _eye_image(doc.get("eye"), "eye" in tracks, views, where)
     tracker = _tracker(doc.get("tracker"), base, where)
     _check_tool_targets(tracker, tracks, where)
     last = max((k[-1].time for k in tracks.values()), default=0.0)
@@ -189,7 +195,8 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
     return SequenceSpec(path=path, store=store_path, mode=mode, fps=fps, duration=duration,
                         interpolation=interpolation, reconstruction=reconstruction,
                         psnr_every=psnr_every, save_frames=save_frames, tf=tf, camera=camera,
-                        display=display, resolution=resolution, views=views, render=render,
+                        display=display, eye=eye, resolution=resolution, views=views,
+                        render=render,
                         working_set=working_set, tracks=tracks, tracker=tracker)
 
 
@@ -264,6 +271,9 @@ def _keyframes(frames, mode: str, where: str) -> dict:
             raise LfsimError(f"{w}: time {t:g} s is not after the previous keyframe's "
                              f"{last:g} s; keyframe times must increase")
         last = t
+        if "eye" in kf and mode != "lightfield":
+            raise LfsimError(f"{w}: eye keys apply to mode = \"lightfield\" (the predicted "
+                             "view of an observer of the display)")
         if "camera" in kf and mode != "desktop":
             raise LfsimError(f"{w}: camera keys apply to mode = \"desktop\" (the light field's "
                              "rays are the display's)")
@@ -312,7 +322,29 @@ def _tools(d, w) -> tuple:
     return tuple(dict(t) for t in d)
 
 
-_PARSE = {"model": _model, "camera": _camera, "tools": _tools, "tf": parse_tf}
+def _eye(d, w) -> tuple:
+    from ..observer.eye import check_eye_positions
+    return tuple(float(c) for c in check_eye_positions(_vector(d, 3, w))[0])
+
+
+def _eye_image(d, tracked: bool, views, where: str):
+    if d is None and not tracked:
+        return None
+    w = f"{where}: [eye]"
+    if not tracked:
+        raise LfsimError(f"{w} is set but no keyframe has an eye position; add eye = [x, y, z]")
+    if views is not None:
+        raise LfsimError(f"{where}: the eye's predicted view needs every projector's image; "
+                         "drop display.views")
+    d = _table(d or {}, w)
+    _unknown(d, {"width", "height", "fov_deg"}, w)
+    return {"width": _integer(d.get("width", 160), f"{w}.width", lo=2),
+            "height": _integer(d.get("height", 90), f"{w}.height", lo=2),
+            "fov_deg": None if "fov_deg" not in d else _number(
+                d["fov_deg"], f"{w}.fov_deg", lo=0.0, hi=180.0, lo_open=True, hi_open=True)}
+
+
+_PARSE = {"model": _model, "camera": _camera, "tools": _tools, "tf": parse_tf, "eye": _eye}
 
 
 # =============================================================================================

@@ -157,3 +157,34 @@ def test_existing_output_or_bad_video_path_writes_nothing(write_seq, tmp_path):
         run_sequence(spec, tmp_path / "out", video=tmp_path / "no" / "v.mp4")
     assert not (tmp_path / "out").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["seq.toml", "taken"]
+
+
+def test_observer_walking_across_the_zone(write_seq, tmp_path):
+    """Light field with an eye path: the video shows the predicted view beside the ideal one,
+    and every frame reports the eye's PSNR."""
+    spec = load_sequence(write_seq("""
+mode = "lightfield"
+fps = 4
+duration = 0.75
+psnr_every = 0
+[display]
+preset = "holovizio72"
+resolution = [16, 12]
+[eye]
+width = 24
+height = 14
+[working_set]
+voxels_per_pixel = 4.0
+cache_bytes = 16_000_000
+[[keyframe]]
+time = 0.0
+eye = [-0.2, 0.0, 1.5]
+[[keyframe]]
+time = 0.5
+eye = [0.2, 0.0, 1.5]
+"""))
+    run_sequence(spec, tmp_path / "out", video=tmp_path / "walk.mp4")
+    lines = [json.loads(s) for s in (tmp_path / "out" / "frames.jsonl").read_text().splitlines()]
+    assert [s["eye"]["position"][0] for s in lines] == [-0.2, 0.0, 0.2]
+    assert all(s["eye"]["psnr_db"] is None or s["eye"]["psnr_db"] > 10 for s in lines)
+    assert read_video(tmp_path / "walk.mp4")[0].shape == (14, 48, 3)

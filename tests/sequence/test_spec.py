@@ -92,3 +92,15 @@ def test_tracker_devices_and_tools_checked(write_seq, tmp_path):
         load_sequence(write_seq('[tracker]\nfile = "log.csv"\nmap = { wand = "tool:0" }\n'))
     spec = load_sequence(write_seq('[tracker]\nfile = "log.csv"\nmap = { wand = "model" }\n'))
     assert set(spec.tracker.log) == {"wand"}
+
+
+@pytest.mark.parametrize("body, words", [
+    ("[[keyframe]]\ntime = 0\neye = [0, 0, 1.5]\n", "lightfield"),
+    ("mode = \"lightfield\"\n[display]\nviews = [0, 1]\n[[keyframe]]\ntime = 0\n"
+     "eye = [0, 0, 1.5]\n", "every projector"),
+    ("mode = \"lightfield\"\n[[keyframe]]\ntime = 0\neye = [0, 0, -1]\n", "behind the screen"),
+    ("mode = \"lightfield\"\n[eye]\nwidth = 8\n", "no keyframe has an eye"),
+])
+def test_bad_eye_paths(write_seq, body, words):
+    with pytest.raises(LfsimError, match=words):
+        load_sequence(write_seq(body))
