@@ -52,6 +52,8 @@ def add_parser(sub) -> None:
     p.add_argument("--max-tasks", type=int, default=None,
                    help="stop after this many configurations (continue later with --resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip the report (plots, HTML); results.zarr/.csv are written")
     p.set_defaults(run=run)
 
 
@@ -77,7 +79,8 @@ def run(args) -> int:
     if args.check and not junit.resolve().parent.is_dir() and junit.parent != out:
         raise LfsimError(f"--junit {junit}: folder {junit.parent} does not exist")
     ds = run_study(spec, out, scheduler=args.scheduler, workers=args.workers,
-                   resume=args.resume, max_tasks=args.max_tasks, progress=not args.no_progress)
+                   resume=args.resume, max_tasks=args.max_tasks, progress=not args.no_progress,
+                   report=not args.no_report)
     done, total = int(ds["done"].sum()), int(ds["done"].size)
     if done < total:
         print(f"{out}: {done} of {total} configurations done; finish with "

@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -117,6 +118,10 @@ def write_result(path: Path, spec, result) -> None:
     data["render_seconds"] = (cdims, np.full(one, result.render_seconds))
     data["task_seconds"] = (cdims, np.full(one, result.task_seconds))
     full = {"observer": slice(0, n_obs), "eye": slice(0, n_eye)}
+    if not cdims:               # one configuration (no sweep): its task owns every array
+        xr.Dataset(data).to_zarr(path, mode="r+")
+        xr.Dataset({"done": ((), np.ones((), bool))}).to_zarr(path, mode="r+")
+        return
     xr.Dataset(data).to_zarr(path, region={**region, **full}, mode="r+")
     xr.Dataset({"done": (cdims, np.ones(one, bool))}).to_zarr(path, region=region, mode="r+")
 
@@ -138,17 +143,20 @@ def read_done(path: Path) -> np.ndarray:
 
 # -- the run -----------------------------------------------------------------------------------
 def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | None = None,
-              resume: bool = False, max_tasks: int | None = None, progress: bool = True):
+              resume: bool = False, max_tasks: int | None = None, progress: bool = True,
+              report: bool = True):
     """Run ``spec`` into ``out_dir`` (module docstring) and return the final Dataset (loaded).
 
     ``scheduler``: a Dask scheduler address (default: a LocalCluster of ``workers`` processes,
     default the CPU count on LLVM, 1 on CUDA). ``resume``: continue the run in ``out_dir``.
     ``max_tasks``: stop after this many tasks of this run (the rest stay not done, as after a
-    kill). ``progress``: a tqdm bar and the dashboard address on stderr.
+    kill). ``progress``: a tqdm bar and the dashboard address on stderr. ``report``: call the
+    report hook at the end.
     """
     import xarray as xr
 
     from .. import backend
+    from .._atomic import temp_sibling
 
     out = Path(out_dir)
     path = out / RESULTS
@@ -162,8 +170,13 @@ def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | Non
 
         digest = BrickStore(spec.store).manifest["content_digest"]
         ds = template(spec, backend_name, digest)
-        ds.to_zarr(path, mode="w", encoding=_encoding(ds, config_dims(spec)),
-                  zarr_format=ZARR_FORMAT)
+        tmp = temp_sibling(path)              # whole or absent: a kill here leaves no store
+        try:
+            ds.to_zarr(tmp, mode="w", encoding=_encoding(ds, config_dims(spec)),
+                       zarr_format=ZARR_FORMAT)
+            os.replace(tmp, path)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
     done = read_done(path)
     pending = [int(k) for k in np.flatnonzero(~done)]
     if max_tasks is not None:
@@ -175,7 +188,8 @@ def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | Non
         ds = stored.load()
     if bool(ds["done"].all()):
         _write_csv(ds, out / CSV)
-        _report(ds, spec, out)
+        if report:
+            _report(ds, spec, out)
     return ds
 
 
@@ -232,9 +246,7 @@ def _schedule(spec, path, pending, n_done, n_total, backend_name, scheduler, wor
     client, cluster = _client(scheduler, workers, backend_name)
     try:
         if progress:
-            print(f"lfsim: Dask dashboard at {client.dashboard_link}"
-                  if client.dashboard_link else "lfsim: Dask dashboard: none (install bokeh)",
-                  file=sys.stderr)
+            _print_dashboard(client)
         spec_f = client.scatter(spec, broadcast=True)
         tag = spec.digest[:10]
         futures = [client.submit(run_task, spec_f, k, backend_name, key=f"lfsim-study-{tag}-{k}",
@@ -259,6 +271,17 @@ def _schedule(spec, path, pending, n_done, n_total, backend_name, scheduler, wor
             cluster.close()
 
 
+def _print_dashboard(client) -> None:
+    """The Dask dashboard's address on stderr (its pages need bokeh where the scheduler runs)."""
+    import importlib.util
+
+    link = client.dashboard_link
+    local_bokeh = importlib.util.find_spec("bokeh") is not None
+    note = "" if local_bokeh else " (its pages need bokeh: pip install bokeh)"
+    print(f"lfsim: Dask dashboard at {link}{note}" if link else "lfsim: no Dask dashboard",
+          file=sys.stderr)
+
+
 def _client(scheduler, workers, backend_name):
     """A Dask client: to ``scheduler``, or to a new LocalCluster of ``workers`` processes."""
     from distributed import Client, LocalCluster
@@ -276,13 +299,13 @@ def _client(scheduler, workers, backend_name):
         raise LfsimError(f"--workers {n} must be >= 0 (0: one worker thread in this process)")
     if n == 0:              # in-process: tests and debugging (kernels compiled once, here)
         cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
+                               dashboard_address=":0", silence_logs=logging.CRITICAL)
         return Client(cluster), cluster
     # the workers are fresh processes: same backend as here, the cores shared between them
     os.environ["LFSIM_BACKEND"] = backend_name
     os.environ["LFSIM_STUDY_THREADS"] = str(max(1, (os.cpu_count() or 1) // n))
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+                           dashboard_address=":0", silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 

@@ -325,10 +325,11 @@ def _render(t: dict, where: str) -> RenderSpec:
     _only(t, _RENDER, f"{where}: [render]", "render.")
     from ..display_model.lightfield import LOD_MODES
 
+    res = t.get("resolution")
+    if res is not None and not (isinstance(res, list) and len(res) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in res)):
+        raise LfsimError(f"{where}: render.resolution must be [width, height] >= 1 px (got {res!r})")
     r = RenderSpec(**{k: (tuple(v) if k == "resolution" else v) for k, v in t.items()})
-    if r.resolution is not None and not (len(r.resolution) == 2 and all(
-            isinstance(v, int) and v >= 1 for v in r.resolution)):
-        raise LfsimError(f"{where}: render.resolution must be [width, height] >= 1 px")
     if not (isinstance(r.max_frames, int) and r.max_frames >= 1):
         raise LfsimError(f"{where}: render.max_frames must be an integer >= 1")
     for k in ("voxels_per_pixel", "step", "cache_mb", "timeout"):

@@ -12,14 +12,8 @@ from lfsim.cli import main
 
 
 @pytest.fixture(scope="module")
-def store(backend_name, volumes_dir, tmp_path_factory):
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.raw import NpySource
-
-    out = tmp_path_factory.mktemp("store") / "hydrogen"
-    preprocess(NpySource(volumes_dir / "hydrogen" / "hydrogen.npy"), out,
-               BuildParams(brick=16, empty_below=None), progress=False)
-    return out
+def store(hydrogen_store):
+    return hydrogen_store
 
 
 def test_gate_without_store_is_an_error(tmp_path, capsys):

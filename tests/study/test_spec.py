@@ -118,3 +118,22 @@ name = "design"
 def _tomllib(text: str) -> dict:
     import tomllib
     return tomllib.loads(text)
+
+
+def test_golden_reference_is_held_to_its_digest(tmp_path, source):
+    import hashlib
+
+    golden = tmp_path / "golden.csv"
+    golden.write_text("observer_h,observer,eye,psnr\n0.5,0,centre,30.0\n")
+    digest = hashlib.sha256(golden.read_bytes()).hexdigest()
+    table = '\n[golden]\nfile = "golden.csv"\nsha256 = "{d}"\nmetrics = ["psnr"]\natol = {{psnr = 0.5}}\n'
+    text = BASE.replace("{source}", str(source))
+    spec = parse_study(_tomllib(text + table.format(d=digest)), tmp_path / "s.toml")
+    assert spec.golden.file == golden and spec.golden.atol == {"psnr": 0.5}
+    golden.write_text("observer_h,observer,eye,psnr\n0.5,0,centre,31.0\n")      # edited
+    with pytest.raises(LfsimError, match="the reference changed"):
+        parse_study(_tomllib(text + table.format(d=digest)), tmp_path / "s.toml")
+    # checks and golden are not part of the digest: a run can be re-checked with --resume
+    other = parse_study(_tomllib(text + '\n[[checks]]\nmetric = "psnr"\nmin = 1.0\n'),
+                        tmp_path / "s.toml")
+    assert other.digest == parse_study(_tomllib(text), tmp_path / "s.toml").digest

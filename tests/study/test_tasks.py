@@ -40,14 +40,8 @@ resolution = [32, 18]
 
 
 @pytest.fixture(scope="module")
-def spec(backend_name, volumes_dir, tmp_path_factory):
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.raw import NpySource
-
-    out = tmp_path_factory.mktemp("store") / "hydrogen"
-    preprocess(NpySource(volumes_dir / "hydrogen" / "hydrogen.npy"), out,
-               BuildParams(brick=16, empty_below=None), progress=False)
-    return parse_study(tomllib.loads(STUDY.format(store=out)), None)
+def spec(hydrogen_store):
+    return parse_study(tomllib.loads(STUDY.format(store=hydrogen_store)), None)
 
 
 def test_retargeted_renderer_equals_a_fresh_one(spec, backend_name):
