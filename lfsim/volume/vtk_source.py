@@ -50,10 +50,10 @@ def vtk_errors(path, fmt: str):
     """VTK reports errors to its output window (and its logger, on stderr) and carries on: keep
     them off stderr and turn the first into one line, preferred to any error that followed it."""
     import pyvista as pv
-    import vtk
+    from vtkmodules.vtkCommonCore import vtkLogger
 
-    cutoff = vtk.vtkLogger.GetCurrentVerbosityCutoff()
-    vtk.vtkLogger.SetStderrVerbosity(vtk.vtkLogger.VERBOSITY_OFF)
+    cutoff = vtkLogger.GetCurrentVerbosityCutoff()
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
     caught = pv.VtkErrorCatcher(send_to_logging=False)
     try:
         with file_errors(path, fmt), caught:
@@ -62,7 +62,7 @@ def vtk_errors(path, fmt: str):
         if not _vtk_errors(caught):
             raise
     finally:
-        vtk.vtkLogger.SetStderrVerbosity(vtk.vtkLogger.ConvertToVerbosity(cutoff))
+        vtkLogger.SetStderrVerbosity(vtkLogger.ConvertToVerbosity(cutoff))
     errors = _vtk_errors(caught)
     if errors:
         why = (errors[0].strip().splitlines() or [""])[0][:200]
@@ -151,15 +151,17 @@ class VtkSource(FileSource):
 
     # -- opening ---------------------------------------------------------------------------
     def _open_xml(self):
-        import vtk
+        # the reader modules only: ``import vtk`` would load every VTK module (~100 MB)
+        from vtkmodules.vtkCommonDataModel import vtkDataObject
+        from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
+        from vtkmodules.vtkIOXML import vtkXMLImageDataReader, vtkXMLRectilinearGridReader
 
-        cls = vtk.vtkXMLImageDataReader if self.format == "vti" else \
-            vtk.vtkXMLRectilinearGridReader
+        cls = vtkXMLImageDataReader if self.format == "vti" else vtkXMLRectilinearGridReader
         r = self._reader = cls()
         r.SetFileName(str(self.path))
         r.UpdateInformation()
         info = r.GetOutputInformation(0)
-        e = info.Get(vtk.vtkStreamingDemandDrivenPipeline.WHOLE_EXTENT())
+        e = info.Get(vtkStreamingDemandDrivenPipeline.WHOLE_EXTENT())
         if e is None:
             raise LfsimError(f"{self.path}: not a {self._what} file VTK can read (no extent)")
         self._origin = (e[0], e[2], e[4])
@@ -177,9 +179,9 @@ class VtkSource(FileSource):
         if self.format == "vti":
             img = root.FindNestedElementWithName("ImageData")
             text = img.GetAttribute("Spacing") if img is not None else None
-            sp = check_spacing(text.split() if text else (), str(self.path)) if text else \
-                (1.0, 1.0, 1.0)  # VTK would read a malformed Spacing as 1 1 1
-            d = info.Get(vtk.vtkDataObject.DIRECTION())
+            # checked here: VTK would read a malformed Spacing as 1 1 1
+            sp = check_spacing(text.split(), str(self.path)) if text else (1.0, 1.0, 1.0)
+            d = info.Get(vtkDataObject.DIRECTION())
             direction = np.reshape(d, (3, 3)) if d is not None else np.eye(3)
         else:
             sp, direction = self._rectilinear_spacing(e), np.eye(3)
@@ -229,9 +231,9 @@ class VtkSource(FileSource):
         return tuple(sp)
 
     def _open_meta(self):
-        import vtk
+        from vtkmodules.vtkIOImage import vtkMetaImageReader
 
-        r = vtk.vtkMetaImageReader()
+        r = vtkMetaImageReader()
         r.SetFileName(str(self.path))
         r.UpdateInformation()
         if r.GetNumberOfScalarComponents() != 1:
@@ -284,9 +286,9 @@ class VtkSource(FileSource):
         return file, skip
 
     def _open_legacy(self):
-        import vtk
+        from vtkmodules.vtkIOLegacy import vtkDataSetReader
 
-        r = vtk.vtkDataSetReader()
+        r = vtkDataSetReader()
         r.SetFileName(str(self.path))
         r.ReadAllScalarsOn()
         r.ReadAllColorScalarsOn()
