@@ -44,8 +44,10 @@ connected blobs (``scipy.ndimage.label``) and each blob's brightness-weighted ce
 metres is its position. Blobs are matched to features by the nearest screen position seen from
 ``V`` (identification only; the features are :data:`SEPARATION` apart, far more than any shift).
 Per feature, ``X_x`` and ``X_y`` are fitted by least squares as ``a + b C_x + c C_y`` over the
-eyes; the outputs compare ``b`` (horizontal) and ``c``, ``b`` of ``X_y`` (vertical) with the
-geometry above.
+eyes (:func:`fit_parallax`); the outputs compare ``b`` (horizontal) and ``c``, ``b`` of ``X_y``
+(vertical) with the geometry above. The metric ``features_found`` (per eye) also stores every
+located position (``screen_x_fK``, ``screen_y_fK``), from which the report's section
+(:func:`parallax_section`) plots displacement against eye displacement beside the pinhole lines.
 """
 
 from __future__ import annotations
@@ -182,10 +184,10 @@ def hpo_height(q: np.ndarray, v) -> np.ndarray:
     return v[1] + (q[:, 1] - v[1]) * v[2] / (v[2] - q[:, 2])
 
 
-def _parallax(context) -> dict:
-    q, pos, found = measure(context)
-    eyes = pos.reshape(-1, 3)
-    pts = found.reshape(len(eyes), len(q), 2)
+def fit_parallax(eyes: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares ``X = a + b C_x + c C_y`` per feature: ``(fit_x, fit_y)``, each ``(3, K)``
+    rows ``a, b, c``, for the screen x and y of ``pts`` ``(n_eyes, K, 2)`` seen from ``eyes``
+    ``(n_eyes, 3)`` (all at one distance, moved both ways)."""
     if np.ptp(eyes[:, 2]) > 1e-9:
         raise LfsimError("the parallax metric needs every eye at one distance z (a list or grid "
                          "of observers with one z)")
@@ -193,11 +195,18 @@ def _parallax(context) -> dict:
     if np.linalg.matrix_rank(design) < 3:
         raise LfsimError("the parallax metric needs eyes moved both horizontally and vertically "
                          "(at least three eye positions not on one line)")
+    return (np.linalg.lstsq(design, pts[..., 0], rcond=None)[0],
+            np.linalg.lstsq(design, pts[..., 1], rcond=None)[0])
+
+
+def _parallax(context) -> dict:
+    q, pos, found = measure(context)
+    eyes = pos.reshape(-1, 3)
+    pts = found.reshape(len(eyes), len(q), 2)
     if not np.isfinite(pts).all():
-        nan = float("nan")
-        return {k: nan for k in OUTPUTS}
-    fit_x = np.linalg.lstsq(design, pts[..., 0], rcond=None)[0]     # (3, K): a, b, c of X_x
-    fit_y = np.linalg.lstsq(design, pts[..., 1], rcond=None)[0]     # (3, K): of X_y
+        fit_parallax(eyes, np.zeros_like(pts))              # the eyes' errors first
+        return {k: float("nan") for k in OUTPUTS}
+    fit_x, fit_y = fit_parallax(eyes, pts)
     expect = pinhole_slope(q, float(eyes[0, 2]))
     off = np.abs(q[:, 2]) > 1e-6
     pred_y = hpo_height(q, context.display.observer)
@@ -212,12 +221,94 @@ def _parallax(context) -> dict:
 
 
 def _found(context) -> dict:
-    """How many of the features each eye's view shows (a located blob each), ``(n_obs, n_eye)``."""
+    """Per eye: how many features its view shows (a located blob each) and where, on the screen
+    (``screen_x_fK``, ``screen_y_fK``, metres; NaN where not found)."""
     _, _, found = measure(context)
-    return {"features_found": np.isfinite(found).all(axis=-1).sum(axis=-1).astype(float)}
+    out = {"features_found": np.isfinite(found).all(axis=-1).sum(axis=-1).astype(float)}
+    for k in range(len(FEATURES)):
+        out[f"screen_x_f{k}"] = found[:, :, k, 0]
+        out[f"screen_y_f{k}"] = found[:, :, k, 1]
+    return out
 
 
 OUTPUTS = ("parallax_h_error", "parallax_h_onscreen", "parallax_h_slope_max", "parallax_v_ratio",
            "parallax_v_offset")
 register_metric("parallax", _parallax, outputs=OUTPUTS, per="config")
-register_metric("features_found", _found)
+register_metric("features_found", _found, outputs=("features_found",) + tuple(
+    f"screen_{a}_f{k}" for k in range(len(FEATURES)) for a in "xy"))
+
+
+# -- the report's section: apparent displacement against eye displacement ----------------------
+def study_features(study, config: dict) -> np.ndarray:
+    """The features in display metres ``(K, 3)`` under ``config``'s placement (from the study,
+    without a worker's context)."""
+    from ..display_model import transform_points
+
+    shape, spacing = study.volume_shape()
+    placement = study.placement_for(config, study.display_for(config), shape, spacing)
+    return transform_points(placement.index_to_display(shape, spacing), feature_index(shape))
+
+
+def parallax_section(ds, study, plot_dir):
+    """Per configuration (four at most): the screen displacement of each feature against the
+    eye's horizontal and vertical displacement, pinhole geometry drawn beside it, and a sentence
+    per feature (:func:`.report.register_section`)."""
+    if "parallax_h_error" not in ds or "screen_x_f0" not in ds or study is None:
+        return None
+    from . import plots
+
+    dims = plots.config_dims(ds)
+    figs, sentences = [], []
+    for c, (config, label) in enumerate(zip(study.configurations()[:4], plots.config_labels(ds))):
+        sel = ds.isel(dict(zip(dims, np.unravel_index(c, [ds.sizes[d] for d in dims]))))
+        eyes = np.stack([sel[f"eye_{a}"].values.ravel() for a in "xyz"], axis=-1)
+        pts = np.stack([np.stack([sel[f"screen_{a}_f{k}"].values.ravel() for a in "xy"], -1)
+                        for k in range(len(FEATURES))], axis=1)
+        if not np.isfinite(pts).all():
+            continue
+        q = study_features(study, config)
+        fit_x, fit_y = fit_parallax(eyes, pts)
+        slope = pinhole_slope(q, float(eyes[0, 2]))
+        figs.append((_parallax_figure(eyes, pts, q, slope, label, plot_dir, c, plots),
+                     f"{label}: apparent displacement of each feature on the screen against the "
+                     "eye's displacement (dots: located in the predicted views; lines: pinhole "
+                     "geometry -Q_z / (C_z - Q_z); vertically an HPO display shows none)."))
+        for k in range(len(q)):
+            sentences.append(
+                f"{label}: feature at z = {q[k, 2]:+.2f} m moves {fit_x[1, k]:+.4f} m per metre "
+                f"of horizontal eye travel (pinhole {slope[k]:+.4f}) and {fit_y[2, k]:+.4f} m per "
+                f"metre of vertical travel (a real point: {slope[k]:+.4f}; Eq. 1: 0).")
+    return figs, sentences
+
+
+def _parallax_figure(eyes, pts, q, slope, label, plot_dir, c, plots) -> str:
+    plt = plots.pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0), layout="constrained")
+    centre = eyes.mean(axis=0)
+    for ax_, a, moved in ((axes[0], 0, "horizontal"), (axes[1], 1, "vertical")):
+        other = 1 - a
+        on_line = np.abs(eyes[:, other] - np.median(eyes[:, other])) < 1e-9
+        shift = eyes[on_line, a] - centre[a]
+        span = np.array([shift.min(), shift.max()])
+        for k in range(len(q)):
+            seen = pts[on_line, k, a]
+            dots, = ax_.plot(shift, seen - seen.mean(), "o", ms=4,
+                             label=f"z = {q[k, 2]:+.2f} m")
+            ax_.plot(span, slope[k] * span, "--" if a else "-", lw=1, color=dots.get_color())
+        ax_.set_xlabel(f"{moved} eye displacement (m)")
+        ax_.set_ylabel(f"screen {'xy'[a]} displacement (m)")
+        ax_.set_title("horizontal: measured (dots), pinhole (lines)" if a == 0 else
+                      "vertical: measured (dots, flat: HPO), pinhole (dashed)")
+        ax_.grid(alpha=0.3)
+    axes[0].legend(fontsize="small")
+    fig.suptitle(f"Motion parallax, {label}")
+    return plots.save(fig, plot_dir, f"parallax_{c}")
+
+
+def _register_section() -> None:
+    from .report import register_section
+
+    register_section(parallax_section, variables=("screen_x_f*", "screen_y_f*"))
+
+
+_register_section()

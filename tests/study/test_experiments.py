@@ -143,7 +143,17 @@ def test_parallax_experiment(tmp_path, backend_name):
     assert float(ds["parallax_h_slope_max"]) == pytest.approx(0.3 / 1.7, rel=0.02)
     assert float(ds["parallax_v_ratio"]) < 0.02                    # vertical: none
     assert float(ds["parallax_v_offset"]) < 1e-3                   # at Eq. 1's height
+    # the stored positions: the on-axis eye sees each feature where a pinhole at V does
+    centre = int(np.flatnonzero((ds["eye_x"].values.ravel() == 0)
+                                & (ds["eye_y"].values.ravel() == 0))[0])
+    for k, (x, y, z) in enumerate(mp.FEATURES):
+        t = 2.0 / (2.0 - z)
+        assert float(ds[f"screen_x_f{k}"].isel(observer=centre, eye=0)) == pytest.approx(
+            x * t, abs=1e-3)
+        assert float(ds[f"screen_y_f{k}"].isel(observer=centre, eye=0)) == pytest.approx(
+            y * t, abs=1e-3)
     assert (tmp_path / "out" / "report.html").is_file()
+    assert (tmp_path / "out" / "plots" / "parallax_0.png").is_file()
 
 
 @pytest.mark.slow
