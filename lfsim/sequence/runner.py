@@ -197,6 +197,7 @@ class SequenceRun:
             self.lattice = Lattice(w, h, self.view.n_images)
             self.recon = QuincunxReconstructor(self.lattice, spec.reconstruction, self.m)
         self._tools, self._tf, self._model = (), spec.tf, None
+        self._cached = {}                          # light field: sub-frame rays
         # dr.freeze keys its recordings on the geometry's and the enhancers' identity and
         # Python values: a model or tool that moves every frame would record anew each frame
         # (recordings pile up) and a recycled id() could replay a stale one. Freeze only when
@@ -237,9 +238,20 @@ class SequenceRun:
             frame = r.frame(rays, views)
             return frame.output.image(w, h * n).reshape(n, h, w, 4), frame
         k = i % 4
-        frame = r.frame(self.lattice.rays(rays, k), views)
+        frame = r.frame(self._sub_rays(rays, k), views)
         image = self.recon.step(k, frame.output.rgba)
         return np.stack([np.asarray(c, np.float32) for c in image], -1).reshape(n, h, w, 4), frame
+
+    def _sub_rays(self, rays, k: int):
+        """Sub-frame ``k`` of ``rays``; the light field's rays are fixed, so its four sub-frames
+        are gathered and evaluated once."""
+        if self.spec.mode == "desktop":
+            return self.lattice.rays(rays, k)
+        if k not in self._cached:
+            sub = self.lattice.rays(rays, k)
+            dr.eval(sub.origin, sub.direction)
+            self._cached[k] = sub
+        return self._cached[k]
 
     def _synced_reference(self):
         """The reference renderer (own working set) with the interactive one's model, tools and
