@@ -41,6 +41,16 @@ def m(backend_name):
     return backend.array_module()
 
 
+@pytest.fixture(scope="session")
+def mitsuba(backend_name):
+    """Mitsuba with the JIT variant of the test backend set."""
+    import mitsuba as mi
+
+    from lfsim import backend
+    mi.set_variant(backend.mitsuba_variant())
+    return mi
+
+
 # -- Dr.Jit bounds checks ---------------------------------------------------------------------
 # Dr.Jit's debug mode (``JitFlag.Debug``) makes each gather/scatter check its index. On the LLVM
 # backend an out-of-bounds read does not raise: it returns 0 and logs "drjit.gather():

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .._params import is_number, number, reject_unknown
 from ..errors import LfsimError
 
 PRESETS_DIR = Path(__file__).with_name("presets")
@@ -124,21 +125,14 @@ class Display:
         """Build from a nested dict shaped like the TOML file; ``source`` names it in errors."""
         if not isinstance(d, dict):
             raise LfsimError(f"{source}: expected a table of sections, got {type(d).__name__}")
-        known = set(_SCHEMA) | {"name"}
-        for key in d:
-            if key not in known:
-                raise LfsimError(f"{source}: unknown key {key!r}; expected one of "
-                                 f"{', '.join(sorted(known))}")
+        reject_unknown(d, [*_SCHEMA, "name"], source)
         values: dict[str, Any] = {"name": d.get("name", source)}
         for section, keys in _SCHEMA.items():
             table = d.get(section, {})
             if not isinstance(table, dict):
                 raise LfsimError(f"{source}: [{section}] must be a table")
             allowed = set(keys) | ({"lens_fov_deg"} if section == "projectors" else set())
-            for key in table:
-                if key not in allowed:
-                    raise LfsimError(f"{source}: unknown key '{section}.{key}'; expected one of "
-                                     f"{', '.join(f'{section}.{k}' for k in sorted(allowed))}")
+            reject_unknown(table, allowed, source, prefix=f"{section}.")
             for key, field_name in keys.items():
                 if key in table:
                     values[field_name] = table[key]
@@ -456,25 +450,13 @@ def check_lit_from_observer(display: Display, samples: int = 161) -> None:
                 f"D <= W / (2 tan(FOV/2)) = {display.screen_width / (2 * t):.4g} m)")
 
 
-def _is_real(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+_is_real = is_number   # a finite number, not a bool
 
 
 def _check_real(obj, field_name: str, lo=None, hi=None, lo_open=False, hi_open=False) -> None:
-    v = getattr(obj, field_name)
-    key = _KEY_OF[field_name]
-    lo_s = "" if lo is None else ("(" if lo_open else "[") + f"{lo:g}"
-    hi_s = "" if hi is None else f"{hi:g}" + (")" if hi_open else "]")
-    rng = (f" in {lo_s}, {hi_s}" if lo is not None and hi is not None
-           else f" {'>' if lo_open else '>='} {lo:g}" if lo is not None else "")
-    ok = _is_real(v)
-    if ok and lo is not None:
-        ok = v > lo if lo_open else v >= lo
-    if ok and hi is not None:
-        ok = v < hi if hi_open else v <= hi
-    if not ok:
-        raise LfsimError(f"{key} must be a finite number{rng} (got {v!r})")
-    object.__setattr__(obj, field_name, float(v))
+    v = number(getattr(obj, field_name), _KEY_OF[field_name], lo=lo, hi=hi, lo_open=lo_open,
+               hi_open=hi_open)
+    object.__setattr__(obj, field_name, v)
 
 
 def _check_count(v, key: str) -> None:

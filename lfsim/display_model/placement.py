@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._params import number, take, vector
 from ..errors import LfsimError
 
 if TYPE_CHECKING:
@@ -45,14 +46,12 @@ class Placement:
     scale: float = 0.5
 
     def __post_init__(self) -> None:
-        for key in ("position", "rotation_deg"):
-            v = getattr(self, key)
-            if len(v) != 3 or not all(np.isfinite(float(c)) for c in v):
-                raise LfsimError(f"placement.{key} must be three finite numbers (got {v!r})")
-            object.__setattr__(self, key, tuple(float(c) for c in v))
-        if not (np.isfinite(self.scale) and self.scale > 0):
-            raise LfsimError(f"placement.scale must be > 0 m (got {self.scale!r})")
-        object.__setattr__(self, "scale", float(self.scale))
+        object.__setattr__(self, "position", vector(self.position, "placement.position", 3,
+                                                    unit="(x, y, z; m)"))
+        object.__setattr__(self, "rotation_deg", vector(self.rotation_deg,
+                                                        "placement.rotation_deg", 3, unit="(deg)"))
+        object.__setattr__(self, "scale", number(self.scale, "placement.scale", lo=0,
+                                                 lo_open=True, unit="m"))
 
     # -- transforms ------------------------------------------------------------------------
     @property
@@ -114,14 +113,11 @@ class Placement:
     @classmethod
     def from_dict(cls, d, source: str = "placement") -> Placement:
         """Inverse of :meth:`to_dict`; a missing or unknown key is an :class:`LfsimError`."""
-        keys = ("position", "rotation_deg", "scale")
-        if not isinstance(d, dict) or set(d) != set(keys):
-            raise LfsimError(f"{source}: a placement is a table with exactly the keys "
-                             f"{', '.join(keys)} (got {d!r})")
-        try:
-            return cls(tuple(d["position"]), tuple(d["rotation_deg"]), float(d["scale"]))
-        except (TypeError, ValueError):
-            raise LfsimError(f"{source}: placement values must be numbers (got {d!r})") from None
+        p = take(d, source)
+        out = cls(p.vector("position", 3), p.vector("rotation_deg", 3), p.number("scale", lo=0,
+                                                                              lo_open=True))
+        p.report_unused()
+        return out
 
     def __repr__(self) -> str:
         p, r = self.position, self.rotation_deg

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .._params import number, reject_unknown
 from ..errors import LfsimError
 
 PROFILES = ("gaussian", "box")
@@ -196,11 +197,8 @@ def _plugin_class():
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            known = {"horizontal_fwhm", "vertical_fwhm", "profile", "transmittance", "fov"}
-            unknown = [k for k in props.keys() if k not in known]
-            if unknown:
-                raise LfsimError(f"{PLUGIN_NAME}: unknown propert{'y' if len(unknown) == 1 else 'ies'} "
-                                 f"{', '.join(unknown)}; expected {', '.join(sorted(known))}")
+            reject_unknown(props.keys(), ["horizontal_fwhm", "vertical_fwhm", "profile",
+                                          "transmittance", "fov"], PLUGIN_NAME, noun="property")
             self.diffuser = Diffuser(
                 horizontal_fwhm_deg=props.get("horizontal_fwhm", 0.8),
                 vertical_fwhm_deg=props.get("vertical_fwhm", DEFAULT_VERTICAL_FWHM_DEG),
@@ -281,8 +279,4 @@ def _plugin_class():
 
 
 def _check(v, name: str, lo: float, hi: float, hi_closed: bool = False) -> None:
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    ok = ok and lo < v and (v <= hi if hi_closed else v < hi)
-    if not ok:
-        raise LfsimError(f"diffuser {name} must be a number in ({lo:g}, {hi:g}{']' if hi_closed else ')'}"
-                         f" (got {v!r})")
+    number(v, f"diffuser: {name}", lo=lo, hi=hi, lo_open=True, hi_open=not hi_closed)

@@ -34,6 +34,7 @@ behind the screen is dark, so no ambient light is transmitted.
 
 from __future__ import annotations
 
+from .._params import reject_unknown
 from ..errors import LfsimError
 
 PLUGIN_NAME = "all_projectors"
@@ -61,11 +62,8 @@ def _plugin_class():
 
         def __init__(self, props):
             mi.SamplingIntegrator.__init__(self, props)
-            known = {"ambient_reflectance", "shadow_rays", "mirrors"}
-            unknown = [k for k in props.keys() if k not in known]
-            if unknown:
-                raise LfsimError(f"{PLUGIN_NAME}: unknown property {', '.join(unknown)}; "
-                                 f"expected {', '.join(sorted(known))}")
+            reject_unknown(props.keys(), ["ambient_reflectance", "shadow_rays", "mirrors"],
+                           PLUGIN_NAME, noun="property")
             self.rho = float(props.get("ambient_reflectance", 0.0))
             if not 0.0 <= self.rho <= 1.0:
                 raise LfsimError(f"{PLUGIN_NAME}: ambient_reflectance must be in [0, 1] "

@@ -45,6 +45,7 @@ from typing import Any
 import drjit as dr
 import numpy as np
 
+from .._params import boolean, choice, number, reject_unknown, vector
 from ..errors import LfsimError
 from .atlas import BrickAtlas
 from .compositing import FrontToBack
@@ -96,37 +97,29 @@ class RenderSettings:
     traversal: str = "stackless"
     refraction: bool = False
 
-    def __post_init__(self):
-        def check(ok, key, what):
-            if not ok:
-                raise LfsimError(f"render setting {key}={getattr(self, key)!r} must be {what}")
-        finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
-        check(finite(self.step) and 0 < self.step <= 4, "step", "in (0, 4] voxels")
-        check(finite(self.early_termination) and 0 < self.early_termination <= 1,
-              "early_termination", "in (0, 1]")
-        check(isinstance(self.multilevel, bool), "multilevel", "true or false")
-        check(finite(self.lod_bias), "lod_bias", "a finite number of levels")
-        for key in ("ambient", "diffuse", "specular"):
-            check(finite(getattr(self, key)) and getattr(self, key) >= 0, key, ">= 0")
-        check(finite(self.shininess) and self.shininess > 0, "shininess", "> 0")
-        check(len(self.background) == 3 and all(finite(c) and 0 <= c <= 1 for c in self.background),
-              "background", "three numbers in [0, 1]")
+    def __post_init__(self) -> None:
+        # Checked, not converted: the fields as given feed the kernel cache's key.
+        key = "render settings: {}".format
+        number(self.step, key("step"), lo=0, hi=4, lo_open=True, unit="voxels")
+        number(self.early_termination, key("early_termination"), lo=0, hi=1, lo_open=True)
+        boolean(self.multilevel, key("multilevel"))
+        number(self.lod_bias, key("lod_bias"), unit="levels")
+        for name in ("ambient", "diffuse", "specular"):
+            number(getattr(self, name), key(name), lo=0)
+        number(self.shininess, key("shininess"), lo=0, lo_open=True)
+        vector(self.background, key("background"), 3, lo=0, hi=1, unit="(RGB)")
         if self.light is not None:
-            check(len(self.light) == 3 and all(finite(c) for c in self.light)
-                  and np.linalg.norm(self.light) > 0, "light", "None or a non-zero 3-vector")
-        check(self.traversal in MODES, "traversal", f"one of {', '.join(MODES)}")
-        check(isinstance(self.refraction, bool), "refraction", "true or false")
-        check(not (self.refraction and self.traversal != "stackless"), "traversal",
-              "'stackless' with refraction (the bent ray re-aims from its current leaf)")
+            vector(self.light, key("light"), 3, nonzero=True, unit="(x, y, z; or None)")
+        choice(self.traversal, key("traversal"), MODES)
+        boolean(self.refraction, key("refraction"))
+        if self.refraction and self.traversal != "stackless":
+            raise LfsimError(f"{key('traversal')}={self.traversal!r} must be 'stackless' with "
+                             "refraction (the bent ray re-aims from its current leaf)")
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RenderSettings":
+    def from_dict(cls, d: dict) -> RenderSettings:
         """From a configuration dict; unknown keys are an error (a misspelt key is not a default)."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known - {"type"})
-        if unknown:
-            raise LfsimError(f"unknown render setting(s) {', '.join(unknown)}; "
-                             f"known: {', '.join(sorted(known))}")
+        reject_unknown(d, [f.name for f in fields(cls)] + ["type"], "render settings")
         d = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k != "type"}
         return cls(**d)
 

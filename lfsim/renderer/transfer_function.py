@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._params import reject_unknown
 from ..errors import LfsimError
 
 PRESET_DIR = Path(__file__).with_name("tf_presets")
@@ -106,10 +107,7 @@ class TransferFunction:
         if not isinstance(d, dict):
             raise LfsimError(f"a transfer function must be a table/dict, got {type(d).__name__}")
         label = name or str(d.get("name", "custom"))
-        unknown = sorted(set(d) - set(_KEYS))
-        if unknown:
-            raise LfsimError(f"transfer function {label!r}: unknown key(s) {', '.join(unknown)}; "
-                             f"allowed: {', '.join(_KEYS)}")
+        reject_unknown(d, _KEYS, f"transfer function {label!r}")
         if d.get("type", "piecewise_linear") != "piecewise_linear":
             raise LfsimError(f"transfer function {label!r}: type {d['type']!r} is not supported; "
                              "use type = \"piecewise_linear\" or leave it out")
@@ -210,6 +208,13 @@ def validate_value_range(value_range, what: str = "value_range") -> tuple[float,
     return lo, hi
 
 
+def _real(v) -> float:
+    """``float(v)``, but a bool is a TypeError (``True`` is not the number 1, see lfsim._params)."""
+    if isinstance(v, (bool, np.bool_)):
+        raise TypeError("a bool is not a number")
+    return float(v)
+
+
 def _validate_points(tf: str, attr: str, points) -> Points:
     """Control points as a tuple of float tuples, checked for shape, order, finiteness, range."""
     width, ok, demand = _ATTRIBUTES[attr]
@@ -220,7 +225,7 @@ def _validate_points(tf: str, attr: str, points) -> Points:
     out = []
     for k, p in enumerate(points):
         try:
-            p = tuple(float(v) for v in p)
+            p = tuple(_real(v) for v in p)
         except (TypeError, ValueError):
             raise LfsimError(f"{where} control point {k} must be numbers {shape}, got {p!r}") from None
         if len(p) != width + 1:

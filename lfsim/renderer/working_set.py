@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._params import number
 from ..errors import LfsimError
 from ..store.bricking import STORED
 from ..store.reader import BrickStore
@@ -59,14 +60,11 @@ class WorkingSetSettings:
     atlas: str = "auto"
     on_missing_brick: str = "error"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in ("cache_bytes", "upload_budget", "invisible_frames", "loader_batch",
                      "loader_max_ready"):
-            v = getattr(self, name)
-            if int(v) != v or v < 1:
-                raise LfsimError(f"working set {name} = {v!r} must be a positive integer")
-        if not (np.isfinite(self.voxels_per_pixel) and self.voxels_per_pixel > 0):
-            raise LfsimError(f"working set voxels_per_pixel = {self.voxels_per_pixel!r} must be > 0")
+            number(getattr(self, name), f"working set: {name}", lo=1, integer=True)
+        number(self.voxels_per_pixel, "working set: voxels_per_pixel", lo=0, lo_open=True)
 
 
 @dataclass

@@ -30,9 +30,9 @@ def test_same_function_ignores_names_not_control_points():
 def test_placement_round_trip_and_errors():
     p = Placement((0.1, -0.2, 0.05), (10.0, 20.0, 30.0), 0.37)
     assert Placement.from_dict(json.loads(json.dumps(p.to_dict()))) == p
-    with pytest.raises(LfsimError, match="exactly the keys"):
+    with pytest.raises(LfsimError, match="here: rotation_deg is missing"):
         Placement.from_dict({"position": [0, 0, 0]}, "here")
-    with pytest.raises(LfsimError, match="numbers"):
+    with pytest.raises(LfsimError, match="placement: scale=.big. must be a finite number"):
         Placement.from_dict({"position": [0, 0, 0], "rotation_deg": [0, 0, 0], "scale": "big"})
 
 

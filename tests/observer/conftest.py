@@ -1,18 +1,9 @@
-"""Observer fixtures: a Mitsuba JIT variant, displays and synthetic projector images."""
+"""Observer fixtures: displays and synthetic projector images (``mitsuba`` is in tests/conftest.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-
-
-@pytest.fixture(scope="session")
-def mitsuba(backend_name):
-    import mitsuba as mi
-
-    from lfsim import backend
-    mi.set_variant(backend.mitsuba_variant())
-    return mi
 
 
 @pytest.fixture(scope="session")

@@ -93,7 +93,7 @@ def test_settings_are_validated_and_printed():
         RenderSettings(traversal="bvh")
     with pytest.raises(LfsimError, match="early_termination"):
         RenderSettings(early_termination=1.5)
-    with pytest.raises(LfsimError, match="unknown render setting.*stpe"):
+    with pytest.raises(LfsimError, match="render settings: unknown key stpe"):
         RenderSettings.from_dict({"stpe": 0.5})
     s = RenderSettings.from_dict({"type": "octree", "step": 0.25, "background": [0, 0, 1]})
     assert s.step == 0.25 and s.background == (0, 0, 1)

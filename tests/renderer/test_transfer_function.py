@@ -80,7 +80,7 @@ def _bad(**overrides):
     (_bad(color=[[0.0, 0.2, 1.5, 0.0]]), ["color", "point 0", "1.5", "[0, 1]"]),
     (_bad(importance=[[0.0, 1.2]]), ["importance", "[0, 1]"]),
     (_bad(refraction=[[0.0, 0.0]]), ["refraction", "> 0"]),
-    (_bad(colour=[[0.0, 1, 1, 1]]), ["unknown key", "colour", "allowed"]),
+    (_bad(colour=[[0.0, 1, 1, 1]]), ["unknown key", "colour", "accepted"]),
     (_bad(extinction=None), ["missing", "extinction"]),
     (_bad(color=[[0.0, 1.0]]), ["color", "point 0", "[u, r, g, b]"]),
     (_bad(extinction=[[0.0, "a"]]), ["extinction", "point 0", "numbers"]),

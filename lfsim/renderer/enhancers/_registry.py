@@ -13,6 +13,7 @@ import tomllib
 from dataclasses import fields
 from pathlib import Path
 
+from ..._params import reject_unknown
 from ...errors import LfsimError
 from .base import Enhancer
 
@@ -45,11 +46,7 @@ def from_config(config: dict) -> Enhancer:
     if name not in _REGISTRY:
         raise LfsimError(f"unknown enhancer type {name!r}; known: {', '.join(registered())}")
     cls = _REGISTRY[name]
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(config) - known - {"type"})
-    if unknown:
-        raise LfsimError(f"unknown key(s) {', '.join(unknown)} for enhancer {name!r}; "
-                         f"known: {', '.join(sorted(known)) or 'none'}")
+    reject_unknown(config, [f.name for f in fields(cls)] + ["type"], f"enhancer {name!r}")
     return cls(**{k: _tuples(v) for k, v in config.items() if k != "type"})
 
 
@@ -66,10 +63,7 @@ def chain_from_toml(path: str | Path) -> tuple[Enhancer, ...]:
         data = tomllib.loads(Path(path).read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise LfsimError(f"cannot read enhancer chain {path}: {e}") from None
-    unknown = sorted(set(data) - {"enhancer"})
-    if unknown:
-        raise LfsimError(f"{path}: unknown top-level key(s) {', '.join(unknown)}; "
-                         f"write [[enhancer]] tables")
+    reject_unknown(data, ["enhancer"], f"{path} (write [[enhancer]] tables)")
     return chain_from_config(data.get("enhancer", []))
 
 

@@ -36,6 +36,7 @@ from typing import Any, ClassVar
 
 import drjit as dr
 
+from ..._params import is_number
 from ...errors import LfsimError
 from ..shading import Material
 
@@ -180,13 +181,13 @@ def scale_opacity(record, factor):
     return record
 
 
-def check(ok: bool, tool: str, key: str, value, what: str) -> None:
+def check(ok: bool, tool: str, key: str, value: Any, what: str) -> None:
+    """A compound check (several fields at once), worded like :mod:`lfsim._params`'s."""
     if not ok:
-        raise LfsimError(f"{tool} {key}={value!r} must be {what}")
+        raise LfsimError(f"{tool}: {key}={value!r} must be {what}")
 
 
-def finite(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+finite = is_number   # a finite number, not a bool
 
 
 def vector3(tool: str, key: str, v, *, unit: bool = False) -> tuple[float, float, float]:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 
+from ..._params import number
 from ..shading import Material
 from ._registry import register
 from .base import Enhancer, check, finite, scale_opacity, smoothstep, vector3
@@ -47,9 +48,8 @@ class ClipPlane(Enhancer):
         object.__setattr__(self, "point", vector3(_TOOL, "point", self.point))
         check(finite(self.f_low) and finite(self.f_high) and 0 <= self.f_low < self.f_high <= 1,
               _TOOL, "f_low/f_high", (self.f_low, self.f_high), "0 <= f_low < f_high <= 1")
-        check(finite(self.thickness) and self.thickness >= 0, _TOOL, "thickness", self.thickness,
-              ">= 0 metres")
-        check(finite(self.cut_gain) and self.cut_gain >= 1, _TOOL, "cut_gain", self.cut_gain, ">= 1")
+        number(self.thickness, f"{_TOOL}: thickness", lo=0, unit="metres")
+        number(self.cut_gain, f"{_TOOL}: cut_gain", lo=1)
 
     def step(self, k, record, state, active):
         d = dr.dot(k.normal, record.position - k.point)

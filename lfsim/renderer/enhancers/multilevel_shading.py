@@ -24,9 +24,10 @@ from dataclasses import dataclass
 
 import drjit as dr
 
+from ..._params import number
 from ..shading import Material
 from ._registry import register
-from .base import Enhancer, check, finite, vector3
+from .base import Enhancer, vector3
 
 _TOOL = "multilevel_shading"
 
@@ -49,10 +50,9 @@ class MultilevelShading(Enhancer):
     light: tuple | None = None
 
     def __post_init__(self):
-        check(finite(self.unsharp) and self.unsharp >= 0, _TOOL, "unsharp", self.unsharp, ">= 0")
-        check(finite(self.exaggeration) and 0 <= self.exaggeration <= 1, _TOOL, "exaggeration",
-              self.exaggeration, "in [0, 1]")
-        check(finite(self.gain) and self.gain > 0, _TOOL, "gain", self.gain, "> 0")
+        number(self.unsharp, f"{_TOOL}: unsharp", lo=0)
+        number(self.exaggeration, f"{_TOOL}: exaggeration", lo=0, hi=1)
+        number(self.gain, f"{_TOOL}: gain", lo=0, lo_open=True)
         if self.light is not None:
             object.__setattr__(self, "light", vector3(_TOOL, "light", self.light, unit=True))
 
