@@ -101,6 +101,9 @@ def draw_plots(ds, study, plot_dir: Path) -> list[tuple[str, str]]:
     figs = []
     dims = [d for d in plots.config_dims(ds) if ds.sizes[d] > 1]
     for m in per_eye_metrics(ds):
+        v = ds[m].values[np.isfinite(ds[m].values)]
+        if v.min() == v.max():             # one value everywhere: the findings say it, no plot
+            continue
         for d in dims:
             figs.append((plots.metric_vs_axis(ds, m, d, plot_dir),
                          f"{m} against {plots.axis_values(ds, d)[1]}: mean over observers and eyes"
@@ -129,6 +132,10 @@ def findings(ds, study=None) -> list[str]:
     out = []
     dims = [d for d in plots.config_dims(ds) if ds.sizes[d] > 1]
     for m in per_eye_metrics(ds):
+        v = ds[m].values[np.isfinite(ds[m].values)]
+        if v.min() == v.max():
+            out.append(f"{m} is {_v(v[0])} for every eye of every configuration.")
+            continue
         for d in dims:
             out.append(_trend(ds, m, d))
         out.append(_best_worst(ds, m))
