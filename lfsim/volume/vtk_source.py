@@ -9,7 +9,8 @@ region is read depends on what the format and its reader allow:
               every encoding VTK writes (raw or base64, appended or inline, none/zlib/LZ4/LZMA
               compression: only the compressed blocks overlapping the region are inflated);
               an uncompressed raw appended array is read with ``pread`` at the place VTK's XML
-              parse gives (VTK reads a file cut short there as zeros, silently)
+              parse gives (VTK reads a file cut short there as zeros, silently); an ASCII array
+              is loaded whole (VTK would parse all its text for every region)
 .mhd .mha     uncompressed with one data file (``ElementDataFile = name.raw`` or ``LOCAL``): the
               header from VTK, the voxels read with ``pread`` (:class:`~.raw.RawSource`), a slab
               at a time; compressed or a slice list: loaded whole by VTK
@@ -123,6 +124,7 @@ class VtkSource(FileSource):
     """
 
     def __init__(self, path, *, spacing=None, kind: str | None = None):
+        self._init = ((path,), {"spacing": spacing, "kind": kind})  # reopened when pickled
         path = check_input(path, "file")
         self.path, self.name = Path(path), default_name(path)
         suffix = self.path.suffix.lower()
@@ -132,6 +134,7 @@ class VtkSource(FileSource):
             raise LfsimError(f"{path}: VTK reader kind {kind!r} is not vtk, vti, vtr or mha")
         self._lock = threading.Lock()  # a VTK reader is one pipeline: one request at a time
         self._whole, self._reader, self._array = None, None, None
+        self._load_whole = False  # loaded whole on the first read (compressed MetaImage, ASCII)
         self.space, self.unit = None, None
         what = {"vti": "VTK XML ImageData", "vtr": "VTK XML RectilinearGrid",
                 "mha": "MetaImage", "vtk": "legacy VTK"}[self.format]
@@ -193,17 +196,18 @@ class VtkSource(FileSource):
 
         Where the bytes lie comes from VTK's own XML parse: the appended data's position, the
         array's ``offset`` and the header's byte count (checked against the extent)."""
-        if root.GetAttribute("compressor") or self.format != "vti":
-            return
-        app = root.FindNestedElementWithName("AppendedData")
-        arrays = []
-        stack = [root]
-        while stack:
+        arrays, stack = [], [root]
+        while stack:  # the DataArray elements of the array read
             el = stack.pop()
             if el.GetName() == "DataArray" and el.GetAttribute("Name") == self._array:
                 arrays.append(el)
             stack += [el.GetNestedElement(i) for i in range(el.GetNumberOfNestedElements())]
-        if app is None or app.GetAttribute("encoding") != "raw" or len(arrays) != 1 or \
+        if any(a.GetAttribute("format") == "ascii" for a in arrays):
+            self._load_whole = True  # VTK parses all the text for any extent: parse it once
+            return
+        app = root.FindNestedElementWithName("AppendedData")
+        if root.GetAttribute("compressor") or self.format != "vti" or app is None or \
+                app.GetAttribute("encoding") != "raw" or len(arrays) != 1 or \
                 arrays[0].GetAttribute("format") != "appended":
             return
         order = ">" if root.GetAttribute("byte_order") == "BigEndian" else "<"
@@ -253,7 +257,7 @@ class VtkSource(FileSource):
                                   trailing_ok=file == self.path)
             self.files = [file]
         else:
-            self._reader = r
+            self._reader, self._load_whole = r, True
         named = (r.GetAnatomicalOrientation() or "").strip() not in ("", "???")
         return shape, stored, r.GetDataSpacing(), direction, named
 
@@ -320,19 +324,27 @@ class VtkSource(FileSource):
         r.UpdateExtent(tuple(int(v) for v in extent))
         return r.GetOutput()
 
+    def _load(self) -> None:
+        """Read the whole volume once (formats VTK cannot read by region)."""
+        check_in_memory(self.path, self.nbytes, f"{'compressed ' * (self.format == 'mha')}"
+                        f"{self._what}{' ASCII' * (self.format != 'mha')}")
+        with vtk_errors(self.path, self._what):
+            self._reader.UpdateWholeExtent()  # (vtkMetaImageReader crashes on a sub-extent)
+            out = self._reader.GetOutput()
+            a = out.GetPointData().GetArray(self._array) if self._array else \
+                _scalars(self.path, out)
+            data = _numpy(a)
+        if data.size != int(np.prod(self.shape)):
+            raise LfsimError(f"{self.path}: VTK read {data.size} voxels of "
+                             f"{int(np.prod(self.shape))}; the file is truncated")
+        self._whole, self._reader = data.reshape(self.shape), None
+
     def _read(self, z, y, x):
         if getattr(self, "_raw", None) is not None:
             return self._raw._read(z, y, x)
         with self._lock:
-            if self._whole is None and self.format == "mha":  # compressed MetaImage: whole
-                check_in_memory(self.path, self.nbytes, "compressed MetaImage")
-                with vtk_errors(self.path, self._what):
-                    self._reader.Update()
-                    data = _numpy(_scalars(self.path, self._reader.GetOutput()))
-                if data.size != int(np.prod(self.shape)):
-                    raise LfsimError(f"{self.path}: VTK read {data.size} voxels of "
-                                     f"{int(np.prod(self.shape))}; the file is truncated")
-                self._whole, self._reader = data.reshape(self.shape), None
+            if self._whole is None and self._load_whole:
+                self._load()
             if self._whole is not None:
                 return self._whole[z, y, x]
             x0, y0, z0 = self._origin
