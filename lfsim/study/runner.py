@@ -132,7 +132,7 @@ def read_done(path: Path) -> np.ndarray:
     import zarr
 
     arr = zarr.open_array(str(path / "done"), mode="r")
-    flat = np.zeros(arr.size, bool)
+    flat = np.zeros(int(np.prod(arr.shape, dtype=np.int64)), bool)
     for k, idx in enumerate(np.ndindex(*arr.shape)):
         try:
             flat[k] = bool(arr[idx])
