@@ -1,4 +1,5 @@
-"""Shared fixtures: the real volumes in ../shared/data/volumes, and the Dr.Jit backend."""
+"""Shared fixtures: the real volumes in ../shared/data/volumes, small brick stores built from them,
+the Dr.Jit backend and Mitsuba variant, Dr.Jit bounds checks, a tiny filesystem."""
 
 from __future__ import annotations
 
@@ -26,6 +27,31 @@ def real_volume(volumes_dir):
     def load(name: str) -> np.ndarray:
         return np.load(volumes_dir / name / f"{name}.npy", mmap_mode="r")
     return load
+
+
+# -- small brick stores built from the real volumes (session scope) -----------------------------
+def _store(volumes_dir: Path, tmp_path_factory, name: str, **build):
+    # Imported here: collecting any test must not need the store package to import.
+    from lfsim.store.build import BuildParams, preprocess
+    from lfsim.store.reader import BrickStore
+    from lfsim.volume.raw import NpySource
+
+    out = tmp_path_factory.mktemp("ws") / f"{name}.lfs"
+    preprocess(NpySource(volumes_dir / name / f"{name}.npy"), out, BuildParams(brick=8, **build))
+    return BrickStore(out)
+
+
+@pytest.fixture(scope="session")
+def neghip_store(volumes_dir, tmp_path_factory):
+    """neghip 66³ uint8 (lossless 8-bit), 8³ bricks, 5 levels: CONSTANT and STORED bricks, and
+    nodes outside the grid (66 is not a multiple of 8). A :class:`lfsim.store.reader.BrickStore`."""
+    return _store(volumes_dir, tmp_path_factory, "neghip")
+
+
+@pytest.fixture(scope="session")
+def ironprot_store(volumes_dir, tmp_path_factory):
+    """ironprot 68³ uint8, 8³ bricks, bricks below 8 EMPTY."""
+    return _store(volumes_dir, tmp_path_factory, "ironprot", empty_below=8.0)
 
 
 @pytest.fixture(scope="session")

@@ -1,28 +1,16 @@
-"""Observer fixtures: displays and synthetic projector images (``mitsuba`` is in tests/conftest.py)."""
+"""Observer fixtures: displays and synthetic projector images (``mitsuba``: tests/conftest.py)."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
+
+from ._patterns import gradient_images
 
 
 @pytest.fixture(scope="session")
 def small():
     from lfsim.display_model import Display
     return Display.preset("small")
-
-
-def gradient_images(display, resolution=None) -> np.ndarray:
-    """Per-projector known patterns: red = column ramp, green = row ramp, blue = projector id."""
-    nx, ny = resolution or display.projector_resolution
-    n = display.projector_count
-    jj, ii = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
-    out = np.empty((n, ny, nx, 3), np.float32)
-    for k in range(n):
-        out[k, ..., 0] = (ii + 0.5) / nx
-        out[k, ..., 1] = (jj + 0.5) / ny
-        out[k, ..., 2] = (k + 1) / n
-    return out
 
 
 @pytest.fixture(scope="session")

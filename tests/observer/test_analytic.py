@@ -11,7 +11,7 @@ from lfsim.observer import Diffuser, EyeCamera, predict_views, psnr
 from lfsim.observer.analytic import predict_view, reference_pixel
 from lfsim.observer.scene import build_scene, render_eye_view
 
-from .conftest import gradient_images
+from ._patterns import gradient_images
 
 
 def _screen_points(cam, display):

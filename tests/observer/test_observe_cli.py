@@ -13,7 +13,7 @@ from lfsim.cli import main
 from lfsim.display_model.exr import write_lightfield
 from lfsim.errors import LfsimError
 
-from .conftest import gradient_images
+from ._patterns import gradient_images
 
 
 @pytest.fixture(scope="module")

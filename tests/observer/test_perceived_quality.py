@@ -134,7 +134,7 @@ def test_quality_check_thresholds():
 
 
 def test_mitsuba_and_analytic_perceived_views_agree(mitsuba):
-    from .conftest import gradient_images
+    from ._patterns import gradient_images
 
     display = ci_display()
     cam = EyeCamera(tuple(display.observer), resolution=(32, 18))

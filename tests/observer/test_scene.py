@@ -13,7 +13,7 @@ from lfsim.observer.analytic import predict_view
 from lfsim.observer.metrics import psnr
 from lfsim.observer.scene import build_scene, physical_frame, render_eye_view
 
-from .conftest import gradient_images
+from ._patterns import gradient_images
 
 
 def _emitter_hits(mi, scene, display, k, i, j):

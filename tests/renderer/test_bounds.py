@@ -24,7 +24,6 @@ import pytest
 
 from lfsim.renderer import PreintegratedTF, TransferFunction
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
 
 pytestmark = pytest.mark.usefixtures("jit_debug")
 

@@ -11,7 +11,6 @@ from lfsim.renderer.cache import BrickCache
 from lfsim.renderer.spatial_index import NONE, pack_keys, unpack_keys
 from lfsim.store.bricking import STORED
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
 
 
 

@@ -16,7 +16,6 @@ from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.visibility import PullUp
 from lfsim.store.bricking import EMPTY, OCCUPANCY_BINS, STORED
 
-from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 
 
 def band_tf(lo: float, hi: float, tau: float = 50.0) -> TransferFunction:

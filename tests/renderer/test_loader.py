@@ -12,7 +12,6 @@ from lfsim.errors import LfsimError
 from lfsim.renderer.loader import BrickLoader
 from lfsim.renderer.spatial_index import pack_keys, unpack_keys
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
 
 
 class GatedStore:

@@ -15,7 +15,6 @@ from lfsim.renderer.raycaster import RayCaster, RenderSettings
 from lfsim.renderer.rays import VolumeGeometry
 from lfsim.renderer.transfer_function import TransferFunction
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
 from .enhancers._scene import Scene, core_in_shell, orbit, store_of
 
 

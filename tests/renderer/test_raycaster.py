@@ -22,7 +22,6 @@ from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource
 
-from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 
 W, H = 48, 36
 UNSHADED = dict(ambient=1.0, diffuse=0.0, specular=0.0)

@@ -19,7 +19,6 @@ from lfsim.renderer.rays import VolumeGeometry
 from lfsim.renderer.refraction import refract
 from lfsim.renderer.transfer_function import TransferFunction
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
 from .enhancers._scene import N, Scene, orbit, store_of
 
 

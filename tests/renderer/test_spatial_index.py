@@ -15,7 +15,6 @@ from lfsim.renderer.spatial_index import (FACES, NONE, build_tree, face_neighbou
                                           unpack_keys)
 from lfsim.store.bricking import CONSTANT, EMPTY, STORED
 
-from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 from .test_traversal import mixed_cut
 
 

@@ -15,7 +15,6 @@ from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.traversal import OctreeWalker, affine_coefficients, voxel_rays
 from lfsim.errors import LfsimError
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
 
 MIN_LENGTH = 1e-3       # voxels: shorter visits (a ray grazing an edge) are ambiguous, not compared
 CHEAP = dict(multilevel=False, ambient=1.0, diffuse=0.0, specular=0.0)   # small kernels, quick builds

@@ -16,7 +16,6 @@ from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.working_set import WorkingSet, WorkingSetSettings, converge
 from lfsim.store.bricking import CONSTANT, EMPTY, STORED
 
-from ._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 from .test_cut import mask_reference
 
 SMALL = WorkingSetSettings(cache_bytes=4 * 2 ** 20)    # room for every brick of the test stores

@@ -20,7 +20,6 @@ from lfsim.store import faults, integrity
 from lfsim.store.bricking import STORED
 from lfsim.store.info import store_summary
 from lfsim.store.reader import BrickStore
-from tests.renderer._stores import neghip_store  # noqa: F401  (fixture)
 
 RENDER = ["--backend", "llvm", "render", "--size", "64x44", "--frames", "0"]  # reaches level 0
 
@@ -107,11 +106,11 @@ def test_missing_shard_render_errors_by_default_and_draws_parents_on_request(cop
 
 
 # -- high: the manifest is checksummed ----------------------------------------------------------
-def _edit_manifest(path, edit):
-    p = path / "lfsim/COMPLETE.json"
-    m = json.loads(p.read_text())
-    edit(m)
-    p.write_text(json.dumps(m, indent=1))
+def _edit_manifest(path, edit, dumps=lambda doc: json.dumps(doc, indent=1)):
+    p = path / "lfsim/zarr.json"
+    doc = json.loads(p.read_text())
+    edit(doc["attributes"]["lfsim"]["manifest"])
+    p.write_text(dumps(doc))
 
 
 def test_edited_value_range_is_refused_by_open_info_and_render(copy, capsys):
@@ -126,24 +125,34 @@ def test_edited_value_range_is_refused_by_open_info_and_render(copy, capsys):
         one_line_error(rc, err, "does not match its checksum")
 
 
-def test_resealed_manifest_without_the_digest_file_is_refused(copy):
-    """Recomputing the inner digest is not enough: the digest beside must match the bytes too."""
+def test_manifest_document_must_be_the_bytes_lfsim_writes(copy):
+    """What the canonical digest cannot see is refused too: other formatting (a resealed edit
+    written by another tool), an attribute added beside the manifest."""
     store_path = copy()
+    p = store_path / "lfsim/zarr.json"
+    good = p.read_bytes()
 
-    def edit(m):
+    def reseal(m):
         m["value_range"][1] += 1
         m[integrity.DIGEST_KEY] = integrity.canonical_digest(m)
-    _edit_manifest(store_path, edit)
-    with pytest.raises(LfsimError, match="does not match .*COMPLETE.json.sha256"):
+    _edit_manifest(store_path, reseal, dumps=json.dumps)
+    with pytest.raises(LfsimError, match="not the document lfsim wrote"):
         BrickStore(store_path)
-    (store_path / integrity.BESIDE).unlink()
-    with pytest.raises(LfsimError, match="checksum file .* is missing"):
+    p.write_bytes(good.replace(b"\n", b"\r\n", 1))                  # white space only
+    with pytest.raises(LfsimError, match="not the document lfsim wrote"):
         BrickStore(store_path)
+    doc = json.loads(good)
+    doc["attributes"]["lfsim"]["note"] = "added by hand"
+    p.write_text(json.dumps(doc, indent=1))
+    with pytest.raises(LfsimError, match="not the document lfsim wrote"):
+        BrickStore(store_path)
+    p.write_bytes(good)
+    BrickStore(store_path)
 
 
 def test_random_bit_flips_of_the_manifest_are_all_refused(copy):
     store_path = copy()
-    p = store_path / "lfsim/COMPLETE.json"
+    p = store_path / "lfsim/zarr.json"
     good = p.read_bytes()
     rng = np.random.default_rng(11)
     for _ in range(30):
@@ -158,18 +167,22 @@ def test_random_bit_flips_of_the_manifest_are_all_refused(copy):
 
 def test_flipped_key_name_is_one_line_error(copy, capsys):
     store_path = copy()
-    p = store_path / "lfsim/COMPLETE.json"
+    p = store_path / "lfsim/zarr.json"
     p.write_text(p.read_text().replace('"value_range"', '"value_rangf"'))
     rc, _, err = run_cli(["info", store_path], capsys)
     one_line_error(rc, err, "manifest")
 
 
-def test_manifest_digest_file_is_sha256sum_format(neghip_store):
-    import hashlib
-
-    digest, name = (neghip_store.path / integrity.BESIDE).read_text().split()
-    assert name == "COMPLETE.json"
-    assert digest == hashlib.sha256((neghip_store.path / "lfsim/COMPLETE.json").read_bytes()).hexdigest()
+def test_manifest_is_the_lfsim_groups_attribute_and_nothing_else_is_loose(neghip_store):
+    """The manifest lives in lfsim/zarr.json; no file of the store is anything but a Zarr
+    document or a chunk (c/...), so zarr-python has nothing to warn about."""
+    root = neghip_store.path
+    doc = json.loads((root / "lfsim/zarr.json").read_text())
+    assert doc["attributes"]["lfsim"]["manifest"] == neghip_store.manifest
+    assert set(doc["attributes"]["lfsim"]) == {"format", "manifest"}
+    loose = [p for p in root.rglob("*") if p.is_file() and p.name != "zarr.json"
+             and "c" not in p.relative_to(root).parts]
+    assert loose == []
 
 
 # -- high: verify reads the pyramid and every metadata document -----------------------------------
@@ -201,18 +214,18 @@ def test_verify_counts_match_the_files_on_disk(neghip_store, capsys):
     """Independent count: every zarr.json and chunk file under the store, by walking it."""
     root = neghip_store.path
     files = [p for p in root.rglob("*") if p.is_file()]
-    docs = [p for p in files if p.name == "zarr.json"] + [root / "lfsim/build.json"]
+    docs = [p for p in files if p.name == "zarr.json"]                # lfsim/zarr.json included
     chunks = [p for p in files if "c" in p.relative_to(root).parts]
     pyramid = [p for p in chunks if p.relative_to(root).parts[0] != "lfsim"]
     shards = [p for p in chunks if "bricks" in p.relative_to(root).parts]
     report = neghip_store.verify()
-    assert report.documents == len(docs) + 2                       # + manifest and its digest
+    assert report.documents == len(docs)
     assert report.chunks == {"pyramid": len(pyramid), "shards": len(shards),
                              "index": len(chunks) - len(pyramid) - len(shards)}
     assert report.bricks == sum(int((lv.flags == STORED).sum()) for lv in neghip_store.index)
     assert report.content_digest == neghip_store.manifest["content_digest"]
     rc, out, _ = run_cli(["verify", root], capsys)
-    assert rc == 0 and f"{len(docs) + 2} metadata documents" in out and "all intact" in out
+    assert rc == 0 and f"{len(docs)} metadata documents" in out and "all intact" in out
 
 
 # -- medium: one-line errors instead of tracebacks -------------------------------------------------

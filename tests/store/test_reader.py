@@ -21,7 +21,6 @@ from lfsim.errors import LfsimError
 from lfsim.store import integrity
 from lfsim.store.bricking import STORED
 from lfsim.store.reader import BrickStore
-from tests.renderer._stores import ironprot_store, neghip_store  # noqa: F401  (fixtures)
 
 
 def test_manifest_digest_is_sha256_of_canonical_json(neghip_store):
@@ -30,7 +29,8 @@ def test_manifest_digest_is_sha256_of_canonical_json(neghip_store):
     text = json.dumps(m, sort_keys=True, separators=(",", ":"))
     assert digest == hashlib.sha256(text.encode()).hexdigest()
     docs = m["integrity"]["metadata"]
-    assert "zarr.json" in docs and "lfsim/build.json" in docs and "0/zarr.json" in docs
+    assert "zarr.json" in docs and "0/zarr.json" in docs
+    assert "lfsim/zarr.json" not in docs                 # it holds the manifest: sealed by it
     for doc, d in docs.items():
         assert d == hashlib.sha256((neghip_store.path / doc).read_bytes()).hexdigest()
 
@@ -90,17 +90,33 @@ def test_read_level_refuses_a_missing_pyramid_chunk(neghip_store, tmp_path):
 
 
 def test_unsealed_store_is_refused(neghip_store, tmp_path):
-    """A store from before the seal (no digest) is refused with a hint to rebuild."""
+    """A manifest without its digest is refused with a hint to rebuild."""
     out = tmp_path / "old.lfs"
     shutil.copytree(neghip_store.path, out)
-    p = out / "lfsim/COMPLETE.json"
-    m = json.loads(p.read_text())
+    p = out / "lfsim/zarr.json"
+    doc = json.loads(p.read_text())
+    m = doc["attributes"]["lfsim"]["manifest"]
     for key in ("manifest_sha256", "integrity"):
         m.pop(key)
-    m["format"] = 1
-    p.write_text(json.dumps(m))
+    p.write_text(json.dumps(doc, indent=1))
     with pytest.raises(LfsimError, match="no checksum.*rebuild"):
         BrickStore(out)
+
+
+def test_format_2_store_is_a_one_line_rebuild_error(neghip_store, tmp_path, capsys):
+    """A store of format 2 kept its manifest in lfsim/COMPLETE.json: rebuild it."""
+    out = tmp_path / "v2.lfs"
+    shutil.copytree(neghip_store.path, out)
+    doc = json.loads((out / "lfsim/zarr.json").read_text())
+    (out / "lfsim/COMPLETE.json").write_text(json.dumps({**doc["attributes"]["lfsim"]["manifest"],
+                                                         "format": 2}))
+    (out / "lfsim/zarr.json").write_text(json.dumps({"zarr_format": 3, "node_type": "group",
+                                                     "attributes": {}}))
+    with pytest.raises(LfsimError, match=r"format 2 .*lfsim preprocess SRC -o STORE --force"):
+        BrickStore(out)
+    assert cli.main(["info", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--force" in err
 
 
 def test_verify_json_report(neghip_store, capsys):

@@ -14,7 +14,6 @@ from lfsim.renderer.raycaster import RayCaster, RenderSettings
 from lfsim.renderer.rays import VolumeGeometry
 from lfsim.renderer.transfer_function import TransferFunction
 
-from .._stores import neghip_store  # noqa: F401  (fixture)
 from ._scene import N, Scene, apply, numpy_of, orbit, random_record, store_of
 
 SHADED = dict(ambient=0.2, diffuse=0.8, specular=0.0)
