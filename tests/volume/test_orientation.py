@@ -112,3 +112,28 @@ def test_default_render_shows_a_head_upright_from_the_front(tmp_path, capsys, mi
     right = bright[h // 3: 2 * h // 3, 2 * w // 3:].sum()  # left marker: the image's right
     wrong = bright[2 * h // 3:].sum() + bright[h // 3: 2 * h // 3, : w // 3].sum()
     assert top > 0 and right > 0 and wrong == 0, (top, right, wrong)
+
+
+def test_front_view_rotation():
+    """The anatomical front view: superior up (+y), anterior towards the camera (+z), the
+    patient's left on the image's right (+x); a proper rotation. Other frames are left as the
+    file's own (identity: the pre-orientation default view)."""
+    from lfsim.renderer.camera import view_rotation
+
+    r = view_rotation(np.eye(3), "RAS")
+    np.testing.assert_array_equal(r @ [0, 0, 1], [0, 1, 0])    # superior -> up
+    np.testing.assert_array_equal(r @ [0, 1, 0], [0, 0, 1])    # anterior -> towards the camera
+    np.testing.assert_array_equal(r @ [-1, 0, 0], [1, 0, 0])   # left -> image right
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    np.testing.assert_array_equal(view_rotation(None, None), np.eye(3))
+
+
+def test_unit_and_orientation_follow_wrappers(tmp_path):
+    from lfsim.volume.zoom import ZoomedSource
+
+    np.save(tmp_path / "v.npy", np.zeros((4, 5, 6), np.float32))
+    src = open_volume(tmp_path / "v.npy", unit="mm")     # float: wrapped by the NaN policy
+    assert src.unit == "millimeter" and src.space is None
+    d = ZoomedSource(src, 2).describe()
+    assert (d["unit"], d["space"], d["orientation"]) == ("millimeter", None, np.eye(3).tolist())
+    assert open_volume(tmp_path / "v.npy").describe()["unit"] is None
