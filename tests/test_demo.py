@@ -29,7 +29,7 @@ def test_writes_every_picture_and_record(demo):
         assert (demo / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     for name in ("store_summary.txt", "store_summary.json", "summary.txt", "zone.json"):
         assert (demo / name).stat().st_size > 0, name
-    assert (demo / "embryo.lfs" / "lfsim" / "COMPLETE.json").is_file()
+    assert "manifest" in json.loads((demo / "embryo.lfs" / "lfsim" / "zarr.json").read_text())["attributes"]["lfsim"]
     text = (demo / "summary.txt").read_text()
     assert "holovizio72: 72 projectors rendered at 32x24" in text and str(demo) in text
 

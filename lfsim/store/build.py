@@ -7,7 +7,7 @@ the next level of the pyramid and records its per-brick summary in a small progr
 on a thread pool (NumPy and TensorStore release the GIL), so memory is bounded by the number of
 workers times one unit (about 80 MB each for 32³ bricks of uint8), whatever the size of the volume.
 
-Crash safety: the completion manifest is written last; ``resume=True`` skips the units whose progress
+Crash safety: the completion manifest (an attribute of the ``lfsim`` group) is written last; ``resume=True`` skips the units whose progress
 file exists and redoes the rest (a unit's writes are idempotent).
 
 Write safety (:mod:`lfsim._atomic`):
@@ -18,7 +18,7 @@ Write safety (:mod:`lfsim._atomic`):
   that exists can always be resumed, whenever the writer was killed;
 * ``force`` builds the new store in a temporary sibling and swaps it in at the end
   (``renameat2(RENAME_EXCHANGE)``): the old store stays readable until the new one is complete;
-* ``build.json`` records the source's identity (:meth:`VolumeSource.identity`: a digest of the
+* the build record (``attributes.lfsim.build`` of the ``lfsim`` group) holds the source's identity (:meth:`VolumeSource.identity`: a digest of the
   voxels, all of them for small volumes, and the files' sizes and mtimes); a resume against other
   data is refused, and a build whose source files change under it is not completed;
 * worker processes die with their parent; a full disk is one error naming the space needed.
@@ -30,7 +30,6 @@ import ctypes
 import glob
 import hashlib
 import io
-import json
 import os
 import shutil
 import signal
@@ -128,7 +127,7 @@ def preprocess(source: VolumeSource, out, params: BuildParams = BuildParams(), *
         if mode == "complete":
             _check_resumable(out, build)
             shutil.rmtree(out / fmt.PROGRESS, ignore_errors=True)
-            return json.loads((out / fmt.MANIFEST).read_text())
+            return integrity.load_manifest(out)
         target = out if mode == "resume" else temp_sibling(out, "build")
         try:
             if mode == "resume":
@@ -164,12 +163,15 @@ def _check_output(out: Path, resume: bool, force: bool) -> str:
         if resume:
             raise LfsimError(f"{out}: nothing to resume (no such store); drop --resume")
         return "new"
-    is_store = (out / fmt.BUILD).is_file() or (out / "zarr.json").is_file()
+    is_store = (out / fmt.GROUP).is_file() or (out / "zarr.json").is_file() \
+        or (out / fmt.OLD_MANIFEST).is_file()
     if resume:
-        if not (out / fmt.BUILD).is_file():
-            raise LfsimError(f"{out}: not an lfsim store build (no {fmt.BUILD}); cannot resume")
+        fmt.refuse_old_format(out)
+        if fmt.build_record(out) is None:
+            raise LfsimError(f"{out}: not an lfsim store build (no build record in {fmt.GROUP}); "
+                             "cannot resume")
         # killed after its manifest was written: complete; resuming only tidies up
-        return "complete" if (out / fmt.MANIFEST).is_file() else "resume"
+        return "complete" if fmt.is_complete(out) else "resume"
     if not force:
         raise LfsimError(f"{out} already exists; pass --resume to finish an interrupted build "
                          "or --force to replace it")
@@ -233,11 +235,7 @@ def _store_bytes_bound(layout: OctreeLayout, source: VolumeSource, params: Build
 
 
 def _check_resumable(out: Path, build: dict) -> None:
-    try:
-        old = json.loads((out / fmt.BUILD).read_text())
-    except ValueError:
-        raise LfsimError(f"{out}: its {fmt.BUILD} is not valid JSON; use --force to "
-                         "rebuild") from None
+    old = fmt.build_record(out) or {}
     for key in ("format", "source", "params", "layout"):
         if old.get(key) != build[key]:
             raise LfsimError(f"{out}: cannot resume, its build {key} differs from this one "
@@ -258,25 +256,31 @@ def _check_unchanged(source: VolumeSource, build: dict) -> None:
 
 def _write_metadata(out: Path, layout: OctreeLayout, source: VolumeSource, params: BuildParams,
                     build: dict) -> None:
-    """Write the build record and every array's metadata (idempotent: a resume rewrites them)."""
+    """Write the build record (attributes of the lfsim group) and every array's metadata, each
+    saying what it holds (idempotent: a resume rewrites them)."""
     out.mkdir(parents=True, exist_ok=True)
-    fmt.write_json_atomic(out / fmt.BUILD, build)
-    fmt.write_json_atomic(out / "lfsim" / "zarr.json", fmt.group_metadata())
+    fmt.write_json_atomic(out / fmt.GROUP, fmt.group_metadata(
+        {"lfsim": {"format": fmt.FORMAT_VERSION, "build": build}}))
     fmt.write_json_atomic(out / "lfsim" / "levels" / "zarr.json", fmt.group_metadata())
     P, U = layout.padded, layout.unit
+    vr = build["value_range"]
     for level in range(layout.levels):
         if level > 0 or params.keep_level0:
+            c = fmt.PYRAMID_CHUNK
             fmt.write_json_atomic(out / str(level) / "zarr.json", fmt.array_metadata(
-                layout.level_shape(level), source.dtype, (64, 64, 64), zstd_level=params.zstd_level))
+                layout.level_shape(level), source.dtype, (c, c, c), zstd_level=params.zstd_level,
+                attributes=fmt.pyramid_array_attributes(level)))
         ldir = out / "lfsim" / "levels" / str(level)
-        fmt.write_json_atomic(ldir / "zarr.json", fmt.group_metadata())
+        fmt.write_json_atomic(ldir / "zarr.json", fmt.group_metadata({"lfsim": {"level": level}}))
         grid = layout.grid(level)
         fmt.write_json_atomic(ldir / "bricks" / "zarr.json", fmt.array_metadata(
             [g * P for g in grid], np.uint8, (P, P, P), shard=(U * P,) * 3,
-            zstd_level=params.zstd_level))
+            zstd_level=params.zstd_level,
+            attributes=fmt.level_array_attributes("bricks", level, layout.brick, layout.apron, vr)))
         for name, dt in _field_dtypes().items():
             fmt.write_json_atomic(ldir / name / "zarr.json", fmt.array_metadata(
-                grid, dt, [min(g, 128) for g in grid], zstd_level=params.zstd_level))
+                grid, dt, [min(g, 128) for g in grid], zstd_level=params.zstd_level,
+                attributes=fmt.level_array_attributes(name, level, layout.brick, layout.apron, vr)))
 
 
 def _field_dtypes() -> dict[str, np.dtype]:
@@ -415,6 +419,15 @@ class _Builder:
         return fields, err, h.digest()
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return "lfsim " + version("lfsim")
+    except PackageNotFoundError:
+        return "lfsim"
+
+
 _WORKER: "_Builder | None" = None
 
 
@@ -464,9 +477,14 @@ def _finish(out, layout, source, params, build, builder: _Builder, seconds: floa
                        "stored": int((flags == STORED).sum()), "empty": int((flags == EMPTY).sum()),
                        "constant": int((flags == CONSTANT).sum()), "quantization_error": err})
     lossless = list(range(0 if params.keep_level0 else 1, layout.levels))
-    attrs = {"ome": fmt.ome_multiscales(source.name, source.spacing, lossless, None),
+    attrs = {"ome": fmt.ome_multiscales(source.name, source.spacing, lossless,
+                                        getattr(source, "unit", None), version=_version()),
              "lfsim": {"format": fmt.FORMAT_VERSION, "brick": layout.brick, "apron": layout.apron,
-                       "levels": layout.levels}}
+                       "levels": layout.levels, "spacing_xyz": list(source.spacing),
+                       "unit": getattr(source, "unit", None),
+                       "orientation": fmt.orientation_attributes(build["source"]),
+                       "manifest": "attributes.lfsim.manifest of lfsim/zarr.json",
+                       "specification": "FORMAT.md of the lfsim repository"}}
     fmt.write_json_atomic(out / "zarr.json", fmt.group_metadata(attrs))
     manifest = {**build, "levels": levels, "lossless_levels": lossless,
                 "content_digest": digest.hexdigest(), "build_seconds": seconds,

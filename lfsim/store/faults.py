@@ -51,7 +51,7 @@ def shard_index(data: bytes, n: int) -> np.ndarray:
 def targets(root) -> list[Target]:
     """Every chunk of the store, as :class:`Target`, in a fixed order."""
     root = Path(root)
-    manifest = json.loads((root / "lfsim" / "COMPLETE.json").read_text())
+    manifest = integrity.load_manifest(root, check_documents=False)
     out = []
     for array in sorted(manifest["integrity"]["chunks"]):
         meta = json.loads((root / array / "zarr.json").read_text())
@@ -100,8 +100,6 @@ def garble_document(path: Path, rng: np.random.Generator) -> None:
     """Damage a JSON document: random bytes, a flipped bit, or a changed value that parses."""
     path = Path(path)
     kind = int(rng.integers(3))
-    if kind == 2 and path.suffix != ".json":
-        kind = 1                           # the manifest's digest file is not JSON
     if kind == 0:
         path.write_bytes(rng.bytes(int(rng.integers(1, 300))))
     elif kind == 1:

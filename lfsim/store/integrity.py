@@ -2,17 +2,24 @@
 
 The builder's last act is :func:`seal`: it adds to the manifest
 
-* ``integrity.metadata``: the sha256 of every metadata document (each ``zarr.json`` and
-  ``lfsim/build.json``), so an edited or garbled document is refused even when it still parses;
+* ``integrity.metadata``: the sha256 of every other metadata document (each ``zarr.json`` but the
+  lfsim group's, which holds the manifest), so an edited or garbled document is refused even
+  when it still parses;
 * ``integrity.chunks``: per array, its chunk grid and which chunk files exist (a bitmap), so a
   chunk that disappears is refused instead of being read as the fill value (Zarr's rule for a
   missing chunk, which would render a missing brick or flags chunk as empty space);
-* ``manifest_sha256``: the sha256 of the canonical JSON (sorted keys, no spaces) of every other
-  field, checked on every open;
+* ``manifest_sha256``: the sha256 of the canonical JSON (sorted keys, no spaces, ASCII) of every
+  other field, checked on every open;
 
-and writes ``lfsim/COMPLETE.json.sha256`` (``sha256sum`` format: the digest of the manifest's bytes,
-so ``cd STORE/lfsim && sha256sum -c COMPLETE.json.sha256`` checks it too) before the manifest
-itself, which stays the last file written: a store whose manifest is there is complete.
+and then writes the lfsim group document ``lfsim/zarr.json`` with the manifest as
+``attributes.lfsim.manifest`` (atomically; it replaces the build record written first): the
+store's last write, so a store whose lfsim group has a manifest is complete.
+
+The document must also be byte for byte what lfsim writes for its content (``json.dumps(doc,
+indent=1)``): a change the canonical digest cannot see (white space, key order) or a field
+added beside the manifest is refused too. This takes the place of format 2's digest file beside
+the manifest (``COMPLETE.json.sha256``): any file in the hierarchy that is not a Zarr document
+or chunk makes zarr-python warn, and the root group, written before the seal, cannot hold it.
 
 Chunk bitmaps are C-ordered over the chunk grid (the shard grid of a sharded array), packed 8 per
 byte (:func:`numpy.packbits`), zlib-compressed and base64-encoded: 1/8 byte per chunk at most.
@@ -32,7 +39,6 @@ from ..errors import LfsimError
 from . import format as fmt
 
 DIGEST_KEY = "manifest_sha256"
-BESIDE = fmt.MANIFEST + ".sha256"
 _FIX = "run 'lfsim verify' on the store to see what is damaged, then rebuild it"
 
 
@@ -55,11 +61,11 @@ def canonical_digest(manifest: dict) -> str:
 
 # -- what a store holds -------------------------------------------------------------------------
 def metadata_documents(root: Path) -> list[str]:
-    """Store-relative paths of every ``zarr.json`` (progress files aside) and ``build.json``."""
+    """Store-relative paths of every ``zarr.json`` but the lfsim group's (it holds the manifest)
+    and those of the build's progress files."""
     root = Path(root)
     docs = [p.relative_to(root).as_posix() for p in root.rglob("zarr.json")]
-    docs = [d for d in docs if not d.startswith(fmt.PROGRESS + "/")]
-    return sorted(docs + ([fmt.BUILD] if (root / fmt.BUILD).is_file() else []))
+    return sorted(d for d in docs if d != fmt.GROUP and not d.startswith(fmt.PROGRESS + "/"))
 
 
 def array_paths(root: Path, docs) -> list[str]:
@@ -124,8 +130,8 @@ def decode_bitmap(text: str, grid) -> np.ndarray:
 
 # -- sealing and checking ------------------------------------------------------------------------
 def seal(root, manifest: dict) -> dict:
-    """Add the integrity record and digest to ``manifest``, write the digest file and then the
-    manifest (atomically, last), and return the sealed manifest."""
+    """Add the integrity record and digest to ``manifest``, write it into the lfsim group
+    document (atomically, last) and return the sealed manifest."""
     root = Path(root)
     docs = metadata_documents(root)
     chunks = {}
@@ -137,46 +143,41 @@ def seal(root, manifest: dict) -> dict:
     sealed = {**manifest, "integrity": {
         "metadata": {d: sha256_file(root / d) for d in docs}, "chunks": chunks}}
     sealed[DIGEST_KEY] = canonical_digest(sealed)
-    text = json.dumps(sealed, indent=1).encode()
-    fmt.write_bytes_atomic(root / BESIDE, _beside_line(text))
-    fmt.write_bytes_atomic(root / fmt.MANIFEST, text)
+    fmt.write_json_atomic(root / fmt.GROUP, group_document(sealed))
     return sealed
 
 
-def _beside_line(manifest_bytes: bytes) -> bytes:
-    """The digest file's one line, exactly (``sha256sum`` format)."""
-    return f"{hashlib.sha256(manifest_bytes).hexdigest()}  {Path(fmt.MANIFEST).name}\n".encode()
+def group_document(manifest: dict) -> dict:
+    """The lfsim group document of a complete store with this (sealed) manifest."""
+    return fmt.group_metadata({"lfsim": {"format": fmt.FORMAT_VERSION, "manifest": manifest}})
 
 
 def load_manifest(root, *, check_documents: bool = True) -> dict:
-    """The store's manifest, after checking its digests (inside and beside) and (unless
-    ``check_documents`` is off: ``verify`` reports them instead) the digest of every metadata
-    document it lists. Raises :class:`LfsimError` on any mismatch."""
+    """The store's manifest, after checking its digest, that its document is exactly the one
+    lfsim writes for it and (unless ``check_documents`` is off: ``verify`` reports them instead)
+    the digest of every metadata document it lists. Raises :class:`LfsimError` on any mismatch."""
     root = Path(root)
-    path = root / fmt.MANIFEST
+    fmt.refuse_old_format(root)
+    where = f"{root}: manifest (attributes.lfsim.manifest of {fmt.GROUP})"
     try:
-        raw = path.read_bytes()
-        manifest = json.loads(raw)
-    except (OSError, ValueError) as e:
-        raise LfsimError(f"{root}: unreadable manifest {fmt.MANIFEST} ({str(e).splitlines()[0][:120]}); "
-                         "rebuild the store") from None
+        raw = (root / fmt.GROUP).read_bytes()
+        manifest = json.loads(raw)["attributes"]["lfsim"]["manifest"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        why = str(e).splitlines()[0][:120] if str(e) else type(e).__name__
+        raise LfsimError(f"{where} is unreadable ({why}); rebuild the store") from None
     if not isinstance(manifest, dict) or DIGEST_KEY not in manifest:
-        raise LfsimError(f"{root}: manifest {fmt.MANIFEST} has no checksum (damaged, or built by an "
-                         "older lfsim); rebuild the store")
+        raise LfsimError(f"{where} has no checksum (damaged, or built by an older lfsim); "
+                         "rebuild the store")
     try:
         ok = manifest[DIGEST_KEY] == canonical_digest(manifest)
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise LfsimError(f"{root}: manifest {fmt.MANIFEST} does not match its checksum (edited or "
-                         "corrupt); rebuild the store")
-    try:
-        beside = (root / BESIDE).read_bytes()
-    except OSError:
-        raise LfsimError(f"{root}: manifest checksum file {BESIDE} is missing; "
-                         "rebuild the store") from None
-    if beside != _beside_line(raw):
-        raise LfsimError(f"{root}: manifest {fmt.MANIFEST} does not match {BESIDE}; rebuild the store")
+        raise LfsimError(f"{where} does not match its checksum (edited or corrupt); "
+                         "rebuild the store")
+    if raw != fmt.json_bytes(group_document(manifest)):
+        raise LfsimError(f"{root}: {fmt.GROUP} is not the document lfsim wrote for its manifest "
+                         "(edited, or another format version); rebuild the store")
     try:
         docs = dict(manifest["integrity"]["metadata"])
     except (KeyError, TypeError, ValueError):

@@ -41,8 +41,8 @@ class LevelIndex:
 class VerifyReport:
     """What :meth:`BrickStore.verify` read and found.
 
-    documents : metadata documents parsed and matched to the manifest's digests (the manifest and
-        its digest file included). chunks : chunk files per kind (``pyramid``, ``index``: the
+    documents : metadata documents parsed and matched to the manifest's digests (the lfsim group
+        document holding the manifest included). chunks : chunk files per kind (``pyramid``, ``index``: the
         per-brick arrays, ``shards``: brick shards) read and checked. bricks : stored bricks read
         (each an inner chunk of a shard). problems : one line per damaged thing (empty: intact).
     """
@@ -76,16 +76,18 @@ class BrickStore:
 
     def __init__(self, path, *, check_documents: bool = True):
         self.path = Path(path)
-        if not (self.path / "zarr.json").is_file() and not (self.path / fmt.BUILD).is_file():
+        if not (self.path / "zarr.json").is_file() and not (self.path / fmt.GROUP).is_file():
             raise LfsimError(f"{self.path}: not an lfsim store (no zarr.json); build one with "
                              "'lfsim preprocess SRC -o STORE'")
-        if not (self.path / fmt.MANIFEST).is_file():
+        fmt.refuse_old_format(self.path)
+        if not fmt.is_complete(self.path):
             raise LfsimError(f"{self.path}: store is incomplete (interrupted build?); finish it with "
                              "'lfsim preprocess SRC -o STORE --resume'")
         self.manifest = m = integrity.load_manifest(self.path, check_documents=check_documents)
         if m.get("format") != fmt.FORMAT_VERSION:
             raise LfsimError(f"{self.path}: store format {m.get('format')} is not "
-                             f"{fmt.FORMAT_VERSION}; rebuild it with this lfsim")
+                             f"{fmt.FORMAT_VERSION}; rebuild it with 'lfsim preprocess SRC -o STORE "
+                             "--force'")
         try:
             lay = m["layout"]
             self.layout = OctreeLayout(tuple(lay["shape_zyx"]), lay["brick"], lay["apron"], lay["unit"])
@@ -93,7 +95,7 @@ class BrickStore:
             self.dtype = np.dtype(m["source"]["dtype"])
             self.lossless_levels = [int(v) for v in m["lossless_levels"]]
         except (KeyError, TypeError, ValueError) as e:
-            raise LfsimError(f"{self.path}: malformed manifest {fmt.MANIFEST} ({type(e).__name__}: "
+            raise LfsimError(f"{self.path}: malformed manifest in {fmt.GROUP} ({type(e).__name__}: "
                              f"{e}); rebuild the store") from None
         self._strict: dict[int, ts.TensorStore] = {}
         self._filled: dict[str, ts.TensorStore] = {}

@@ -3,9 +3,9 @@
 Four passes, each of which only reports (one line per problem), so one run lists every damaged
 document, chunk and brick:
 
-1. every metadata document on disk (each ``zarr.json``, ``build.json``) is parsed and matched to
-   its digest in the sealed manifest; documents missing from disk or unknown to the manifest are
-   problems (the manifest and its digest file were checked when the store was opened);
+1. every metadata document on disk (each ``zarr.json``) is parsed and matched to its digest in
+   the sealed manifest; documents missing from disk or unknown to the manifest are problems (the
+   lfsim group document, which holds the manifest, was checked when the store was opened);
 2. the chunk files of every array are matched to the manifest's chunk bitmaps (missing, extra);
 3. every chunk file of the OME-Zarr pyramid and of the per-brick arrays is read (zstd + crc32c);
 4. every brick shard is read; a shard that fails is re-read brick by brick to name the bad ones;
@@ -84,7 +84,7 @@ def _documents(store: BrickStore, r: VerifyReport) -> None:
             r.documents += 1
         except LfsimError as e:
             _problem(r, doc, None, str(e))
-    r.documents += 2                     # the manifest and its digest file, checked on open
+    r.documents += 1                     # the lfsim group's (the manifest), checked on open
 
 
 def _read_chunks(store: BrickStore, path: str, r: VerifyReport, kind: str) -> None:
@@ -93,7 +93,7 @@ def _read_chunks(store: BrickStore, path: str, r: VerifyReport, kind: str) -> No
         return
     try:
         arr = store._array(path)
-        chunk = arr.chunk_layout.read_chunk.shape
+        chunk = arr.chunk_layout.write_chunk.shape     # one chunk file (a shard if sharded)
         have = integrity.chunk_files(store.path / path, integrity.expected_chunks(store.manifest, path).shape)
     except (LfsimError, ValueError) as e:
         _problem(r, path, None, f"{path}: not read ({str(e).splitlines()[0][:160]})")

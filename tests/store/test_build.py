@@ -194,7 +194,10 @@ def test_incomplete_store_is_refused(volumes_dir, tmp_path):
     src = NpySource(volumes_dir / "neghip" / "neghip.npy")
     out = tmp_path / "n.lfs"
     preprocess(src, out, BuildParams(brick=16))
-    (out / "lfsim" / "COMPLETE.json").unlink()
+    doc = json.loads((out / "lfsim" / "zarr.json").read_text())   # as before its last write
+    lf = doc["attributes"]["lfsim"]
+    lf["build"] = {k: v for k, v in lf.pop("manifest").items() if k in ("format", "source")}
+    (out / "lfsim" / "zarr.json").write_text(json.dumps(doc))
     with pytest.raises(LfsimError, match="incomplete.*--resume"):
         BrickStore(out)
 

@@ -2,7 +2,7 @@
 
 For a random small volume, built with random parameters, one random piece of damage is applied:
 a chunk (pyramid, per-brick array or one brick inside a shard) flipped, deleted or truncated, or a
-metadata document (any ``zarr.json``, ``build.json``, the manifest or its digest file) garbled. Then
+metadata document (any ``zarr.json``, the lfsim group's holding the manifest included) garbled. Then
 every read path either returns exactly what it returned before the damage or raises
 :class:`LfsimError` -- and ``verify`` always raises, since every damage changes a byte that is
 covered by a checksum or a digest (crc32c of every chunk and shard index, sha256 of every
@@ -142,7 +142,7 @@ def test_every_read_is_exact_or_loud(backend_name, vol, brick, empty, what, how,
             faults.damage(target, how, rng)
             hit = f"{target.array} {target.index} {how}"
         else:
-            docs = integrity.metadata_documents(path) + ["lfsim/COMPLETE.json", integrity.BESIDE]
+            docs = integrity.metadata_documents(path) + ["lfsim/zarr.json"]
             doc = docs[int(pick * len(docs))]
             faults.garble_document(path / doc, rng)
             hit = f"{doc} garbled"
