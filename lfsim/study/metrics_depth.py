@@ -137,9 +137,9 @@ def depth_section(ds, study, plot_dir):
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     stem = plots.save(fig, plot_dir, "depth_compression")
-    return ([(stem, "Perceived depth (binocular triangulation of the predicted views, dots) "
-                    "against true depth, and Z' = h Q_z V_z / (V_z - (1 - h) Q_z) from Eq. 1 "
-                    "(lines), per h.")], sentences)
+    caption = ("Perceived depth (binocular triangulation of the predicted views, dots) against "
+               "true depth, and Z' = h Q_z V_z / (V_z - (1 - h) Q_z) from Eq. 1 (lines), per h.")
+    return [(stem, caption)], sentences
 
 
 def _register_section() -> None:

@@ -269,10 +269,10 @@ def parallax_section(ds, study, plot_dir):
         q = study_features(study, config)
         fit_x, fit_y = fit_parallax(eyes, pts)
         slope = pinhole_slope(q, float(eyes[0, 2]))
-        figs.append((_parallax_figure(eyes, pts, q, slope, label, plot_dir, c, plots),
-                     f"{label}: apparent displacement of each feature on the screen against the "
-                     "eye's displacement (dots: located in the predicted views; lines: pinhole "
-                     "geometry -Q_z / (C_z - Q_z); vertically an HPO display shows none)."))
+        caption = (f"{label}: apparent displacement of each feature on the screen against the "
+                   "eye's displacement (dots: located in the predicted views; lines: pinhole "
+                   "geometry -Q_z / (C_z - Q_z); vertically an HPO display shows none).")
+        figs.append((_parallax_figure(eyes, pts, q, slope, label, plot_dir, c, plots), caption))
         for k in range(len(q)):
             sentences.append(
                 f"{label}: feature at z = {q[k, 2]:+.2f} m moves {fit_x[1, k]:+.4f} m per metre "

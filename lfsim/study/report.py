@@ -106,23 +106,23 @@ def draw_plots(ds, study, plot_dir: Path) -> list[tuple[str, str]]:
             continue
         for d in dims:
             figs.append((plots.metric_vs_axis(ds, m, d, plot_dir),
-                         f"{m} against {plots.axis_values(ds, d)[1]}: mean over observers and eyes"
-                         f" (bars: standard deviation), one line per value of another axis."))
+                         (f"{m} against {plots.axis_values(ds, d)[1]}: mean over observers and "
+                          "eyes (bars: standard deviation), one line per value of another axis.")))
         if plots.zone_grid(ds) is not None or ds.sizes["observer"] >= 8:
             figs.append((plots.zone_maps(ds, m, plot_dir),
-                         f"{m} over the viewing zone (observer x across, distance z up), one "
-                         "panel per configuration."))
+                         (f"{m} over the viewing zone (observer x across, distance z up), one "
+                          "panel per configuration.")))
         if ds.sizes["observer"] >= 20:
             figs.append((plots.distribution(ds, m, plot_dir, _thresholds(study, m)),
                          f"Distribution of {m} over every observer and eye."))
             if plots.varied_quantities(ds):
                 figs.append((plots.versus_observer(ds, m, plot_dir),
-                             f"{m} of each observer (mean over its eyes) against its position "
-                             "and IPD."))
+                             (f"{m} of each observer (mean over its eyes) against its "
+                              "position and IPD.")))
     if any(s in ds for s in plots.SHARES):
         figs.append((plots.breakdown_bars(ds, plot_dir),
-                     "Error breakdown: each part's share of the mean squared error, per "
-                     "configuration (the shares add up to the MSE)."))
+                     ("Error breakdown: each part's share of the mean squared error, per "
+                      "configuration (the shares add up to the MSE).")))
     return figs
 
 
@@ -323,9 +323,9 @@ def render_html(ds, study, figures, plot_dir: Path, out_dir: Path, notes=()) -> 
     dims = plots.config_dims(ds)
     n_cfg = int(np.prod([ds.sizes[d] for d in dims])) if dims else 1
     body = [f"<h1>Study {_e(name)}</h1>",
-            f"<p>{n_cfg} configuration(s) × {ds.sizes['observer']} observer(s) × "
-            f"{ds.sizes['eye']} eye(s); swept: {_e(', '.join(dims) or 'nothing')}. "
-            f"{_e(_duration(ds))}</p>",
+            (f"<p>{n_cfg} configuration(s) × {ds.sizes['observer']} observer(s) × "
+             f"{ds.sizes['eye']} eye(s); swept: {_e(', '.join(dims) or 'nothing')}. "
+             f"{_e(_duration(ds))}</p>"),
             "<h2>Findings</h2><ul>" + "".join(f"<li>{_e(s)}</li>"
                                               for s in list(notes) + findings(ds, study))
             + "</ul>"]

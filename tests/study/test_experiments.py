@@ -11,7 +11,6 @@ beam of each that reaches each eye, two eyes' lines of sight crossed), written o
 from __future__ import annotations
 
 import dataclasses
-import shutil
 from pathlib import Path
 
 import numpy as np

@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import xarray as xr
 
-xr = pytest.importorskip("xarray")
-
-from lfsim.study import report                                        # noqa: E402
-from lfsim.study.spec import parse_study                              # noqa: E402
+from lfsim.study import report
+from lfsim.study.spec import parse_study
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
