@@ -292,6 +292,7 @@ class VtkSource(FileSource):
     def _open_legacy(self):
         from vtkmodules.vtkIOLegacy import vtkDataSetReader
 
+        check_in_memory(self.path, self._legacy_bytes(), "legacy VTK")  # before loading it
         r = vtkDataSetReader()
         r.SetFileName(str(self.path))
         r.ReadAllScalarsOn()
@@ -306,7 +307,6 @@ class VtkSource(FileSource):
         shape = (e[5] - e[4] + 1, e[3] - e[2] + 1, e[1] - e[0] + 1)
         array = _scalars(self.path, out)
         data = _numpy(array)
-        check_in_memory(self.path, data.nbytes, "legacy VTK")
         if data.size != int(np.prod(shape)):
             raise LfsimError(f"{self.path}: VTK read {data.size} values, DIMENSIONS need "
                              f"{int(np.prod(shape))}; the file is truncated")
@@ -317,6 +317,26 @@ class VtkSource(FileSource):
             sp = [_even_spacing(self.path, axis, getattr(out, get)()) for axis, get in
                   enumerate(("GetXCoordinates", "GetYCoordinates", "GetZCoordinates"))]
         return shape, data.dtype, sp, np.eye(3), False
+
+    def _legacy_bytes(self) -> int:
+        """Bytes a legacy file's point scalars take in memory, from its header (VTK's
+        ``UpdateInformation``), or the file's size if the header does not tell."""
+        from vtkmodules.util.numpy_support import get_numpy_array_type
+        from vtkmodules.vtkCommonDataModel import vtkDataObject as D
+        from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
+        from vtkmodules.vtkIOLegacy import vtkStructuredPointsReader
+
+        r = vtkStructuredPointsReader()
+        r.SetFileName(str(self.path))
+        if r.IsFileStructuredPoints():
+            r.UpdateInformation()
+            info = r.GetOutputInformation(0)
+            e = info.Get(vtkStreamingDemandDrivenPipeline.WHOLE_EXTENT())
+            field = D.GetActiveFieldInformation(info, D.FIELD_ASSOCIATION_POINTS, 0)  # scalars
+            if e is not None and field is not None:
+                n = (e[1] - e[0] + 1) * (e[3] - e[2] + 1) * (e[5] - e[4] + 1)
+                return n * np.dtype(get_numpy_array_type(field.Get(D.FIELD_ARRAY_TYPE()))).itemsize
+        return self.path.stat().st_size
 
     # -- reading ---------------------------------------------------------------------------
     def _update(self, extent):

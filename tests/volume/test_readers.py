@@ -254,6 +254,15 @@ def test_legacy_vtk_in_memory_limit(real_volume, tmp_path, monkeypatch):
     one_line(e, "loaded whole", "in-memory limit", "Zarr", "--zoom", "LFSIM_IN_MEMORY_GIB")
     monkeypatch.setenv("LFSIM_IN_MEMORY_GIB", str(2 * ref.nbytes / 2**30))
     assert_reads(open_volume(tmp_path / "v.vtk"), ref)
+    # refused from the header, before VTK would try to allocate 256 GiB
+    monkeypatch.delenv("LFSIM_IN_MEMORY_GIB")
+    (tmp_path / "huge.vtk").write_text(
+        "# vtk DataFile Version 3.0\nt\nBINARY\nDATASET STRUCTURED_POINTS\nDIMENSIONS 4096 4096 "
+        "4096\nSPACING 1 1 1\nORIGIN 0 0 0\nPOINT_DATA 68719476736\nSCALARS v float 1\n"
+        "LOOKUP_TABLE default\n")
+    with pytest.raises(LfsimError) as e:
+        open_volume(tmp_path / "huge.vtk")
+    one_line(e, "holds 256.0 GiB", "above the 4.0 GiB in-memory limit")
 
 
 @pytest.mark.parametrize("suffix, compressed", [(".mhd", False), (".mha", False), (".mha", True)])
