@@ -28,6 +28,8 @@ from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource
 
+from .._images import assert_images_close
+
 # small and in front of the screen, so s(z) asks for levels 0 and 1: voxels of 3.9 mm,
 # s(z) = 6.6-10.5 mm over |z| = 0.37-0.64 m (level-1 voxels, 7.9 mm, suffice beyond 0.46 m)
 NEAR = Placement(position=(0.0, 0.0, 0.5), rotation_deg=(0.0, 25.0, 0.0), scale=0.26)
@@ -74,7 +76,7 @@ def test_h0_every_projector_draws_the_pinhole_view_from_the_observer(store, smal
         geometry = lfr.renderer.geometry
     with VolumeRenderer(store, tf, geometry) as r:
         pinhole = r.converge(rays, [View(display_footprint(display))])[-1].output.image(40, 30)
-    np.testing.assert_allclose(lf.images[0], pinhole, atol=2e-4)
+    assert_images_close(lf.images[0], pinhole, atol=2e-4)
 
 
 # -- the cut: s(z), several views --------------------------------------------------------------
@@ -129,7 +131,7 @@ def test_multi_view_cut_contains_each_single_view_cut(store, small, tf):
             assert set(one.renderer.ws.cut.inner.tolist()) <= inner
             singles.append(single.frames[-1].stats.working_set_bricks)
             k = views.index(v)
-            np.testing.assert_allclose(single.images[0], multi.images[k], atol=2e-3)
+            assert_images_close(single.images[0], multi.images[k], atol=2e-3)
     shared = multi.frames[-1].stats.working_set_bricks
     assert max(singles) <= shared <= sum(singles)
     assert [p["view"] for p in multi.per_view] == views
@@ -158,7 +160,7 @@ def test_cursor_shines_through_or_clips_the_volume(store, small, tf):
         o = over.trace(lfr.batch).to_images(2, (32, 24))
     hit = o[..., 3] > 0.999
     assert hit.sum() > 20
-    np.testing.assert_allclose(lit, composite_overlay(plain, o), atol=1e-6)
+    assert_images_close(lit, composite_overlay(plain, o), atol=1e-6)
     np.testing.assert_allclose(lit[hit], o[hit], atol=1e-6)    # no depth test: on top
     miss = o[..., 3] == 0
     np.testing.assert_allclose(clipped[miss], plain[miss], atol=2e-3)
@@ -193,7 +195,7 @@ def test_lightfield_cli_exr_round_trip(store, small, tf, tmp_path, capsys):
         assert abs(h["lfsim.display.h"] - 0.5) < 1e-7
     ref = render_lightfield(store, dataclasses.replace(small, h=0.5), tf, views=[0, 1, 2, 5],
                             resolution=(32, 24))
-    np.testing.assert_allclose(images, ref.images, atol=2e-3)
+    assert_images_close(images, ref.images, atol=2e-3)
     stats = json.loads(js.read_text())
     assert [p["view"] for p in stats["per_view"]] == views
     assert stats["total"]["working_set_bricks"] > 0 and stats["total"]["bits_per_node"] > 0

@@ -22,6 +22,8 @@ from lfsim.observer.ideal import ideal_views, screen_mask
 from lfsim.observer.quality import (DEFAULT_THRESHOLDS, QualityThresholds, miscalibrate,
                                     perceived_views, quality_check)
 
+from .._images import assert_images_close
+
 CI_PROJECTORS = 24
 CI_RESOLUTION = (128, 72)
 CI_EYE = (96, 54)
@@ -109,14 +111,14 @@ def test_miscalibrate_known_answers(small):
     rng = np.random.default_rng(1)
     images = rng.random((small.projector_count, 48, 64, 3)).astype(np.float32)
     same = miscalibrate(images, small, 3)
-    assert np.allclose(same, images, atol=1e-5)
+    assert_images_close(same, images, atol=1e-5, rtol=1e-5)
     moved = miscalibrate(images, small, 3, shift_px=(2, 1))
     # the image lands 2 px right and 1 px down; the rest of the light field is untouched
-    assert np.allclose(moved[3, 1:, 2:], images[3, :-1, :-2], atol=1e-6)
+    assert_images_close(moved[3, 1:, 2:], images[3, :-1, :-2], atol=1e-6, rtol=1e-5)
     assert np.all(moved[3, 0] == 0) and np.all(moved[3, :, :2] == 0)
     assert np.array_equal(np.delete(moved, 3, 0), np.delete(images, 3, 0))
     flipped = miscalibrate(images, small, 0, rotation_deg=180)
-    assert np.allclose(flipped[0], images[0, ::-1, ::-1], atol=1e-5)
+    assert_images_close(flipped[0], images[0, ::-1, ::-1], atol=1e-5, rtol=1e-5)
     with pytest.raises(LfsimError, match="projector"):
         miscalibrate(images, small, 8)
 
@@ -142,4 +144,4 @@ def test_mitsuba_and_analytic_perceived_views_agree(mitsuba):
     a = perceived_views(display, images, [cam])[0]
     b = perceived_views(display, images, [cam], method="mitsuba")[0]
     assert a.max() > 0.5
-    assert np.abs(a - b).max() < 1e-2
+    assert_images_close(b, a, atol=1e-2)

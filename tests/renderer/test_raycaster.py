@@ -22,8 +22,11 @@ from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource
 
+from .._images import assert_images_close
+
 
 W, H = 48, 36
+RGB = slice(0, 3)                      # PSNR over colour, as psnr() below
 UNSHADED = dict(ambient=1.0, diffuse=0.0, specular=0.0)
 
 
@@ -81,8 +84,9 @@ def test_constant_slab_follows_beer_lambert(m, tmp_path):
     alpha = 1 - np.exp(-tau * length)          # length in metres = TF units (longest edge 1 m)
     got = image(out.rgba)
     assert (length > 0.2).sum() > 100
-    np.testing.assert_allclose(got[:, 3], alpha, atol=2e-5)
-    np.testing.assert_allclose(got[:, :3], alpha[:, None] * np.array(color), atol=2e-5)
+    assert_images_close(got[:, 3].reshape(H, W), alpha.reshape(H, W), atol=2e-5)
+    assert_images_close(got[:, :3].reshape(H, W, 3),
+                        (alpha[:, None] * np.array(color)).reshape(H, W, 3), atol=2e-5)
 
 
 def test_settings_are_validated_and_printed():
@@ -116,7 +120,8 @@ def test_full_resolution_matches_the_dense_reference(m, request, name, preset):
     ref, _ = render_reference(rays, np.nan_to_num(store.assemble_level(0)), tf, geometry, settings)
     ref = image(ref)
     assert ref[:, 3].max() > 0.5
-    assert psnr(got, ref) >= 40.0
+    assert_images_close(got.reshape(H, W, 4), ref.reshape(H, W, 4), psnr_min=40.0,
+                        channels=RGB)
 
 
 # =============================================================================================
@@ -192,7 +197,8 @@ def test_coarser_cuts_render(m, neghip_store, level):
     # 43.3, level 3 21.8), so > 28 fails a cut one level coarser than asked; the root (one 8³
     # brick for 66³ voxels) scores 16.6 dB, where a blank image scores 12.7, the mean colour
     # 13.7 and the level-0 image shifted by 4 px 15.3 — so > 15.5 fails each of those.
-    assert psnr(a, b) > (28 if level == 2 else 15.5)
+    assert_images_close(b.reshape(H, W, 4), a.reshape(H, W, 4),
+                        psnr_min=(28 if level == 2 else 15.5), channels=RGB)
     assert np.asarray(out.samples).sum() < np.asarray(
         rc.render(rays, fine.index, fine.atlas, tf, geometry).samples).sum()
 
@@ -210,7 +216,8 @@ def test_t_max_clips_like_the_reference(m, neghip_store):
     ref = image(render_reference(rays, store.assemble_level(0), tf, geometry, settings,
                                  t_max=t_max)[0])
     full = image(RayCaster(settings).render(rays, cut.index, cut.atlas, tf, geometry).rgba)
-    assert psnr(got, ref) >= 40 and psnr(got, full) < 40
+    assert_images_close(got.reshape(H, W, 4), ref.reshape(H, W, 4), psnr_min=40, channels=RGB)
+    assert psnr(got, full) < 40
     assert (got[:, 3] <= full[:, 3] + 1e-5).all()                 # float32 round-off
 
 
@@ -404,4 +411,6 @@ def test_lod_selects_the_leaf_or_the_parent_level(m, neghip_store):
     np.testing.assert_array_equal(render(fine, lod_bias=-20.0), render(fine, multilevel=False))
     parent = render(fine, lod_bias=20.0, step=1.0)
     level1 = render(coarse, multilevel=False, step=0.5)
-    assert psnr(parent, level1) > 45 and psnr(parent, render(fine, multilevel=False, step=1.0)) < 40
+    assert_images_close(parent.reshape(H, W, 4), level1.reshape(H, W, 4), psnr_min=45,
+                        channels=RGB)
+    assert psnr(parent, render(fine, multilevel=False, step=1.0)) < 40

@@ -18,6 +18,8 @@ from lfsim.renderer.working_set import WorkingSetSettings
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.volume.raw import NpySource
 
+from .._images import assert_images_close
+
 CAMERA = PinholeCamera(position=(0.35, 0.3, 1.5), fov_deg=35, width=96, height=64)
 
 
@@ -49,7 +51,7 @@ def test_culling_converges_to_the_same_image_with_fewer_bricks(backend_name, neg
     with_c, img_c, _ = converged(neghip_store, tf, culling=True)
     without, img_n, _ = converged(neghip_store, tf, culling=False)
     assert with_c[-1].stats.working_set_bricks <= without[-1].stats.working_set_bricks
-    assert psnr(img_c, img_n) > 40
+    assert_images_close(img_c, img_n, psnr_min=40)
 
 
 def test_overlapped_updates_converge_to_the_same_cut_and_image(backend_name, neghip_store):
@@ -63,7 +65,7 @@ def test_overlapped_updates_converge_to_the_same_cut_and_image(backend_name, neg
     np.testing.assert_array_equal(np.sort(r_o.ws.cut.inner), np.sort(r_s.ws.cut.inner))
     # the same bricks, loaded in another order, sit in other atlas slots: hardware filtering
     # (CUDA textures) then rounds a little differently
-    np.testing.assert_allclose(img_o, img_s, atol=1e-3)
+    assert_images_close(img_o, img_s, atol=1e-3)
 
 
 def test_converged_octree_matches_the_dense_reference(backend_name, neghip_store, real_volume):
@@ -76,7 +78,7 @@ def test_converged_octree_matches_the_dense_reference(backend_name, neghip_store
     rgba, _ = render_reference(CAMERA.rays(m), np.asarray(real_volume("neghip")), r.ptf, r.geometry,
                                r.caster.settings)
     ref = np.stack([np.asarray(c) for c in (rgba.x, rgba.y, rgba.z, rgba.w)], -1)
-    assert psnr(img, ref.reshape(img.shape)) > 40
+    assert_images_close(img, ref.reshape(img.shape), psnr_min=40)
 
 
 def test_tiny_cache_still_renders_coarser(backend_name, neghip_store):
