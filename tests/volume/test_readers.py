@@ -239,7 +239,10 @@ def test_legacy_vtk_written_by_vtk(real_volume, tmp_path, binary, name):
     ref = np.asarray(real_volume(name))
     img = _image(ref, (3.2, 3.2, 1.5))
     img.point_data.remove("vectors")
+    img.GetPointData().GetArray("rho").SetComponentName(0, "density")  # VTK writes METADATA
     img.save(tmp_path / "v.vtk", binary=binary)
+    if name == "headsq":  # the issue's case: the hand-written parser failed on b'METADATA'
+        assert b"\nMETADATA\n" in (tmp_path / "v.vtk").read_bytes()
     src = open_volume(tmp_path / "v.vtk")
     assert_reads(src, ref)
     assert src.spacing == (3.2, 3.2, 1.5)
