@@ -207,7 +207,10 @@ def run_tool(root: Path, module: str, timeout: float, sample: int, seed: int) ->
                 + (base.stdout + base.stderr).strip().splitlines()[-1][:300]}
     subprocess.run([cr, "init", str(cfg), str(db)], cwd=root, env=env, check=True, capture_output=True)
     with sqlite3.connect(db) as con:                 # keep a seeded uniform sample of the mutants
-        jobs = sorted(r[0] for r in con.execute("SELECT job_id FROM work_items"))
+        # job ids are random UUIDs: order by the mutation itself so that a seed picks the same set
+        jobs = [r[0] for r in con.execute(
+            "SELECT job_id FROM mutation_specs ORDER BY start_pos_row, start_pos_col, "
+            "operator_name, occurrence")]
         generated = len(jobs)
         if 0 < sample < generated:
             drop = sorted(set(jobs) - set(random.Random(seed).sample(jobs, sample)))
