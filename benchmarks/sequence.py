@@ -4,7 +4,8 @@ The sequence (issue 15): the view orbits the model at 90°/s, zooms in and out (
 2.4 → 1.5 → 2.4 m over the run), and a context-preserving probe moves through the volume
 (x −0.35 → +0.35 m). Desktop: the orbit is the camera's (the same relative motion as rotating
 the model, and the camera's rays are array arguments of the frozen kernel). Light field: the
-model rotates on the display (Placement keys) and zooms by its scale. Each mode runs twice, full
+model rotates on the display (Placement keys) and zooms by its scale (60–100 % of the
+workspace-filling placement). Each mode runs twice, full
 frames and quincunx reconstruction (1 of 4 sub-frames ray-cast per frame, SPEC §5); reported per
 run: median frame-to-frame time (``frame_ms``: poses + working set + kernel + reconstruction +
 image read-back; the first 8 frames, warm-up and first loads, left out), kernel time, fps,
@@ -39,7 +40,7 @@ sys.path.insert(0, str(REPO))
 
 
 def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr_every: int,
-               cache_mb: float, probe: bool = True) -> dict:
+               cache_mb: float, probe: bool = True, fit_scale: float = 0.3) -> dict:
     """The sequence document (see the module docstring) as the dict of a sequence TOML."""
     duration = frames / fps
     times = np.linspace(0.0, duration, max(int(duration * 10), 2) + 1)     # a key every 0.1 s
@@ -58,7 +59,7 @@ def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr
                              "target": [0.0, 0.0, 0.0]}
         else:
             key["model"] = {"rotation_deg": [0.0, float(np.degrees(a)) % 360.0, 0.0],
-                            "scale": float(0.12 + 0.06 * z)}
+                            "scale": float(fit_scale * (0.6 + 0.4 * z))}
         doc["keyframe"].append(key)
     if mode == "desktop":
         doc["camera"] = {"width": size[0], "height": size[1], "fov_deg": 30.0}
@@ -142,15 +143,24 @@ def main() -> None:
     result["desktop"] = {"size": list(size), **compare(
         lambda r: inspection(args.frames, 30.0, "desktop", size, None, r, args.psnr_every,
                              args.cache_mb, not args.no_probe), store)}
+    fit = _fit_scale(store)            # zoom between 60 % and 100 % of the workspace-filling size
     result["lightfield"] = {"size": list(lf_size), "views": views or "all", **compare(
         lambda r: inspection(args.frames, 30.0, "lightfield", lf_size, views, r,
-                             args.psnr_every, args.cache_mb, not args.no_probe), store)}
+                             args.psnr_every, args.cache_mb, not args.no_probe, fit), store)}
     if args.rss_frames:
         result["rss"] = rss_run(args.rss_frames, store)
     text = json.dumps(result, indent=1)
     print(text)
     if args.out:
         Path(args.out).write_text(text + "\n")
+
+
+def _fit_scale(store: Path) -> float:
+    from lfsim.display_model.display import Display
+    from lfsim.display_model.lightfield import default_placement
+    from lfsim.store.reader import BrickStore
+
+    return default_placement(BrickStore(store), Display.preset("holovizio72")).scale
 
 
 def _embryo_store() -> Path:

@@ -54,6 +54,7 @@ per-pixel NumPy loops, pass by pass, like the seed's three-phase CUDA kernel.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -115,10 +116,18 @@ class Lattice:
             raise LfsimError(f"rays have {len(rays)} lanes, the lattice {self.n_pixels} pixels "
                              f"({self.count} × {self.width}×{self.height})")
         m = _module(rays.direction.x)
-        idx = m.UInt32(self.pixels_numpy(k).astype(np.uint32))
+        idx = _lane_index(self, k, m)
         return Rays(dr.gather(m.Array3f, rays.origin, idx),
                     dr.gather(m.Array3f, rays.direction, idx), rays.footprint,
                     width=self.shape(k)[0])
+
+
+@functools.lru_cache(maxsize=32)
+def _lane_index(lattice: Lattice, k: int, m):
+    """Sub-frame ``k``'s pixel indices on the device, made once (not copied every frame)."""
+    idx = m.UInt32(lattice.pixels_numpy(k).astype(np.uint32))
+    dr.eval(idx)
+    return idx
 
 
 def _sub(k: int) -> int:

@@ -15,8 +15,8 @@ from lfsim.renderer.reconstruction import (OFFSETS, Lattice, QuincunxReconstruct
 from lfsim.renderer.renderer import VolumeRenderer
 from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.working_set import WorkingSetSettings
-from lfsim.store.build import BuildParams, preprocess
-from lfsim.volume.raw import NpySource
+
+from ._stores import neghip_store  # noqa: F401  (fixture)
 
 
 def to_dr(m, a):
@@ -116,20 +116,13 @@ def test_static_area_keeps_temporal_data_changed_area_goes_spatial(m):
     np.testing.assert_allclose(got[y, x], pair, atol=1e-6)
 
 
-@pytest.fixture(scope="module")
-def neghip(volumes_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("q") / "neghip.lfs"
-    preprocess(NpySource(volumes_dir / "neghip" / "neghip.npy"), out, BuildParams(brick=8))
-    return out
-
-
-def test_ray_caster_on_sub_frame_rays_reconstructs_the_full_render(m, neghip):
+def test_ray_caster_on_sub_frame_rays_reconstructs_the_full_render(m, neghip_store):
     """The ray caster takes a sub-frame's lanes (a w_k-wide image: tiled walk) and gives the same
     pixels as the full render; four sub-frames reconstruct the full render exactly."""
     cam = PinholeCamera(position=(0.3, 0.25, 1.6), fov_deg=35, width=48, height=32)
     tf = TransferFunction.preset("moderately_opaque")
     la = Lattice(cam.width, cam.height)
-    with VolumeRenderer(neghip, tf, working_set=WorkingSetSettings(voxels_per_pixel=4.0),
+    with VolumeRenderer(neghip_store, tf, working_set=WorkingSetSettings(voxels_per_pixel=4.0),
                         module=m) as r:
         rays, views = cam.rays(m), [View.of_camera(cam)]
         full = r.converge(rays, views)[-1].output.image(cam.width, cam.height)[None]
