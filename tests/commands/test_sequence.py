@@ -8,15 +8,11 @@ import json
 import pytest
 
 from lfsim.cli import main
-from lfsim.store.build import BuildParams, preprocess
-from lfsim.volume.raw import NpySource
 
 
-@pytest.fixture(scope="module")
-def store(volumes_dir, tmp_path_factory):
-    out = tmp_path_factory.mktemp("cli_seq") / "neghip.lfs"
-    preprocess(NpySource(volumes_dir / "neghip" / "neghip.npy"), out, BuildParams(brick=8))
-    return out
+@pytest.fixture
+def store(neghip_store):
+    return neghip_store.path
 
 
 def write(tmp_path, store, body):

@@ -16,8 +16,6 @@ from lfsim.renderer.renderer import VolumeRenderer
 from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.working_set import WorkingSetSettings
 
-from ._stores import neghip_store  # noqa: F401  (fixture)
-
 
 def to_dr(m, a):
     a = np.asarray(a, np.float32).reshape(-1, 4)
