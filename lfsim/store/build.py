@@ -269,6 +269,7 @@ def _write_metadata(out: Path, layout: OctreeLayout, source: VolumeSource, param
             c = fmt.PYRAMID_CHUNK
             fmt.write_json_atomic(out / str(level) / "zarr.json", fmt.array_metadata(
                 layout.level_shape(level), source.dtype, (c, c, c), zstd_level=params.zstd_level,
+                shard=fmt.pyramid_shard(level, layout.brick, layout.unit),
                 attributes=fmt.pyramid_array_attributes(level)))
         ldir = out / "lfsim" / "levels" / str(level)
         fmt.write_json_atomic(ldir / "zarr.json", fmt.group_metadata({"lfsim": {"level": level}}))

@@ -6,9 +6,7 @@ the reader sees it: a chunk file of the OME-Zarr pyramid or of a per-brick array
 deletion (the file; for a brick, its shard-index entry, with the index checksum recomputed so
 the shard still opens: the case a plain checksum cannot see) or a truncation.
 
-Shard layout (Zarr v3 ``sharding_indexed``, index at the end): ``n`` inner chunks in C order,
-each ``(offset, nbytes)`` as little-endian uint64 (``2**64 - 1`` twice: absent), then the
-crc32c of those ``16 n`` bytes as a little-endian uint32.
+Shard layout: :mod:`.integrity` (``sharding_indexed``, index at the end, crc32c).
 """
 
 from __future__ import annotations
@@ -22,15 +20,16 @@ import numpy as np
 
 from . import integrity
 
-ABSENT = np.uint64(2**64 - 1)
+ABSENT = integrity.ABSENT
 HOW = ("flip", "delete", "truncate")
 
 
 @dataclass(frozen=True)
 class Target:
-    """One chunk: ``array`` path in the store, ``index`` (chunk index, or brick index for
-    bricks), the ``file`` holding it and, for a brick, its ``(offset, nbytes)`` in the shard and
-    the number of inner chunks of the shard."""
+    """One chunk: ``array`` path in the store, ``index`` as ``verify`` names it (the brick
+    index for bricks, else the chunk file's index: a pyramid shard's for its inner chunks), the
+    ``file`` holding it and, for an inner chunk of a shard, its ``(offset, nbytes)`` in the shard
+    and the number of inner chunks of the shard."""
 
     array: str
     index: tuple
@@ -39,12 +38,17 @@ class Target:
     inner: int = 0
 
     @property
-    def is_brick(self) -> bool:
+    def in_shard(self) -> bool:
         return self.span is not None
+
+    @property
+    def is_brick(self) -> bool:
+        return self.in_shard and self.array.endswith("/bricks")
 
 
 def shard_index(data: bytes, n: int) -> np.ndarray:
-    """``(n, 2)`` uint64 (offset, nbytes) of a shard's inner chunks."""
+    """``(n, 2)`` uint64 (offset, nbytes) of a shard's inner chunks (unchecked: the shard may
+    be damaged already)."""
     return np.frombuffer(data[-(16 * n + 4):-4], "<u8").reshape(n, 2)
 
 
@@ -68,22 +72,24 @@ def targets(root) -> list[Target]:
             for cell, (off, nbytes) in zip(np.argwhere(np.ones(inner, bool)), entries):
                 if off != ABSENT:
                     brick = tuple(int(i * n + c) for i, n, c in zip(idx, inner, cell))
-                    out.append(Target(array, brick, file, (int(off), int(nbytes)), len(entries)))
+                    name = brick if array.endswith("/bricks") else tuple(int(i) for i in idx)
+                    out.append(Target(array, name, file, (int(off), int(nbytes)), len(entries)))
     return out
 
 
 def damage(t: Target, how: str, rng: np.random.Generator) -> None:
     """Damage target ``t``: ``'flip'`` one bit of one byte, ``'delete'`` it, ``'truncate'`` it
-    (a brick: its shard, to a random length that cuts into the brick's bytes)."""
+    (an inner chunk of a shard: the entry in the shard index, with the index checksum recomputed;
+    the shard, to a random length that cuts into the chunk's bytes)."""
     if how not in HOW:
         raise ValueError(f"damage {how!r} is not one of {HOW}")
     data = bytearray(t.file.read_bytes())
-    lo, hi = (t.span[0], t.span[0] + t.span[1]) if t.is_brick else (0, len(data))
+    lo, hi = (t.span[0], t.span[0] + t.span[1]) if t.in_shard else (0, len(data))
     if how == "flip":
         data[int(rng.integers(lo, hi))] ^= 1 << int(rng.integers(8))
     elif how == "truncate":
         data = data[:int(rng.integers(lo, hi))]
-    elif not t.is_brick:
+    elif not t.in_shard:
         t.file.unlink()
         return
     else:                                  # drop the brick's entry from the shard index

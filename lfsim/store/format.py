@@ -7,7 +7,8 @@ The full specification, for readers without lfsim, is ``FORMAT.md`` at the repos
     STORE/
       zarr.json                 group; attributes: OME-Zarr 0.5 ``ome`` (multiscales) + ``lfsim``
                                 summary (format, brick, apron, levels, unit, orientation)
-      0/ 1/ ... N-1/            lossless pyramid in the source dtype (OME-Zarr datasets, chunks 64³,
+      0/ 1/ ... N-1/            lossless pyramid in the source dtype (OME-Zarr datasets, chunks 64³
+                                grouped in shards of one work unit: :func:`pyramid_shard`;
                                 ``dimension_names`` z, y, x)
       lfsim/
         zarr.json               group; ``attributes.lfsim.build`` while building (the build
@@ -80,6 +81,18 @@ def array_metadata(shape, dtype: np.dtype, chunk, *, shard=None, zstd_level=3, f
             "chunk_key_encoding": {"name": "default", "configuration": {"separator": "/"}},
             "fill_value": fill, "codecs": codecs, "attributes": attributes or {},
             "dimension_names": list(AXES)}
+
+
+def pyramid_shard(level: int, brick: int, unit: int) -> tuple[int, int, int] | None:
+    """Shard shape of pyramid level ``level`` (``None``: unsharded), one shard per writer.
+
+    Level 0 is written by its own work units, each ``unit · brick`` voxels per axis at multiples
+    of that; level ``L + 1`` by the units of level ``L``, each ``unit · brick / 2`` of it. A shard
+    of exactly that edge is written by one unit only, whole: no two workers (processes) ever
+    rewrite the same shard file. Unsharded where that edge is no larger than one 64³ chunk.
+    """
+    edge = unit * brick if level == 0 else unit * brick // 2
+    return (edge,) * 3 if edge > PYRAMID_CHUNK else None
 
 
 def tensorstore_spec(root: Path, path: str) -> dict:

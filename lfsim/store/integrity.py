@@ -23,6 +23,14 @@ or chunk makes zarr-python warn, and the root group, written before the seal, ca
 
 Chunk bitmaps are C-ordered over the chunk grid (the shard grid of a sharded array), packed 8 per
 byte (:func:`numpy.packbits`), zlib-compressed and base64-encoded: 1/8 byte per chunk at most.
+A sharded pyramid level also gets ``inner``: the same bitmap over its inner chunks (shard grid ×
+inner chunks per shard), read from the shard indexes, since an inner chunk dropped from an index
+whose checksum was recomputed would read as the fill value. (The brick shards need none: a brick
+flagged stored that reads as zeros is missing, :mod:`.verify`.)
+
+Shard layout (Zarr v3 ``sharding_indexed``, index at the end): ``n`` inner chunks in C order,
+each ``(offset, nbytes)`` as little-endian uint64 (``2**64 - 1`` twice: absent), then the
+crc32c of those ``16 n`` bytes as a little-endian uint32.
 """
 
 from __future__ import annotations
@@ -33,12 +41,14 @@ import json
 import zlib
 from pathlib import Path
 
+import crc32c
 import numpy as np
 
 from ..errors import LfsimError
 from . import format as fmt
 
 DIGEST_KEY = "manifest_sha256"
+ABSENT = np.uint64(2**64 - 1)
 _FIX = "run 'lfsim verify' on the store to see what is damaged, then rebuild it"
 
 
@@ -116,6 +126,51 @@ def chunk_files(array_dir: Path, grid) -> np.ndarray:
     return present
 
 
+def shard_inner(meta: dict) -> tuple[int, ...] | None:
+    """Inner chunks per shard along each axis of a sharded array; ``None`` if unsharded."""
+    try:
+        codec = meta["codecs"][0]
+        if codec.get("name") != "sharding_indexed":
+            return None
+        outer = meta["chunk_grid"]["configuration"]["chunk_shape"]
+        return tuple(int(s) // int(c) for s, c in zip(outer, codec["configuration"]["chunk_shape"]))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError, IndexError):
+        raise LfsimError(f"malformed array metadata (codecs); {_FIX}") from None
+
+
+def shard_index(data: bytes, n: int) -> np.ndarray:
+    """``(n, 2)`` uint64 (offset, nbytes) of a shard's inner chunks; :class:`ValueError` if the
+    index is cut off, fails its crc32c or points past the data."""
+    size = 16 * n + 4
+    if len(data) < size:
+        raise ValueError("shard shorter than its index")
+    body = data[-size:-4]
+    if crc32c.crc32c(body) != int.from_bytes(data[-4:], "little"):
+        raise ValueError("shard index fails its crc32c")
+    entries = np.frombuffer(body, "<u8").reshape(n, 2)
+    used = entries[:, 0] != ABSENT
+    if (entries[used].sum(axis=1) > len(data) - size).any():
+        raise ValueError("shard index points past the data")
+    return entries
+
+
+def inner_chunks(array_dir: Path, inner, shards: np.ndarray) -> tuple[np.ndarray, dict]:
+    """bool over the inner-chunk grid (``shards.shape × inner``): which inner chunks the indexes
+    of the shard files ``shards`` (bool over the shard grid) list; and ``{shard: why}`` for the
+    shards whose index cannot be read."""
+    present = np.zeros([g * n for g, n in zip(shards.shape, inner)], bool)
+    bad = {}
+    for idx in map(tuple, np.argwhere(shards)):
+        try:
+            entries = shard_index(Path(array_dir, "c", *map(str, idx)).read_bytes(), int(np.prod(inner)))
+        except (OSError, ValueError) as e:
+            bad[tuple(int(i) for i in idx)] = str(e)
+            continue
+        cells = tuple(slice(i * n, (i + 1) * n) for i, n in zip(idx, inner))
+        present[cells] = (entries[:, 0] != ABSENT).reshape(inner)
+    return present, bad
+
+
 def encode_bitmap(present: np.ndarray) -> str:
     return base64.b64encode(zlib.compress(np.packbits(present.ravel()).tobytes(), 9)).decode()
 
@@ -140,6 +195,13 @@ def seal(root, manifest: dict) -> dict:
         present = chunk_files(root / path, grid)
         chunks[path] = {"grid": list(grid), "count": int(present.sum()),
                         "present": encode_bitmap(present)}
+        inner = None if path.endswith("/bricks") else shard_inner(read_json(root / path / "zarr.json"))
+        if inner:
+            cells, bad = inner_chunks(root / path, inner, present)
+            if bad:
+                raise LfsimError(f"{root}: {path}: a shard index written by this build is "
+                                 f"unreadable ({next(iter(bad.values()))}); build again")
+            chunks[path]["inner"] = {"grid": list(cells.shape), "present": encode_bitmap(cells)}
     sealed = {**manifest, "integrity": {
         "metadata": {d: sha256_file(root / d) for d in docs}, "chunks": chunks}}
     sealed[DIGEST_KEY] = canonical_digest(sealed)
@@ -218,7 +280,33 @@ def chunk_differences(root: Path, manifest: dict, path: str) -> list[tuple[tuple
     def lines(where, what):
         return [(tuple(int(v) for v in i), f"{path}: chunk c/{'/'.join(map(str, i))} {what}")
                 for i in np.argwhere(where)]
-    return lines(want & ~have, "is missing") + lines(have & ~want, "was not written by the build")
+    out = lines(want & ~have, "is missing") + lines(have & ~want, "was not written by the build")
+    return out + _inner_differences(root, manifest, path, want & have)
+
+
+def _inner_differences(root: Path, manifest: dict, path: str, shards: np.ndarray) -> list:
+    """Lines for the inner chunks of the shards ``shards`` of ``path`` that differ from the
+    manifest's ``inner`` bitmap (none for an array without one)."""
+    rec = manifest["integrity"]["chunks"][path].get("inner")
+    if rec is None:
+        return []
+    try:
+        grid = tuple(int(g) for g in rec["grid"])
+        want = decode_bitmap(rec["present"], grid)
+        inner = tuple(g // s for g, s in zip(grid, shards.shape))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError):
+        raise LfsimError(f"malformed inner-chunk record for array {path}; {_FIX}") from None
+    have, bad = inner_chunks(Path(root) / path, inner, shards)
+    out = [(s, f"{path}: chunk c/{'/'.join(map(str, s))} has a corrupt shard index ({why})")
+           for s, why in bad.items()]
+    for what, where in (("is missing", want & ~have), ("was not written by the build", have & ~want)):
+        for i in np.argwhere(where):
+            shard = tuple(int(v) // n for v, n in zip(i, inner))
+            if shard in bad or not shards[shard]:
+                continue
+            out.append((shard, (f"{path}: inner chunk {tuple(int(v) for v in i)} of shard "
+                                f"c/{'/'.join(map(str, shard))} {what}")))
+    return out
 
 
 def check_chunks(root: Path, manifest: dict, path: str) -> None:

@@ -99,8 +99,10 @@ def _read_chunks(store: BrickStore, path: str, r: VerifyReport, kind: str) -> No
         _problem(r, path, None, f"{path}: not read ({str(e).splitlines()[0][:160]})")
         return
     idx = np.argwhere(have)
-    for start in range(0, len(idx), _BATCH):
-        part = idx[start:start + _BATCH]
+    per_file = int(np.prod([w // r for w, r in zip(chunk, arr.chunk_layout.read_chunk.shape)]))
+    batch = max(1, _BATCH // per_file)   # a shard holds many chunks: fewer reads in flight
+    for start in range(0, len(idx), batch):
+        part = idx[start:start + batch]
         futures = [arr[tuple(slice(i * c, min((i + 1) * c, n)) for i, c, n in zip(ch, chunk, arr.shape))].read()
                    for ch in part]
         for ch, f in zip(part, futures):

@@ -164,3 +164,60 @@ def test_format_md_snippet_decodes_a_brick(built):
     want = volume[i * B:(i + 1) * B, j * B:(j + 1) * B, k * B:(k + 1) * B].astype(np.float32)
     scale = float(zarr.open_group(path, mode="r")["lfsim/levels/0/scale"][i, j, k])
     assert np.abs(scope["interior"] - want).max() <= scale / 2 * (1 + 1e-5)
+
+
+# -- the sharded pyramid ------------------------------------------------------------------------------
+@pytest.mark.parametrize("shape, brick", [((4096,) * 3, 32), ((93, 64, 64), 16), ((300, 70, 513), 32)])
+def test_every_pyramid_shard_has_one_writer(shape, brick):
+    """Each work unit's pyramid write (level 0 from its units; level L+1 from the units of level
+    L, half their extent) starts on a shard boundary and stays inside one shard, so no two
+    workers ever rewrite the same shard file."""
+    from lfsim.store import format as fmt
+    from lfsim.store.layout import OctreeLayout
+
+    lay = OctreeLayout(shape, brick)
+    writes = [(0, vox) for vox in (lay.unit_voxels(0, u) for u in lay.units(0))]
+    writes += [(level + 1, tuple(slice(s.start // 2, -(-s.stop // 2)) for s in lay.unit_voxels(level, u)))
+               for level in range(lay.levels - 1) for u in lay.units(level)]
+    for level, region in writes:
+        shard = fmt.pyramid_shard(level, brick, lay.unit) or (fmt.PYRAMID_CHUNK,) * 3
+        for s, e in zip(region, shard):
+            assert s.start % e == 0 and (s.stop - 1) // e == s.start // e, (level, region, shard)
+    if shape == (4096,) * 3:                    # the count FORMAT.md gives: 16³ files, not 64³
+        assert np.prod([n // e for n, e in zip(shape, fmt.pyramid_shard(0, 32, 8))]) == 16 ** 3
+
+
+def test_pyramid_level_0_is_sharded_and_counted_in_files(built):
+    _, path, brick = built
+    root = zarr.open_group(path, mode="r")
+    meta = root["0"].metadata
+    assert meta.chunk_grid.chunk_shape == (8 * brick,) * 3         # one work unit of 8³ bricks
+    assert root["0"].chunks == (64, 64, 64)                        # inner chunks, as zarr reads
+    files = [p for p in (path / "0" / "c").rglob("*") if p.is_file()]
+    shards = np.prod([-(-n // (8 * brick)) for n in root["0"].shape])
+    assert len(files) == shards < np.prod([-(-n // 64) for n in root["0"].shape])
+
+
+@pytest.mark.parametrize("how", ["flip", "delete", "truncate"])
+def test_damaged_inner_chunk_of_a_pyramid_shard_is_refused(built, tmp_path, how):
+    """A dropped inner chunk (its index entry removed, the index checksum recomputed) would read
+    as zeros; the manifest's inner-chunk map refuses it, as the crc32c refuses a flip."""
+    import shutil
+
+    from lfsim.errors import LfsimError
+    from lfsim.store import faults
+    from lfsim.store.reader import BrickStore
+
+    _, path, _ = built
+    inner = [t for t in faults.targets(path) if t.array == "0"]
+    assert inner and all(t.in_shard and not t.is_brick for t in inner)
+    for n, target in enumerate(inner):
+        copy = tmp_path / f"s{n}"
+        shutil.copytree(path, copy)
+        t = faults.Target(target.array, target.index, copy / target.file.relative_to(path),
+                          target.span, target.inner)
+        faults.damage(t, how, np.random.default_rng(n))
+        with pytest.raises(LfsimError, match=r"0: .*(chunk|shard)"):
+            BrickStore(copy).read_level(0)
+        report = BrickStore(copy).verify(raise_on_problem=False)
+        assert (target.array, target.index) in report.damaged, report.problems   # named
