@@ -193,8 +193,8 @@ class QuincunxReconstructor:
         if dr.width(fresh) != int(np.prod(la.shape(k))) * la.count:
             raise LfsimError(f"sub-frame {k} has {int(np.prod(la.shape(k))) * la.count} pixels, "
                              f"got {dr.width(fresh)} rendered lanes")
-        u = lambda v: dr.opaque(m.UInt32, int(v))  # noqa: E731
-        f = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
+        u = lambda v: dr.opaque(m.UInt32, int(v))
+        f = lambda v: dr.opaque(m.Float, float(v))
         ox, oy = OFFSETS[k]
         wk, hk = la.shape(k)
         image, samples = _reconstruct(
@@ -208,7 +208,7 @@ class QuincunxReconstructor:
 
 def _reconstruct(m, fresh, old, W: int, H: int, count: int, ox, oy, wk, hk, rendered, lo, hi):
     """The filter (module docstring) for every pixel, lazily: ``(image, new sample buffer)``."""
-    I = m.Int32                                               # noqa: E741
+    I = m.Int32
     p = dr.arange(m.UInt32, W * H * count)
     v = p // (W * H)
     y = I((p // W) % H)
@@ -298,10 +298,10 @@ def reconstruct_reference(k: int, fresh: np.ndarray, samples: np.ndarray, render
     count, H, W, _ = samples.shape
     ox, oy = OFFSETS[k]
     sub_of = {off: i for i, off in enumerate(OFFSETS)}
-    seen = lambda x, y: sub_of[(x % 2, y % 2)] in rendered  # noqa: E731
+    seen = lambda x, y: sub_of[(x % 2, y % 2)] in rendered
     img = samples.astype(np.float64).copy()
     change = np.zeros((count, H, W))
-    diff = lambda a, b: float(np.max(np.abs(np.asarray(a, np.float64) - b)))  # noqa: E731
+    diff = lambda a, b: float(np.max(np.abs(np.asarray(a, np.float64) - b)))
 
     def mirror(c, n):
         return -c if c < 0 else (2 * (n - 1) - c if c >= n else c)

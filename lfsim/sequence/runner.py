@@ -33,7 +33,14 @@ from scipy.spatial.transform import Rotation
 
 from .. import backend
 from ..errors import LfsimError
-from .interpolate import blend_tf, blend_tools, camera_poses, model_poses, positions, stepwise
+from .interpolate import (
+    blend_tf,
+    blend_tools,
+    camera_poses,
+    model_poses,
+    positions,
+    stepwise,
+)
 from .spec import CameraPose, ModelPose, SequenceSpec
 
 

@@ -129,7 +129,7 @@ class SequenceSpec:
 
     @property
     def n_frames(self) -> int:
-        return max(1, int(round(self.duration * self.fps)))
+        return max(1, round(self.duration * self.fps))
 
     def times(self) -> np.ndarray:
         """Seconds of every displayed frame, ``i / fps``."""

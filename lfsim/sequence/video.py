@@ -9,8 +9,8 @@ temporary name and renamed when complete, so a failed encode leaves nothing behi
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 

@@ -10,8 +10,13 @@ import pytest
 from lfsim.errors import LfsimError
 from lfsim.renderer.camera import PinholeCamera
 from lfsim.renderer.cut import View
-from lfsim.renderer.reconstruction import (OFFSETS, Lattice, QuincunxReconstructor,
-                                           ReconstructionSettings, reconstruct_reference)
+from lfsim.renderer.reconstruction import (
+    OFFSETS,
+    Lattice,
+    QuincunxReconstructor,
+    ReconstructionSettings,
+    reconstruct_reference,
+)
 from lfsim.renderer.renderer import VolumeRenderer
 from lfsim.renderer.transfer_function import TransferFunction
 from lfsim.renderer.working_set import WorkingSetSettings
@@ -38,7 +43,7 @@ def test_lattice_partitions_the_image(w, h, count):
     masks = [la.mask_numpy(k) for k in range(4)]
     assert (sum(mk.astype(int) for mk in masks) == 1).all()            # each pixel exactly once
     for k, (ox, oy) in enumerate(OFFSETS):
-        v, y, x = np.nonzero(masks[k])
+        _, y, x = np.nonzero(masks[k])
         assert ((x % 2 == ox) & (y % 2 == oy)).all()
         wk, hk = la.shape(k)
         px = la.pixels_numpy(k)

@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from lfsim.renderer.transfer_function import TransferFunction
-from lfsim.sequence.interpolate import (blend_tf, blend_tools, camera_poses, model_poses,
-                                        positions, rotations, stepwise)
+from lfsim.sequence.interpolate import (
+    blend_tf,
+    blend_tools,
+    camera_poses,
+    model_poses,
+    positions,
+    rotations,
+    stepwise,
+)
 from lfsim.sequence.spec import CameraPose, Key, ModelPose
 
 

@@ -96,8 +96,8 @@ def test_tracker_devices_and_tools_checked(write_seq, tmp_path):
 
 @pytest.mark.parametrize("body, words", [
     ("[[keyframe]]\ntime = 0\neye = [0, 0, 1.5]\n", "lightfield"),
-    ("mode = \"lightfield\"\n[display]\nviews = [0, 1]\n[[keyframe]]\ntime = 0\n"
-     "eye = [0, 0, 1.5]\n", "every projector"),
+    (("mode = \"lightfield\"\n[display]\nviews = [0, 1]\n[[keyframe]]\ntime = 0\n"
+      "eye = [0, 0, 1.5]\n"), "every projector"),
     ("mode = \"lightfield\"\n[[keyframe]]\ntime = 0\neye = [0, 0, -1]\n", "behind the screen"),
     ("mode = \"lightfield\"\n[eye]\nwidth = 8\n", "no keyframe has an eye"),
 ])
