@@ -221,3 +221,42 @@ def test_damaged_inner_chunk_of_a_pyramid_shard_is_refused(built, tmp_path, how)
             BrickStore(copy).read_level(0)
         report = BrickStore(copy).verify(raise_on_problem=False)
         assert (target.array, target.index) in report.damaged, report.problems   # named
+
+
+# -- the unit and orientation come from the source file, or from --unit --------------------------
+def test_nifti_unit_spacing_and_orientation_reach_the_store(volumes_dir, tmp_path):
+    """chris_t1.nii.gz: millimetres and the affine, read here with nibabel (not lfsim). Its
+    affine is axis-aligned; the fixture above carries a non-trivial orientation."""
+    import nibabel
+    from ome_zarr_models.v05.image import Image
+
+    from lfsim.volume.open import open_volume
+
+    nii = volumes_dir / "chris_t1" / "original" / "chris_t1.nii.gz"
+    header = nibabel.load(nii).header
+    zooms = np.array(header.get_zooms()[:3], float)              # (i, j, k) = array (x, y, z)
+    assert header.get_xyzt_units()[0] == "mm"
+    out = tmp_path / "t1.zarr"
+    preprocess(open_volume(str(nii)), out, BuildParams(brick=32, workers=1, parallel="threads"),
+               progress=False)
+    with strict():
+        image = Image.from_zarr(zarr.open_group(out, mode="r"))
+    ms = image.attributes.ome.multiscales[0]
+    assert [a.unit for a in ms.axes] == ["millimeter"] * 3
+    assert ms.datasets[1].coordinateTransformations[0].scale == pytest.approx(list(zooms[::-1] * 2))
+    assert ms.datasets[1].coordinateTransformations[1].translation == pytest.approx(list(zooms[::-1] / 2))
+    direction = nibabel.load(nii).affine[:3, :3] / zooms        # columns: world dirs of i, j, k
+    stored = zarr.open_group(out, mode="r").attrs["lfsim"]["orientation"]
+    np.testing.assert_allclose(stored["matrix"], direction, atol=1e-4)
+    assert stored["space"] == "RAS"
+
+
+def test_unit_flag_sets_the_axes_unit(volumes_dir, tmp_path, capsys):
+    from lfsim import cli
+
+    out = tmp_path / "h.zarr"
+    assert cli.main(["preprocess", str(volumes_dir / "headsq" / "headsq.npy"), "-o", str(out),
+                     "--brick", "16", "--spacing", "3.2,3.2,1.5", "--unit", "micrometer"]) == 0
+    capsys.readouterr()
+    axes = zarr.open_group(out, mode="r").attrs["ome"]["multiscales"][0]["axes"]
+    assert [a.get("unit") for a in axes] == ["micrometer"] * 3
