@@ -68,6 +68,10 @@ def add_parser(sub) -> None:
                    help="WIDTHxHEIGHT of projector images rendered here (default the display's; "
                    "with an EXR it must match the EXR's)")
     p.add_argument("--no-flip", action="store_true", help="skip FLIP (metric and map)")
+    p.add_argument("--video", default=None,
+                   help="H.264 video (.mp4) of the eyes in order, e.g. an eye path across the "
+                   "viewing zone: the predicted view, beside the ideal one with a store")
+    p.add_argument("--video-fps", type=float, default=8.0, help="frames per second of --video")
     g = p.add_argument_group("quality gate (exit status 1 when an eye fails; needs ideal views)")
     g.add_argument("--min-psnr", type=float, default=None, help="every eye's PSNR >= this, dB")
     g.add_argument("--min-ssim", type=float, default=None, help="every eye's SSIM >= this")
@@ -85,6 +89,9 @@ def add_parser(sub) -> None:
                    help="START:STOP:N eye distances (default 0.5 V_z : 1.5 V_z : 5)")
     g.add_argument("--zone-size", type=_size, default=(64, 36), help="eye image size of the map")
     p.set_defaults(run=run)
+
+
+_VIDEO = ".eyes.mp4"       # --video in the stage folder
 
 
 def _span(text: str):
@@ -256,6 +263,12 @@ def _check_args(args):
     if not out.resolve().parent.is_dir():
         raise LfsimError(f"-o {out}: folder {out.parent} does not exist; create it first")
     _check_gate(args)
+    if args.video is not None:
+        from ..sequence.video import check_video_path
+
+        check_video_path(args.video)
+        if not (np.isfinite(args.video_fps) and args.video_fps > 0):
+            raise LfsimError(f"--video-fps {args.video_fps:g} must be > 0")
     return eyes, out
 
 
@@ -322,6 +335,8 @@ def run(args) -> int:
     stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.resolve().parent))
     try:
         record = _observe(args, eyes, stage)
+        if args.video is not None:                     # written whole in the stage, moved out
+            shutil.move(stage / _VIDEO, args.video)
         _publish(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
@@ -386,6 +401,7 @@ def _observe(args, eyes, out: Path) -> dict:
                                     "culling": culling})
         seen = perceived_views(display, images, cams, method=args.method,
                                normalise=args.normalise, spp=args.spp)
+        video = []
         for k, (cam, view) in enumerate(zip(cams, seen)):
             entry = {"eye": list(cam.position), "camera": repr(cam),
                      "files": _save_rgb(out, f"eye_{k:02d}_predicted", view)}
@@ -405,6 +421,11 @@ def _observe(args, eyes, out: Path) -> dict:
                 else:
                     entry["note"] = "the ideal view is black (volume not in view): no metrics"
             record["eyes"].append(entry)
+            video.append(view if lf_renderer is None else np.concatenate([view, ideal], axis=1))
+        if args.video is not None:
+            from ..sequence.video import write_video
+
+            write_video(video, out / _VIDEO, args.video_fps)
         if args.zone:
             from ..observer.zones import plot_zone_map, viewing_zone_map
 
