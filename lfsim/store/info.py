@@ -61,7 +61,8 @@ def format_summary(s: dict) -> str:
     lines = [
         f"store      {s['store']}",
         f"source     {src['name']} ({src['type']}), {x}x{y}x{z} {src['dtype']}, "
-        f"spacing {tuple(src['spacing_xyz'])}, values [{s['value_range'][0]:g}, {s['value_range'][1]:g}]",
+        f"spacing {tuple(src['spacing_xyz'])} {src.get('unit') or '(unit unknown)'}, "
+        f"values [{s['value_range'][0]:g}, {s['value_range'][1]:g}]",
         f"bricks     {s['layout']['brick']}^3 + apron {s['layout']['apron']}, {s['layout']['levels']} levels, "
         f"{s['bricks']} bricks, {100 * s['empty_fraction']:.1f} % empty",
         f"disk       {s['bytes_on_disk'] / 2**20:.1f} MiB ({s['brick_bytes_on_disk'] / 2**20:.1f} MiB bricks), "
