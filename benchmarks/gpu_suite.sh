@@ -35,9 +35,9 @@ stage() {  # stage NAME SECONDS CMD...: run, keep stdout as NAME.json, the tail 
 for s in $stages; do
   case $s in
     stores)   # kept while the machine stays warm between calls
-      [ -f $small/lfsim/COMPLETE.json ] ||
+      grep -qs '"manifest"' $small/lfsim/zarr.json ||
         stage store_256 120 $py -m lfsim.cli preprocess $base -o $small --empty-below 12 --json --force
-      [ -f $zoom/lfsim/COMPLETE.json ] ||
+      grep -qs '"manifest"' $zoom/lfsim/zarr.json ||
         stage store_zoom16 ${ZOOM_LIMIT:-480} $py -m lfsim.cli preprocess $base -o $zoom --zoom 16 --empty-below 12 \
           --no-level0 --json --force ;;
     render_small)
