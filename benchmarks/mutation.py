@@ -11,7 +11,10 @@ touched; the copy is imported first through ``PYTHONPATH``):
    mapped to each module (``TESTS`` below, ``-x``, fail fast), on a seeded uniform sample of
    ``--sample`` mutants per module (cosmic-ray generates ~1000 for one of these modules).
    ``score`` = killed / sampled, where mutants that time out or that cosmic-ray could not run
-   (``incompetent``) count as killed; ``score_competent`` leaves those out. A mutant that makes
+   (``incompetent``) count as killed; ``score_competent`` leaves those out. Mutants inside type
+   annotations of a module with ``from __future__ import annotations`` are dropped before sampling
+   (``excluded_annotations``): such annotations are never evaluated, so ``float | None`` →
+   ``float * None`` is equivalent by construction, not a gap in the tests. A mutant that makes
    the code raise (``float | float``: TypeError) fails its tests and counts as killed, as it
    would in any tool. Survivors are listed by line and operator. Before mutating, the exact test
    command is run on the unmutated copy (``cosmic-ray baseline``) and must pass.
@@ -28,6 +31,7 @@ Not part of the default test run: a tool run over one module takes minutes to te
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import os
 import platform
@@ -51,7 +55,7 @@ TESTS = {
         "tests/renderer/test_preintegration_quadrature.py",
         "tests/renderer/test_bounds.py::test_preintegration_lookup_stays_in_bounds",
         "tests/renderer/test_preintegration.py"],
-    "lfsim/store/bricking.py": ["tests/store/test_quantisation.py"] + [
+    "lfsim/store/bricking.py": ["tests/store/test_bricking.py", "tests/store/test_quantisation.py"] + [
         f"tests/store/test_build.py::test_{t}" for t in (
             "8bit_error_within_half_a_step", "uint8_bricks_reassemble_the_level_exactly",
             "apron_equals_neighbour_interior", "empty_filtering_keeps_every_brick_above_threshold",
@@ -178,6 +182,31 @@ def run_named(root: Path, timeout: float, only=None) -> dict:
     return {"mutations": results, "killed": killed, "total": len(results)}
 
 
+def annotation_spans(source: str) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """``((row, col), (end_row, end_col))`` of every annotation when the module defers them.
+
+    Rows from 1, columns in characters (as cosmic-ray's parso positions; ``ast`` gives UTF-8
+    byte offsets). Empty when annotations are evaluated (no ``from __future__ import
+    annotations``): a mutant there raises at import and is a fair kill.
+    """
+    tree = ast.parse(source)
+    if not any(isinstance(n, ast.ImportFrom) and n.module == "__future__"
+               and any(a.name == "annotations" for a in n.names) for n in tree.body):
+        return []
+    lines = source.splitlines()
+
+    def char_col(row: int, byte_col: int) -> int:
+        return len(lines[row - 1].encode()[:byte_col].decode())
+
+    spans = []
+    for node in ast.walk(tree):
+        anns = [node.returns] if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) else []
+        anns += [node.annotation] if isinstance(node, (ast.arg, ast.AnnAssign)) else []
+        spans += [((a.lineno, char_col(a.lineno, a.col_offset)),
+                   (a.end_lineno, char_col(a.end_lineno, a.end_col_offset))) for a in anns if a is not None]
+    return spans
+
+
 def run_tool(root: Path, module: str, timeout: float, sample: int, seed: int) -> dict:
     """cosmic-ray over one module with its mapped tests; returns counts and the survivors.
 
@@ -208,11 +237,15 @@ def run_tool(root: Path, module: str, timeout: float, sample: int, seed: int) ->
     subprocess.run([cr, "init", str(cfg), str(db)], cwd=root, env=env, check=True, capture_output=True)
     with sqlite3.connect(db) as con:                 # keep a seeded uniform sample of the mutants
         # job ids are random UUIDs: order by the mutation itself so that a seed picks the same set
-        jobs = [r[0] for r in con.execute(
-            "SELECT job_id FROM mutation_specs ORDER BY start_pos_row, start_pos_col, "
-            "operator_name, occurrence")]
-        generated = len(jobs)
-        if 0 < sample < generated:
+        rows = con.execute("SELECT job_id, start_pos_row, start_pos_col FROM mutation_specs ORDER BY "
+                           "start_pos_row, start_pos_col, operator_name, occurrence").fetchall()
+        spans = annotation_spans((root / module).read_text())
+        in_annotation = {j for j, r, c in rows if any(a <= (r, c) < b for a, b in spans)}
+        jobs = [j for j, _, _ in rows if j not in in_annotation]
+        generated = len(rows)
+        con.executemany("DELETE FROM mutation_specs WHERE job_id = ?", [(j,) for j in in_annotation])
+        con.executemany("DELETE FROM work_items WHERE job_id = ?", [(j,) for j in in_annotation])
+        if 0 < sample < len(jobs):
             drop = sorted(set(jobs) - set(random.Random(seed).sample(jobs, sample)))
             for table in ("mutation_specs", "work_items"):
                 con.executemany(f"DELETE FROM {table} WHERE job_id = ?", [(j,) for j in drop])
@@ -232,8 +265,9 @@ def run_tool(root: Path, module: str, timeout: float, sample: int, seed: int) ->
             survivors.append(f"{module}:{spec.start_pos[0]} {spec.operator_name} #{spec.occurrence}")
     total = len(done)
     survived = len(survivors)
-    return {"module": module, "tests": tests, "generated": generated, "sampled": total,
-            "sample_seed": seed if 0 < sample < generated else None, "survived": survived,
+    return {"module": module, "tests": tests, "generated": generated,
+            "excluded_annotations": len(in_annotation), "sampled": total,
+            "sample_seed": seed if 0 < sample < len(jobs) else None, "survived": survived,
             "killed": total - survived, "score": round((total - survived) / total, 4) if total else None,
             # the same without mutants that do not even run (TypeError etc.: cosmic-ray's
             # "incompetent"), the stricter figure
