@@ -43,14 +43,15 @@ def render(path: Path, size, vpp: float, on_missing: str, read_log: list | None 
     """Converged RGBA image, the last frame's stats and the bricks the loader reported failed;
     ``read_log`` collects the stored bricks the loader asked for; bricks as ``(level, (z, y, x))``."""
     from lfsim import backend
-    from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.cut import View
-    from lfsim.renderer.renderer import VolumeRenderer
-    from lfsim.renderer.spatial_index import unpack_keys
-    from lfsim.renderer.transfer_function import TransferFunction
-    from lfsim.renderer.working_set import WorkingSetSettings
-    from lfsim.store.bricking import STORED
-    from lfsim.store.reader import BrickStore
+    from lfsim.renderer import (
+        PinholeCamera,
+        TransferFunction,
+        View,
+        VolumeRenderer,
+        WorkingSetSettings,
+        unpack_keys,
+    )
+    from lfsim.store import STORED, BrickStore
 
     store = BrickStore(path)
     if read_log is not None:
@@ -83,8 +84,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def trial(clean: Path, work: Path, fraction: float, rng, size, vpp, reference) -> dict:
     from lfsim.errors import LfsimError
-    from lfsim.store import faults
-    from lfsim.store.reader import BrickStore
+    from lfsim.store import BrickStore, faults
 
     shutil.rmtree(work, ignore_errors=True)
     shutil.copytree(clean, work)
@@ -148,9 +148,9 @@ def main(argv=None) -> dict:
     import warnings
 
     from lfsim import backend
-    from lfsim.renderer.loader import BrickReadWarning
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.raw import NpySource
+    from lfsim.renderer import BrickReadWarning
+    from lfsim.store import BuildParams, preprocess
+    from lfsim.volume import NpySource
 
     warnings.simplefilter("ignore", BrickReadWarning)     # counted in the JSON instead
     backend.select(args.backend)

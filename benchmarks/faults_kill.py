@@ -48,7 +48,7 @@ def _cmd(npy: Path, out: Path, args) -> list[str]:
 
 
 def _digests(out: Path) -> tuple[str, str]:
-    from lfsim.store.reader import BrickStore
+    from lfsim.store import BrickStore
 
     store = BrickStore(out)
     return store.manifest["content_digest"], store.content_digest()
@@ -66,8 +66,9 @@ def main() -> None:
     npy = VOLUMES / args.volume / f"{args.volume}.npy"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
 
-    from lfsim.store.layout import OctreeLayout
     import numpy as np
+
+    from lfsim.store import OctreeLayout
 
     shape = np.load(npy, mmap_mode="r").shape
     layout = OctreeLayout(shape, args.brick, 2)

@@ -70,14 +70,16 @@ def main() -> None:
     import drjit as dr
 
     from lfsim import backend
-    from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.cut import View
+    from lfsim.renderer import (
+        MImDA,
+        PinholeCamera,
+        RenderSettings,
+        TransferFunction,
+        View,
+        VolumeRenderer,
+    )
     from lfsim.renderer.enhancers import chain_from_config
-    from lfsim.renderer.mimda import MImDA
-    from lfsim.renderer.raycaster import RenderSettings
-    from lfsim.renderer.renderer import VolumeRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
-    from lfsim.store.reader import BrickStore
+    from lfsim.store import BrickStore
 
     if args.backend:
         backend.select(args.backend)
@@ -119,9 +121,8 @@ def main() -> None:
 
 
 def _embryo_store():
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.store.reader import BrickStore
-    from lfsim.volume.raw import NpySource
+    from lfsim.store import BrickStore, BuildParams, preprocess
+    from lfsim.volume import NpySource
 
     src = REPO.parent / "shared" / "data" / "volumes" / "embryo" / "embryo.npy"
     out = Path(tempfile.mkdtemp()) / "embryo.lfs"

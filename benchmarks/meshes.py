@@ -47,8 +47,7 @@ def main() -> None:
     import trimesh
 
     from lfsim import backend
-    from lfsim.display_model import Display, generate_rays
-    from lfsim.display_model.meshes import MeshOverlay, MeshSet
+    from lfsim.display_model import Display, MeshOverlay, MeshSet, generate_rays
 
     nx, ny = (int(v) for v in args.size.split("x"))
     display = Display.preset(args.display)

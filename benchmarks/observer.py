@@ -63,9 +63,17 @@ def main() -> None:
     mi.set_variant(backend.mitsuba_variant())
 
     from lfsim.display_model import Display
-    from lfsim.observer import (EyeCamera, predict_radiance, predict_views, prepare_images, psnr,
-                                ssim)
-    from lfsim.observer.scene import build_scene, eye_radiance, render_eye_view
+    from lfsim.observer import (
+        EyeCamera,
+        build_scene,
+        eye_radiance,
+        predict_radiance,
+        predict_views,
+        prepare_images,
+        psnr,
+        render_eye_view,
+        ssim,
+    )
 
     display = Display.preset("holovizio72")
     images = _images(display)

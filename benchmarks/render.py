@@ -33,10 +33,7 @@ sys.path.insert(0, str(REPO))
 
 def converged_stats(store, tf, camera, m, *, culling: bool, traversal: str, repeats: int,
                     cache_mb: float, atlas: str = "auto", overlap: bool = False) -> dict:
-    from lfsim.renderer.cut import View
-    from lfsim.renderer.raycaster import RenderSettings
-    from lfsim.renderer.renderer import VolumeRenderer
-    from lfsim.renderer.working_set import WorkingSetSettings
+    from lfsim.renderer import RenderSettings, View, VolumeRenderer, WorkingSetSettings
 
     ws = WorkingSetSettings(cache_bytes=int(cache_mb * 2**20), atlas=atlas)
     with VolumeRenderer(store, tf, settings=RenderSettings(traversal=traversal), working_set=ws,
@@ -91,8 +88,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from lfsim import backend
-    from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer import PinholeCamera, TransferFunction
 
     m = backend.array_module(args.backend) if args.backend else backend.array_module()
     w, h = (int(v) for v in args.size.split("x"))
@@ -128,8 +124,8 @@ def main() -> None:
 def _embryo_store() -> Path:
     import tempfile
 
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.open import open_volume
+    from lfsim.store import BuildParams, preprocess
+    from lfsim.volume import open_volume
 
     out = Path(tempfile.mkdtemp()) / "embryo.lfs"
     preprocess(open_volume(REPO / "data" / "embryo" / "embryo.slc"), out, BuildParams(empty_below=12.0))

@@ -55,16 +55,20 @@ def main() -> None:
     from lfsim import backend
     name = backend.select(args.backend)
     import drjit as dr
-    from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.incore import full_cut
-    from lfsim.renderer.preintegration import PreintegratedTF
-    from lfsim.renderer.raycaster import RayCaster, RenderSettings
-    from lfsim.renderer.rays import VolumeGeometry
-    from lfsim.renderer.reference import DenseVolume, render_reference
-    from lfsim.renderer.transfer_function import TransferFunction
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.store.reader import BrickStore
-    from lfsim.volume.open import open_volume
+
+    from lfsim.renderer import (
+        DenseVolume,
+        PinholeCamera,
+        PreintegratedTF,
+        RayCaster,
+        RenderSettings,
+        TransferFunction,
+        VolumeGeometry,
+        full_cut,
+        render_reference,
+    )
+    from lfsim.store import BrickStore, BuildParams, preprocess
+    from lfsim.volume import open_volume
 
     m = backend.array_module()
     with tempfile.TemporaryDirectory() as tmp:

@@ -81,12 +81,15 @@ def main() -> None:
     args = ap.parse_args()
 
     from lfsim import backend
-    from lfsim.observer.metrics import psnr
-    from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.cut import View
-    from lfsim.renderer.raycaster import RayCaster, RenderSettings
-    from lfsim.renderer.renderer import VolumeRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.observer import psnr
+    from lfsim.renderer import (
+        PinholeCamera,
+        RayCaster,
+        RenderSettings,
+        TransferFunction,
+        View,
+        VolumeRenderer,
+    )
 
     m = backend.array_module(args.backend) if args.backend else backend.array_module()
     w, h = (int(v) for v in args.size.split("x"))

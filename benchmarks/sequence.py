@@ -156,16 +156,15 @@ def main() -> None:
 
 
 def _fit_scale(store: Path) -> float:
-    from lfsim.display_model.display import Display
-    from lfsim.display_model.lightfield import default_placement
-    from lfsim.store.reader import BrickStore
+    from lfsim.display_model import Display, default_placement
+    from lfsim.store import BrickStore
 
     return default_placement(BrickStore(store), Display.preset("holovizio72")).scale
 
 
 def _embryo_store() -> Path:
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.open import open_volume
+    from lfsim.store import BuildParams, preprocess
+    from lfsim.volume import open_volume
 
     out = Path(tempfile.mkdtemp()) / "embryo.lfs"
     preprocess(open_volume(REPO / "data" / "embryo" / "embryo.slc"), out,

@@ -22,8 +22,7 @@ def main() -> None:
     import drjit as dr
 
     from lfsim import backend
-    from lfsim.renderer._device import to_device
-    from lfsim.renderer.visibility import PullUp
+    from lfsim.renderer import PullUp, to_device
     from tests.renderer.test_visibility import random_tree
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

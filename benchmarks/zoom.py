@@ -18,8 +18,7 @@ import time
 
 import numpy as np
 
-from lfsim.volume.raw import NpySource
-from lfsim.volume.zoom import ZoomedSource
+from lfsim.volume import NpySource, ZoomedSource
 
 DEFAULT_VOLUME = "/work/shared/data/volumes/embryo/embryo.npy"
 

@@ -17,11 +17,9 @@ from experiments.demo import SIZES, cameras, common_fov, eye_row, zone_grid
 
 def main(argv=None) -> None:
     from lfsim.cli import load_tf
-    from lfsim.display_model import Display
-    from lfsim.display_model.lightfield import LightFieldRenderer
-    from lfsim.observer import ideal_views, perceived_views
-    from lfsim.observer.quality import eye_metrics
-    from lfsim.store.reader import BrickStore
+    from lfsim.display_model import Display, LightFieldRenderer
+    from lfsim.observer import eye_metrics, ideal_views, perceived_views
+    from lfsim.store import BrickStore
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--store", required=True)

@@ -50,8 +50,8 @@ COUNTS = (24, 72)
 
 def build_store(volume: Path, out: Path, empty_below: float) -> Path:
     """The bricked store of ``volume`` (built once, reused on later runs)."""
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.open import open_volume
+    from lfsim.store import BuildParams, preprocess
+    from lfsim.volume import open_volume
 
     path = out / (volume.stem + ".lfs")
     if not path.exists():
@@ -70,8 +70,7 @@ def breakdown_for(store, count: int, tf, proj_res, eye_res, n_eyes: int,
                   phi_deg: float | None = None) -> dict:
     """Render the light field of ``Display.design(count, phi_deg=...)`` and break down every
     eye's error."""
-    from lfsim.display_model import Display
-    from lfsim.display_model.lightfield import LightFieldRenderer
+    from lfsim.display_model import Display, LightFieldRenderer
     from lfsim.observer import EyeCamera, error_breakdown
 
     display = Display.design(count, phi_deg=phi_deg)
@@ -189,7 +188,7 @@ def explain(results: list[dict]) -> str:
 
 def main(argv=None) -> int:
     from lfsim import backend
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer import TransferFunction
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--volume", default=str(REPO / "data" / "embryo" / "embryo.slc"))

@@ -40,9 +40,8 @@ VOLUMES = REPO.parent / "shared" / "data" / "volumes"
 
 
 def build_store(volume: str, workdir: Path):
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.store.reader import BrickStore
-    from lfsim.volume.raw import NpySource
+    from lfsim.store import BrickStore, BuildParams, preprocess
+    from lfsim.volume import NpySource
 
     out = workdir / f"{volume}.lfs"
     preprocess(NpySource(VOLUMES / volume / f"{volume}.npy"), out, BuildParams(brick=16))
@@ -75,12 +74,14 @@ def rows(store, voxel_size: float):
 
 
 def render_row(store, label, preset, configs, gamma, refraction, cameras, m) -> tuple[list, float]:
-    from lfsim.renderer.cut import View
+    from lfsim.renderer import (
+        MImDA,
+        RenderSettings,
+        TransferFunction,
+        View,
+        VolumeRenderer,
+    )
     from lfsim.renderer.enhancers import chain_from_config
-    from lfsim.renderer.mimda import MImDA
-    from lfsim.renderer.raycaster import RenderSettings
-    from lfsim.renderer.renderer import VolumeRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
 
     tf = TransferFunction.preset(preset)
     compositor = None if gamma is None else MImDA(gamma)
@@ -110,9 +111,8 @@ def main() -> None:
     args = ap.parse_args()
 
     from lfsim import backend
-    from lfsim.display_model.contact_sheet import contact_sheet, save_png
-    from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.rays import VolumeGeometry
+    from lfsim.display_model import contact_sheet, save_png
+    from lfsim.renderer import PinholeCamera, VolumeGeometry
 
     backend.select(args.backend)
     m = backend.array_module()

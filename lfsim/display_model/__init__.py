@@ -6,11 +6,21 @@ display metres; :func:`spatial_resolution` (horizontal), :func:`vertical_resolut
 :func:`level_of_detail` tell the loader how fine to sample; :func:`rig_picture` draws the rig in 3-D
 (:func:`rig_mesh` its geometry); :class:`MeshOverlay` loads a surface mesh (trimesh) drawn with the
 volume by depth (:mod:`.meshes`).
+
+Rendering (these names load Dr.Jit, so they are imported on first use): a
+:class:`LightFieldRenderer` renders the projector images of a :class:`Display` for a brick store
+(:func:`render_lightfield` for a still; :func:`default_placement`, :func:`parse_views`);
+:class:`Overlay` / :func:`cursor` add glyphs traced by Mitsuba. Files: :func:`write_lightfield`
+/ :func:`read_lightfield` (multi-part EXR with a :class:`RenderRecord`, read back by
+:func:`read_render_record`), :func:`contact_sheet`, :func:`to_srgb8` and :func:`save_png`.
 """
 
+from .contact_sheet import contact_sheet, save_png, to_srgb8
 from .display import Display, available_presets
+from .exr import read_lightfield, read_render_record, write_lightfield
 from .placement import Placement, index_to_model, transform_points
 from .projectors import MirrorPlane, Projector, VirtualCentre, pixel_to_screen
+from .provenance import RenderRecord
 from .rays import (RayBatch, eq1_origin, eq1_ray, generate_rays, reference_rays,
                    screen_point_h1)
 from .resolution import level_of_detail, spatial_resolution, vertical_resolution
@@ -22,14 +32,23 @@ __all__ = [
     "eq1_ray", "generate_rays",
     "reference_rays", "screen_point_h1", "level_of_detail", "spatial_resolution",
     "vertical_resolution", "rig_mesh", "rig_picture", "MeshOverlay", "MeshSet", "load_mesh",
+    "compose", "mesh_set", "meshes_from_record", "parse_mesh_spec",
+    "LightFieldRenderer", "default_placement", "parse_views", "render_lightfield",
+    "Overlay", "cursor", "RenderRecord", "read_lightfield", "read_render_record",
+    "write_lightfield", "contact_sheet", "save_png", "to_srgb8",
 ]
 
-_LAZY = {"MeshOverlay", "MeshSet", "load_mesh"}      # .meshes loads Dr.Jit: only when asked for
+# modules that load Dr.Jit (or Mitsuba): imported only when one of their names is asked for
+_LAZY = {"MeshOverlay": "meshes", "MeshSet": "meshes", "load_mesh": "meshes", "compose": "meshes",
+         "mesh_set": "meshes", "meshes_from_record": "meshes", "parse_mesh_spec": "meshes",
+         "LightFieldRenderer": "lightfield", "default_placement": "lightfield",
+         "parse_views": "lightfield", "render_lightfield": "lightfield",
+         "Overlay": "overlays", "cursor": "overlays"}
 
 
 def __getattr__(name):
     if name in _LAZY:
-        from . import meshes
+        from importlib import import_module
 
-        return getattr(meshes, name)
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

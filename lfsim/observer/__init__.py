@@ -18,8 +18,8 @@ from .eye import Eye, EyeCamera, EyePair, check_eye_positions, eye_views
 from .analytic import ProjectorImages, predict_radiance, predict_view, predict_views, prepare_images
 from .metrics import flip, psnr, ssim
 from .ideal import eye_rays, ideal_views, screen_mask
-from .quality import (QualityReport, QualityThresholds, compare_views, miscalibrate,
-                      perceived_views, quality_check)
+from .quality import (QualityReport, QualityThresholds, compare_views, eye_metrics, eye_ppd,
+                      miscalibrate, perceived_views, quality_check)
 from .error_maps import difference_map, flip_map, write_error_maps
 from .zones import ZoneMap, plot_zone_map, viewing_zone_map
 from .breakdown import ErrorBreakdown, error_breakdown
@@ -30,12 +30,13 @@ __all__ = ["Diffuser", "lobe", "slope_density", "EyeCamera", "check_eye_position
            "eye_rays", "ideal_views", "screen_mask", "QualityReport", "QualityThresholds",
            "compare_views", "miscalibrate", "perceived_views", "quality_check", "difference_map",
            "flip_map", "write_error_maps", "ZoneMap", "plot_zone_map", "viewing_zone_map",
-           "Eye", "EyePair", "eye_views", "ErrorBreakdown", "error_breakdown"]
+           "Eye", "EyePair", "eye_views", "ErrorBreakdown", "error_breakdown", "eye_metrics",
+           "eye_ppd", "eye_radiance"]
 
 
 def __getattr__(name):
     # the Mitsuba side loads lazily so importing the analytic predictor stays light
-    if name in ("build_scene", "render_eye_view"):
+    if name in ("build_scene", "render_eye_view", "eye_radiance"):
         from . import scene
         return getattr(scene, name)
     raise AttributeError(name)

@@ -12,21 +12,41 @@ Data flow, one module per stage::
     raycaster                           one fused kernel over rays (camera, or display Eq. 1)
     renderer                            the frame as a list of stages (VolumeRenderer)
     reference                           the dense, slow, obvious oracle
+
+Public names for scripts and the CLI: the camera (:class:`PinholeCamera`, :func:`view_rotation`,
+:func:`oriented`), the cut's :class:`View`, :func:`full_cut` (the whole finest level in core, for
+benchmarks and references), :func:`render_reference` over a :class:`DenseVolume`,
+:class:`PullUp` (the visibility pull-up plan), :func:`unpack_keys` (octree keys),
+:func:`to_device` (NumPy → a flat Dr.Jit array) and :class:`BrickReadWarning`.
 """
 
-from .camera import PinholeCamera
+from ._device import to_device
+from .camera import PinholeCamera, oriented, view_rotation
 from .compositing import Compositor, FrontToBack
+from .cut import View
+from .incore import full_cut
+from .keys import unpack_keys
+from .loader import BrickReadWarning
 from .mimda import MImDA
-from .preintegration import (DEFAULT_RESOLUTION, EPSILON, PreintegratedTF, PreintegrationTables,
-                             preintegrate, segment_reference)
+from .preintegration import (
+                             DEFAULT_RESOLUTION,
+                             EPSILON,
+                             PreintegratedTF,
+                             PreintegrationTables,
+                             preintegrate,
+                             segment_reference,
+)
 from .raycaster import RayCaster, RenderOutput, RenderSettings
 from .rays import Footprint, Rays, VolumeGeometry
+from .reference import DenseVolume, render_reference
 from .renderer import Frame, VolumeRenderer
 from .transfer_function import TransferFunction
+from .visibility import PullUp
 from .working_set import WorkingSet, WorkingSetSettings
 
-__all__ = ["Compositor", "DEFAULT_RESOLUTION", "EPSILON", "Footprint", "Frame", "FrontToBack",
-           "MImDA", "PinholeCamera", "PreintegratedTF", "PreintegrationTables", "RayCaster", "Rays",
-           "RenderOutput", "RenderSettings", "TransferFunction", "VolumeGeometry",
-           "VolumeRenderer", "WorkingSet", "WorkingSetSettings", "preintegrate",
-           "segment_reference"]
+__all__ = ["BrickReadWarning", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume", "EPSILON",
+           "Footprint", "Frame", "FrontToBack", "MImDA", "PinholeCamera", "PreintegratedTF",
+           "PreintegrationTables", "PullUp", "RayCaster", "Rays", "RenderOutput",
+           "RenderSettings", "TransferFunction", "View", "VolumeGeometry", "VolumeRenderer",
+           "WorkingSet", "WorkingSetSettings", "full_cut", "oriented", "preintegrate",
+           "render_reference", "segment_reference", "to_device", "unpack_keys", "view_rotation"]
