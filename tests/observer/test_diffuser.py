@@ -75,7 +75,6 @@ def _bsdf(mi, **kw):
 def test_sampling_matches_pdf_chi2(mitsuba, profile, wi):
     """Mitsuba's own chi^2 BSDF test (mitsuba.chi2), with lobes wide enough for its grid."""
     import mitsuba.chi2 as chi2
-    mi = mitsuba
     register()
     wi = [float(c) for c in np.asarray(wi) / np.linalg.norm(wi)]
     bsdf = {"type": "holographic_diffuser", "horizontal_fwhm": 25.0, "vertical_fwhm": 50.0,

@@ -220,7 +220,7 @@ def test_refines_only_visible_too_coarse_non_empty(neghip_store):
     everything = lambda keys: np.ones(len(keys), bool)               # noqa: E731
     visible_half = lambda lo, hi: lo[:, 0] < 30                       # noqa: E731
     splits = 0
-    for frame in range(6):
+    for _frame in range(6):
         vis = leaf_visibility(cut, visible_half)
         want = expected_splits(cut, views, mask, vis, everything)
         before = set(cut.inner.tolist())
@@ -243,7 +243,7 @@ def test_waits_for_children_and_requests_only_visible(ironprot_store):
     resident = {cut.table.root}
     is_res = lambda keys: np.isin(keys, np.array(sorted(resident), np.uint32))   # noqa: E731
     requested_total = 0
-    for frame in range(12):
+    for _frame in range(12):
         vis = leaf_visibility(cut, lambda lo, hi: hi[:, 1] > 16)    # y < 16 occluded
         leaves = cut.keys[cut.child == 0]
         visible_leaves = set(leaves[vis[cut.child == 0]].tolist())
@@ -374,11 +374,11 @@ def test_memoised_steps_match_a_full_recompute(neghip_store):
         else:                                    # the same marks for both, changing every 4th
             hide = 48 <= frame < 54                                  # hidden, under pressure
             marks = np.random.default_rng(frame // 4).random(len(fast.keys)) < (0 if hide else 0.7)
-            vis = leaf_visibility(fast, lambda lo, hi: marks)
+            vis = leaf_visibility(fast, lambda lo, hi: marks)   # noqa: B023 (called now)
         if frame in (12, 56):                                        # evictions: holes
             resident -= set(rng.choice(sorted(resident - {fast.table.root}), 10).tolist())
         capacity = int(fast.needs.sum()) + 4 if 48 <= frame < 54 else 10 ** 6
-        is_res = lambda keys: np.isin(keys, np.array(sorted(resident), np.uint32))   # noqa: E731
+        is_res = lambda keys: np.isin(keys, np.array(sorted(resident), np.uint32))   # noqa: E731, B023
         slow = fresh_copy(slow, neghip_store, fast.geometry)         # nothing memoised
         a = fast.step(views, mask, vis, is_res, capacity=capacity)
         b = slow.step(views, mask, vis, is_res, capacity=capacity)

@@ -15,7 +15,7 @@ def test_to_device_round_trips_in_the_element_type(m, name, dtype):
     import drjit as dr
 
     values = np.array([[0, 1, 2], [3, 250, 7]])
-    for module in (m, getattr(m, "ad")):
+    for module in (m, m.ad):
         out = to_device(getattr(module, name), values)
         assert type(out) is getattr(module, name) and dr.width(out) == values.size
         np.testing.assert_array_equal(np.asarray(out), values.ravel().astype(dtype))

@@ -34,7 +34,7 @@ def kernel_stand_in(ws, m):
 
 def check_index(ws, store, tf, tf_range=None):
     """Every node's slot, offset and scale against the store; bricks in the atlas are the store's."""
-    a, P = ws.arrays, store.layout.padded
+    a = ws.arrays
     # which bins the TF needs, by dense sampling (test_cut.py's reference), not by tf_mask; the
     # 0.25-bin margin is the renderer's setting (tf_emptiness.DEFAULT_MARGIN), a parameter
     mask = mask_reference(tf, store.value_range, tf_range or store.value_range, DEFAULT_MARGIN)

@@ -90,7 +90,6 @@ def test_empty_brick_occupancy_spans_its_min_to_max_bins():
     """Every brick is EMPTY (the threshold lies above the volume's max); each brick's mask is the
     run of bins from its window's min to its max, whatever voxels lie between."""
     lay = _layout(4, 1)
-    nb = (1, 1, 4)
     # brick k's window is x columns 4k .. 4k+5: ranges [10, 24], [20, 44], [40, 138], [138, 138]
     cols = np.array([10, 12, 11, 13, 20, 24, 30, 28, 40, 44, 50, 60] + [138] * 6, np.float32)
     region = np.broadcast_to(cols, (6, 6, 18)).copy()
