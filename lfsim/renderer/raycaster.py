@@ -492,10 +492,19 @@ def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geom
     return (dr.width(rays.direction), int(rays.width), dr.width(index.key), index.brick,
             index.apron, index.levels,
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
-            getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())), id(geometry),
+            getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())),
+            _geometry_key(geometry),
             _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),
             tf.value_range, tf.resolution, rays.footprint.depth,
             rays.footprint.vertical is None, voxels_per_pixel)
+
+
+def _geometry_key(geometry: VolumeGeometry) -> tuple:
+    """The geometry by value: its matrices are literals in a recording, so two geometries with
+    the same matrices share one, and a new matrix records anew. (Keying on ``id()`` replayed a
+    stale recording when Python reused the id of a freed geometry for a moved one.)"""
+    return (tuple(int(n) for n in geometry.shape_zyx),
+            np.asarray(geometry.voxel_to_world, np.float64).tobytes())
 
 
 def _python_state(obj) -> tuple:

@@ -310,6 +310,23 @@ def test_frozen_frames_follow_every_change(m, neghip_store):
     assert frozen._frozen.n_recordings < len(steps)
 
 
+def test_a_geometry_moved_in_place_records_anew(m, neghip_store):
+    """The recording is keyed on the geometry's matrices, not on the object: the same object
+    moved in place (or a new one that Python gives a freed object's id) must not replay the old
+    recording, whose matrices are baked in."""
+    store = neghip_store
+    geometry = VolumeGeometry.centred(store.layout.shape)
+    cut = load_cut(store, full_cut_keys(store.layout, 1), m)
+    tf = bind(store, "moderately_opaque")
+    frozen, traced = RayCaster(), RayCaster(freeze=False)
+    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_deg=35.0)
+    before = image(frozen.render(cam.rays(m), cut.index, cut.atlas, tf, geometry).rgba)
+    geometry.voxel_to_world[:3, 3] += (0.08, -0.05, 0.0)          # same object, moved
+    a, b = (c.render(cam.rays(m), cut.index, cut.atlas, tf, geometry) for c in (frozen, traced))
+    np.testing.assert_array_equal(image(a.rgba), image(b.rgba))
+    assert not np.array_equal(image(a.rgba), before)
+
+
 # =============================================================================================
 # The enhancer seam
 # =============================================================================================
