@@ -134,7 +134,7 @@ def main() -> None:
 
     from lfsim import backend
     name = backend.select(args.backend)
-    from lfsim.cli import load_tf
+    from lfsim.renderer.transfer_function import TransferFunction
     from lfsim.display_model import Display, Placement
     from lfsim.display_model.lightfield import default_placement, parse_views
     from lfsim.store.build import BuildParams, preprocess
@@ -144,7 +144,7 @@ def main() -> None:
     display = Display.preset(args.display)
     size = tuple(int(v) for v in args.size.split("x"))
     views = parse_views(args.views, display.projector_count)
-    tf = load_tf(args.tf)
+    tf = TransferFunction.load(args.tf)
     src = VOLUMES / args.volume / f"{args.volume}.npy"
     volume = np.load(src)
     report = {"benchmark": "hpo_lod", "backend": name, "machine": os.uname().nodename,

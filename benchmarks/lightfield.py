@@ -74,7 +74,7 @@ def main() -> None:
 
     from lfsim import backend
     name = backend.select(args.backend)
-    from lfsim.cli import load_tf
+    from lfsim.renderer.transfer_function import TransferFunction
     from lfsim.display_model import Display
     from lfsim.display_model.lightfield import LightFieldRenderer, parse_views
     from lfsim.store.build import BuildParams, preprocess
@@ -82,7 +82,7 @@ def main() -> None:
 
     display = Display.preset(args.display)
     size = None if args.full else tuple(int(v) for v in args.size.split("x"))
-    tf = load_tf(args.tf)
+    tf = TransferFunction.load(args.tf)
     singles = (list(range(display.projector_count)) if args.single is None
                else parse_views(args.single, display.projector_count))
     with tempfile.TemporaryDirectory() as tmp:

@@ -61,9 +61,9 @@ def _stages(d, args, store, stack, row: dict) -> dict:
 
     out = {"rays": lambda: (dr.eval(generate_rays(d, resolution=args.size)), dr.sync_thread())}
     if store is not None:
-        from lfsim.cli import load_tf
+        from lfsim.renderer.transfer_function import TransferFunction
         from lfsim.display_model.lightfield import LightFieldRenderer
-        lfr = stack.enter_context(LightFieldRenderer(store, d, load_tf("moderately_opaque"),
+        lfr = stack.enter_context(LightFieldRenderer(store, d, TransferFunction.load("moderately_opaque"),
                                                      resolution=args.size))
         lfr.converge()
         out["lightfield_frame"] = lambda: (lfr.frame(), dr.sync_thread())

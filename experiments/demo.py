@@ -274,14 +274,14 @@ def draw_rig(display, store, placement, eyes, out: Path) -> None:
 
 def run(args) -> str:
     from lfsim import backend
-    from lfsim.cli import load_tf
-    from lfsim.commands.lightfield import load_display
+    from lfsim.display_model import Display
+    from lfsim.renderer.transfer_function import TransferFunction
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     mode = "quick" if args.quick else "full" if args.full or backend.current() == "cuda" else "cpu"
     proj_res, eye_res, grid = SIZES[mode]
-    display, tf = load_display(args.display), load_tf(args.tf)
+    display, tf = Display.load(args.display), TransferFunction.load(args.tf)
     times, t0 = {}, time.perf_counter()
 
     store, store_info = build_store(Path(args.volume), out, args.empty_below)

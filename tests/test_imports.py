@@ -141,3 +141,32 @@ def test_all_modules_import_in_a_fresh_interpreter_forwards_and_backwards():
 @pytest.mark.slow
 def test_every_module_imports_first():
     _import_in_orders([[name] for name in sorted(MODULES)])
+
+
+def _all_imports(source: str, package: str):
+    """Every module a source imports, inside functions too (a deferred import still makes the
+    cycle of issue 12); ``package`` resolves relative imports."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = package.split(".")
+            base = base[:len(base) - node.level + 1] if node.level else []
+            yield ".".join(base + ([node.module] if node.module else []))
+
+
+def test_the_cli_is_a_shell_over_the_commands():
+    """``lfsim.cli`` imports the subcommands; no subcommand imports ``lfsim.cli`` back, not even
+    inside a function, and the cli and the commands have no module-level cycle."""
+    planted = "def add_parser(sub):\n    from ..cli import _size\n"
+    assert "lfsim.cli" in set(_all_imports(planted, "lfsim.commands"))      # the check sees it
+    back = {name: [t for t in _all_imports(path.read_text(), "lfsim.commands")
+                   if t == "lfsim.cli" or t.startswith("lfsim.cli.")]
+            for name, path in MODULES.items() if name.startswith("lfsim.commands.")}
+    assert not {k: v for k, v in back.items() if v}, f"lfsim.commands imports lfsim.cli: {back}"
+    graph = import_graph()
+    assert {"lfsim.commands.preprocess", "lfsim.commands.info", "lfsim.commands.render",
+            "lfsim.commands.lightfield"} <= graph["lfsim.cli"]
+    sub = {n: e for n, e in graph.items() if n == "lfsim.cli" or n.startswith("lfsim.commands")}
+    found = cycles(sub, "lfsim")
+    assert not found, "import cycles: " + "; ".join(" -> ".join(c) for c in found)

@@ -12,11 +12,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import LfsimError
+from ._args import size, triple
 
 
 def add_parser(sub) -> None:
-    from ..cli import _size, _triple
-
     p = sub.add_parser("display", help="look at a display configuration",
                        description="Tools for a display preset or TOML file.")
     actions = p.add_subparsers(dest="display_command", required=True)
@@ -25,14 +24,14 @@ def add_parser(sub) -> None:
     show.add_argument("display", help="display preset (holovizio72, small, ...) or TOML file")
     show.add_argument("-o", "--output", required=True, help="PNG to write (its folder must exist)")
     show.add_argument("--store", help="brick store whose placed box to draw")
-    show.add_argument("--position", type=_triple(float), help="X,Y,Z model centre, metres")
-    show.add_argument("--rotation", type=_triple(float), help="RX,RY,RZ model rotation, degrees")
+    show.add_argument("--position", type=triple(float), help="X,Y,Z model centre, metres")
+    show.add_argument("--rotation", type=triple(float), help="RX,RY,RZ model rotation, degrees")
     show.add_argument("--scale", type=float, help="model's longest edge, metres")
-    show.add_argument("--eye", type=_triple(float), action="append", default=[],
+    show.add_argument("--eye", type=triple(float), action="append", default=[],
                       help="X,Y,Z eye position in metres; repeatable")
     show.add_argument("--frusta", type=int, default=4,
                       help="centres of projection whose frustum to draw (default 4)")
-    show.add_argument("--size", type=_size, default=(1600, 1000), help="WIDTHxHEIGHT pixels")
+    show.add_argument("--size", type=size, default=(1600, 1000), help="WIDTHxHEIGHT pixels")
     show.set_defaults(run=run)
 
 
@@ -60,10 +59,10 @@ def run(args) -> None:
     if args.store is None and any(v is not None for v in (args.position, args.rotation,
                                                           args.scale)):
         raise LfsimError("--position/--rotation/--scale place a model: add --store STORE")
+    from ..display_model import Display
     from ..display_model.rig import rig_picture
-    from .lightfield import load_display
 
-    display = load_display(args.display)
+    display = Display.load(args.display)
     placement, shape, spacing = None, (1, 1, 1), (1.0, 1.0, 1.0)
     if args.store is not None:
         from ..store.reader import BrickStore

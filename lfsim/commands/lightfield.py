@@ -13,11 +13,10 @@ import sys
 from pathlib import Path
 
 from ..errors import LfsimError
+from ._args import check_output, size, triple
 
 
 def add_parser(sub) -> None:
-    from ..cli import _size, _triple
-
     p = sub.add_parser("lightfield", help="render all projector images of a light-field display",
                        description="Ray-cast an out-of-core store for every projector of a "
                        "display (Eq. 1 rays, one shared working set) until the working set "
@@ -33,7 +32,7 @@ def add_parser(sub) -> None:
     p.add_argument("--fov", type=float, default=None,
                    help="display field of view in degrees (default: the display's)")
     p.add_argument("--views", default=None, help="projectors to render, e.g. 0-7,12 (default all)")
-    p.add_argument("--size", type=_size, default=None,
+    p.add_argument("--size", type=size, default=None,
                    help="WIDTHxHEIGHT per projector (default: the display's projector resolution)")
     p.add_argument("--tf", default="moderately_opaque",
                    help="transfer function: a preset name or a TOML file")
@@ -42,14 +41,14 @@ def add_parser(sub) -> None:
     p.add_argument("--stats", help="write per-view and total stats to this JSON file")
     p.add_argument("--half", action="store_true", help="store half floats in the EXR")
     g = p.add_argument_group("placement (display metres: screen centred at 0, z towards viewers)")
-    g.add_argument("--position", type=_triple(float), default=(0.0, 0.0, 0.0),
+    g.add_argument("--position", type=triple(float), default=(0.0, 0.0, 0.0),
                    help="X,Y,Z of the model's centre (default 0,0,0)")
-    g.add_argument("--rotation", type=_triple(float), default=(0.0, 0.0, 0.0),
+    g.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0),
                    help="RX,RY,RZ degrees about the display's x, then y, then z axes")
     g.add_argument("--scale", type=float, default=None,
                    help="length of the model's longest side in metres (default: fit the workspace)")
     g = p.add_argument_group("overlay")
-    g.add_argument("--cursor", type=_triple(float), default=None,
+    g.add_argument("--cursor", type=triple(float), default=None,
                    help="draw a 3D cursor at X,Y,Z (display metres)")
     g.add_argument("--cursor-size", type=float, default=0.06, help="cursor arm length, metres")
     g.add_argument("--overlay-depth", action="store_true",
@@ -71,11 +70,18 @@ def add_parser(sub) -> None:
 
 
 def load_display(spec: str, *, h=None, phi=None, fov=None):
-    """A display preset or TOML file, with the command line's overrides applied (validated)."""
+    """Deprecated (use ``Display.load``): a display with the --h/--phi/--fov flags applied."""
+    import warnings
+
     from ..display_model import Display
 
-    display = Display.from_toml(spec) if spec.endswith(".toml") or Path(spec).is_file() \
-        else Display.preset(spec)
+    warnings.warn("lfsim.commands.lightfield.load_display is deprecated; use "
+                  "lfsim.display_model.Display.load", DeprecationWarning, stacklevel=2)
+    return _with_flags(Display.load(spec), h=h, phi=phi, fov=fov)
+
+
+def _with_flags(display, *, h=None, phi=None, fov=None):
+    """``display`` with the command line's --h/--phi/--fov replacing its values (validated)."""
     for flag, name, value in (("--h", "h", h), ("--phi", "angular_accuracy_deg", phi),
                               ("--fov", "fov_deg", fov)):
         if value is not None:
@@ -116,21 +122,9 @@ def resolve_placement(store, display, position=None, rotation=None, scale=None):
                      fit.scale if scale is None else scale)
 
 
-def check_output(flag: str, path, suffixes: tuple[str, ...]) -> None:
-    """Fail before any work when ``path`` has the wrong type or its folder does not exist."""
-    if path is None:
-        return
-    path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise LfsimError(f"{flag} {path}: the file must end in {' or '.join(suffixes)} "
-                         f"(got {path.suffix or 'no suffix'!r})")
-    if not path.resolve().parent.is_dir():
-        raise LfsimError(f"{flag} {path}: folder {path.parent} does not exist; create it first")
-
-
 def run(args) -> None:
     from .. import backend
-    from ..cli import load_tf
+    from ..display_model import Display
     from ..display_model.contact_sheet import contact_sheet, save_png
     from ..display_model.exr import write_lightfield
     from ..display_model.lightfield import LightFieldRenderer, parse_views
@@ -138,6 +132,7 @@ def run(args) -> None:
     from ..display_model.overlays import Overlay, cursor
     from ..display_model.provenance import RenderRecord
     from ..renderer.raycaster import RenderSettings
+    from ..renderer.transfer_function import TransferFunction
     from ..renderer.working_set import WorkingSetSettings
     from ..store.format import write_json_atomic
     from ..store.reader import BrickStore
@@ -146,9 +141,9 @@ def run(args) -> None:
     for flag, path, suffixes in (("-o", args.output, (".exr",)), ("--sheet", args.sheet, (".png",)),
                                  ("--stats", args.stats, (".json",))):
         check_output(flag, path, suffixes)                  # fail before rendering, not after
-    display = load_display(args.display, h=args.h, phi=args.phi, fov=args.fov)
+    display = _with_flags(Display.load(args.display), h=args.h, phi=args.phi, fov=args.fov)
     views = None if args.views is None else parse_views(args.views, display.projector_count)
-    tf = load_tf(args.tf)
+    tf = TransferFunction.load(args.tf)
     meshes = [parse_mesh_spec(spec) for spec in args.mesh]   # loaded (and checked) before rendering
     store = BrickStore(args.store)
     placement = resolve_placement(store, display, args.position, args.rotation, args.scale)

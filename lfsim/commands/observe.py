@@ -35,11 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
+from ._args import size, triple
 
 
 def add_parser(sub) -> None:
-    from ..cli import _size, _triple
-
     p = sub.add_parser("observe", help="simulate what eyes see on the display, with error maps",
                        description="Predict the views of eyes in front of a light-field display "
                        "and compare them with the ideal (direct) view of the volume.")
@@ -52,7 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--override", action="store_true",
                    help="let --display/--tf/--position/--rotation/--scale/--store replace what "
                    "the EXR's header says (default: a contradiction is an error)")
-    p.add_argument("--eye", type=_triple(float), action="append", required=True,
+    p.add_argument("--eye", type=triple(float), action="append", required=True,
                    help="X,Y,Z eye position in metres (z > 0, in front of the screen); repeatable")
     p.add_argument("-o", "--output", required=True,
                    help="folder to write into (created; its parent must exist)")
@@ -61,10 +60,10 @@ def add_parser(sub) -> None:
     p.add_argument("--spp", type=int, default=1, help="Mitsuba samples per pixel")
     p.add_argument("--normalise", choices=("flat", "gain"), default="flat",
                    help="predicted-view calibration (see lfsim.observer.quality)")
-    p.add_argument("--size", type=_size, default=(160, 90), help="eye image WIDTHxHEIGHT")
+    p.add_argument("--size", type=size, default=(160, 90), help="eye image WIDTHxHEIGHT")
     p.add_argument("--fov", type=float, default=None,
                    help="eye horizontal field of view, degrees (default: fit the screen)")
-    p.add_argument("--projector-size", type=_size, default=None,
+    p.add_argument("--projector-size", type=size, default=None,
                    help="WIDTHxHEIGHT of projector images rendered here (default the display's; "
                    "with an EXR it must match the EXR's)")
     p.add_argument("--no-flip", action="store_true", help="skip FLIP (metric and map)")
@@ -78,8 +77,8 @@ def add_parser(sub) -> None:
     g.add_argument("--max-flip", type=float, default=None, help="every eye's FLIP <= this")
     g.add_argument("--junit", default=None, help="write the gate's results as JUnit XML here")
     g = p.add_argument_group("placement (default: the EXR's, else fit the workspace)")
-    g.add_argument("--position", type=_triple(float), default=None, help="X,Y,Z model centre, m")
-    g.add_argument("--rotation", type=_triple(float), default=None, help="RX,RY,RZ degrees")
+    g.add_argument("--position", type=triple(float), default=None, help="X,Y,Z model centre, m")
+    g.add_argument("--rotation", type=triple(float), default=None, help="RX,RY,RZ degrees")
     g.add_argument("--scale", type=float, default=None, help="longest model side, metres")
     g = p.add_argument_group("viewing-zone map")
     g.add_argument("--zone", action="store_true", help="also map the metrics over eye positions")
@@ -87,7 +86,7 @@ def add_parser(sub) -> None:
                    help="START:STOP:N eye x positions (default: the display's fov at V_z, 7)")
     g.add_argument("--zone-z", type=_span, default=None,
                    help="START:STOP:N eye distances (default 0.5 V_z : 1.5 V_z : 5)")
-    g.add_argument("--zone-size", type=_size, default=(64, 36), help="eye image size of the map")
+    g.add_argument("--zone-size", type=size, default=(64, 36), help="eye image size of the map")
     p.set_defaults(run=run)
 
 
@@ -123,19 +122,20 @@ class Inputs:
 
 def _read_inputs(args) -> Inputs:
     """Everything from the EXR header and the flags, contradictions settled (module docstring)."""
-    from ..cli import load_tf
+    from ..display_model import Display
     from ..display_model.exr import read_lightfield, read_render_record
+    from ..renderer.transfer_function import TransferFunction
     from ..store.reader import BrickStore
-    from .lightfield import load_display, resolve_placement
+    from .lightfield import resolve_placement
 
     inp = Inputs()
-    given_display = None if args.display is None else load_display(args.display)
-    given_tf = None if args.tf is None else load_tf(args.tf)
+    given_display = None if args.display is None else Display.load(args.display)
+    given_tf = None if args.tf is None else TransferFunction.load(args.tf)
     inp.store = None if args.store is None else BrickStore(args.store)
     if args.lightfield is None:
         if args.store is None or args.display is None:
             raise LfsimError("give a light-field EXR, or --store and --display to render one")
-        inp.display, inp.tf = given_display, given_tf or load_tf("moderately_opaque")
+        inp.display, inp.tf = given_display, given_tf or TransferFunction.load("moderately_opaque")
         inp.placement = resolve_placement(inp.store, inp.display, args.position, args.rotation,
                                           args.scale)
         return inp

@@ -155,8 +155,9 @@ class Display:
             raise LfsimError(f"{source}: {e}") from None
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> Display:
-        """Load a display from a TOML file (see the module docstring for the keys)."""
+    def from_toml(cls, path: str | Path, overrides: dict[str, Any] | None = None) -> Display:
+        """Load a display from a TOML file (see the module docstring for the keys); ``overrides``
+        maps dotted keys (``projectors.count``) to values set before validation."""
         path = Path(path)
         try:
             with path.open("rb") as f:
@@ -166,7 +167,22 @@ class Display:
         except tomllib.TOMLDecodeError as e:
             raise LfsimError(f"{path}: not valid TOML ({e})") from None
         d.setdefault("name", path.stem)
+        if overrides:
+            from .._overrides import apply_overrides
+
+            d = apply_overrides(d, overrides, str(path))
         return cls.from_dict(d, source=str(path))
+
+    @classmethod
+    def load(cls, spec: str | Path, overrides: dict[str, Any] | None = None) -> Display:
+        """A preset name (:func:`available_presets`) or a TOML file path: what ``--display``
+        accepts. ``overrides`` (dotted keys, e.g. ``{"projectors.count": 48}``) are set on the
+        table before validation, so an unknown key is the same error as in a file."""
+        spec = str(spec)
+        if spec.endswith(".toml") or Path(spec).is_file():
+            return cls.from_toml(spec, overrides)
+        display = cls.preset(spec)                        # an unknown name: the preset's error
+        return cls.from_toml(PRESETS_DIR / f"{spec}.toml", overrides) if overrides else display
 
     @classmethod
     def preset(cls, name: str = "holovizio72") -> Display:

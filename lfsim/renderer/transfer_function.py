@@ -134,8 +134,9 @@ class TransferFunction:
         return strip(self.to_dict()) == strip(other.to_dict())
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "TransferFunction":
-        """Load a TOML file (keys as in the module docstring); ``name`` defaults to the file stem."""
+    def from_toml(cls, path: str | Path, overrides: dict | None = None) -> "TransferFunction":
+        """Load a TOML file (keys as in the module docstring); ``name`` defaults to the file stem.
+        ``overrides`` maps dotted keys to values set before validation (:mod:`lfsim._overrides`)."""
         path = Path(path)
         try:
             with open(path, "rb") as f:
@@ -147,7 +148,24 @@ class TransferFunction:
         except UnicodeDecodeError:
             raise LfsimError(f"transfer function file {path} is not text (binary data); give a "
                              "TOML file or a preset name") from None
+        if overrides:
+            from .._overrides import apply_overrides
+
+            d = apply_overrides(d, overrides, f"transfer function {path.stem!r}")
         return cls.from_dict(d, name=str(d.get("name", path.stem)))
+
+    @classmethod
+    def load(cls, spec: str | Path, overrides: dict | None = None) -> "TransferFunction":
+        """A preset name (:meth:`presets`) or a TOML file path: what ``--tf`` accepts.
+        ``overrides`` (dotted keys, e.g. ``{"extinction": [[0, 0], [1, 20]]}``) are set on the
+        table before validation, so an unknown key is the same error as in a file."""
+        spec = str(spec)
+        if spec.endswith(".toml") or Path(spec).exists():
+            from ..volume.source import check_input
+
+            return cls.from_toml(check_input(spec, "file"), overrides)   # a pipe would hang
+        tf = cls.preset(spec)                             # an unknown name: the preset's error
+        return cls.from_toml(PRESET_DIR / f"{spec}.toml", overrides) if overrides else tf
 
     @classmethod
     def preset(cls, name: str) -> "TransferFunction":

@@ -468,12 +468,12 @@ def _import_plugin(mod: str, where: str) -> None:
 
 
 def _load_tf(name: str, path: Path | None):
-    from ..cli import load_tf
+    from ..renderer.transfer_function import TransferFunction
 
     p = Path(name)
     if path is not None and not p.is_absolute() and (path.parent / p).is_file():
         name = str(path.parent / p)
-    return load_tf(name)
+    return TransferFunction.load(name)
 
 
 def _describe(config: dict) -> str:

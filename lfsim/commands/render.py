@@ -1,0 +1,118 @@
+"""``lfsim render STORE -o IMAGE``: a store ray-cast from a pinhole camera (desktop mode)."""
+
+from __future__ import annotations
+
+import sys
+
+from ..errors import LfsimError
+from ._args import size, triple
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("render", help="render a store from a pinhole camera (desktop mode)",
+                       description="Ray-cast an out-of-core store: the working set refines frame "
+                       "by frame until it converges (or for --frames frames).")
+    p.add_argument("store")
+    p.add_argument("-o", "--output", required=True, help="image to write (.png or .exr)")
+    p.add_argument("--size", type=size, default=(1024, 576), help="WIDTHxHEIGHT (default 1024x576)")
+    p.add_argument("--tf", default="moderately_opaque",
+                   help="transfer function: a preset name or a TOML file")
+    g = p.add_argument_group("camera (world metres; the model is centred at the origin and turned "
+                             "by its stored orientation: a patient-frame volume faces +z, "
+                             "superior up, so the default camera sees it from the front)")
+    g.add_argument("--eye", type=triple(float), default=(0.0, 0.0, 2.2), help="X,Y,Z")
+    g.add_argument("--target", type=triple(float), default=(0.0, 0.0, 0.0), help="X,Y,Z")
+    g.add_argument("--up", type=triple(float), default=(0.0, 1.0, 0.0), help="X,Y,Z")
+    g.add_argument("--fov", type=float, default=30.0, help="vertical field of view, degrees")
+    g.add_argument("--model-size", type=float, default=1.0,
+                   help="longest edge of the volume in metres")
+    p.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
+                   help="surface mesh (OBJ, PLY, STL, GLB, glTF) drawn with the volume, "
+                   "repeatable; options frame=display|model, color=R,G,B, opacity=A, "
+                   "occludes=yes|no, scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
+    g = p.add_argument_group("renderer")
+    g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
+    g.add_argument("--voxels-per-pixel", type=float, default=1.0, help="level-of-detail target")
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
+    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
+    g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
+    g.add_argument("--step", type=float, default=1.0,
+                   help="sample step in voxels of the level (RenderSettings.step)")
+    g.add_argument("--atlas", choices=("auto", "array", "texture"), default="auto",
+                   help="brick atlas layout (auto: hardware texture on CUDA, gathers on LLVM)")
+    g.add_argument("--on-missing-brick", choices=("error", "parent"), default="error",
+                   help="a missing or corrupt brick stops the render (error, default) or is "
+                   "warned about, counted in the stats and drawn from its parent's data")
+    g.add_argument("--stats", help="write per-frame stats to this JSON file")
+    p.set_defaults(run=run)
+
+
+def run(args) -> None:
+    from .. import backend
+    from ..imageio import save_image
+    from ..renderer.camera import PinholeCamera, oriented, view_rotation
+    from ..renderer.cut import View
+    from ..renderer.raycaster import RenderSettings
+    from ..renderer.rays import VolumeGeometry
+    from ..renderer.renderer import VolumeRenderer
+    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.working_set import WorkingSetSettings
+    from ..store.reader import BrickStore
+
+    if args.frames < 0 or not args.model_size > 0 or not args.cache_mb > 0:
+        raise LfsimError("--frames must be >= 0, --model-size and --cache-mb > 0")
+    camera = PinholeCamera(position=args.eye, target=args.target, up=args.up, fov_deg=args.fov,
+                           width=args.size[0], height=args.size[1])
+    import numpy as np
+
+    from ..display_model import index_to_model
+    from ..display_model.meshes import compose, mesh_set, parse_mesh_spec
+
+    meshes = [parse_mesh_spec(s) for s in args.mesh]        # loaded and checked before rendering
+    tf = TransferFunction.load(args.tf)
+    store = BrickStore(args.store)
+    source = store.manifest["source"]
+    geometry = oriented(VolumeGeometry.centred(store.layout.shape, source["spacing_xyz"],
+                                               args.model_size),
+                        view_rotation(source.get("orientation"), source.get("space")))
+    # the desktop world is the display frame; 'model' meshes follow the volume, as it is oriented
+    meshes = mesh_set(meshes, np.asarray(geometry.voxel_to_world, float) @ np.linalg.inv(
+        index_to_model(store.layout.shape, source["spacing_xyz"])))
+    settings = RenderSettings(step=args.step, traversal=args.traversal)
+    ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
+                            voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas,
+                            on_missing_brick=args.on_missing_brick)
+    m = backend.array_module()
+    with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
+                        culling=not args.no_culling, module=m) as renderer:
+        rays, views = camera.rays(m), [View.of_camera(camera)]
+        hits = meshes.trace(rays) if meshes else None          # occluding meshes cut the rays
+        t_max = hits.t if hits is not None and meshes.occludes else None
+        if args.frames:  # keep the last frame only (each holds its images) and the summaries
+            summaries = []
+            for _ in range(args.frames):
+                frame = renderer.frame(rays, views, t_max=t_max)
+                summaries.append(frame.summary())
+        else:
+            frames = renderer.converge(rays, views, t_max=t_max)
+            frame, summaries = frames[-1], [f.summary() for f in frames]
+            del frames
+        image = frame.output.image(camera.width, camera.height)
+        if hits is not None:
+            image = compose(image, *(a[0] for a in hits.images(1, (camera.width, camera.height))))
+        save_image(args.output, image)
+    last = summaries[-1]
+    print(f"{args.output}: {len(summaries)} frames, {last['working_set_bricks']} bricks in the "
+          f"working set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "
+          f"on {backend.current()}")
+    if last["failed_bricks"]:
+        print(f"lfsim: warning: {last['failed_bricks']} bricks could not be read and were drawn "
+              f"from their parents' data; run 'lfsim verify {args.store}'", file=sys.stderr)
+    if args.stats:
+        from pathlib import Path
+
+        from ..store.format import write_json_atomic
+
+        write_json_atomic(Path(args.stats), {"backend": backend.current(), "camera": repr(camera),
+                                             "renderer": repr(renderer),
+                                             "frames": summaries})
