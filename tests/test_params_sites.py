@@ -92,3 +92,20 @@ def test_mitsuba_plugins_name_unknown_properties(mitsuba, plugin, props, message
     integrator.register()
     with pytest.raises(Exception, match=message):
         mitsuba.load_dict({"type": plugin, **props})
+
+
+def test_more_settings_reject_a_bool_for_a_number():
+    from lfsim.display_model.overlays import Sphere
+    from lfsim.observer.quality import QualityThresholds
+    from lfsim.renderer.mimda import MImDA
+
+    with pytest.raises(LfsimError, match=r"MImDA: gamma=True must be a finite number in \[0, 1\)"):
+        MImDA(gamma=True)
+    with pytest.raises(LfsimError, match="quality thresholds: min_ssim=True must be a finite"):
+        QualityThresholds(min_ssim=True)
+    with pytest.raises(LfsimError, match="quality thresholds: max_flip=-1 must be a finite number"):
+        QualityThresholds(max_flip=-1)
+    with pytest.raises(LfsimError, match=r"Sphere\.alpha=True must be a finite number in \(0, 1\]"):
+        Sphere(radius=0.01, alpha=True)
+    with pytest.raises(LfsimError, match=r"Sphere\.radius=True must be a finite number > 0 m"):
+        Sphere(radius=True)

@@ -43,6 +43,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..backend import mitsuba_variant_of, module_of
+from .._params import number
 from ..errors import LfsimError
 from ..renderer._device import aligned
 
@@ -61,8 +62,7 @@ class Glyph:
         c = _vec(self, "colour", 3)
         if not all(0.0 <= x <= 1.0 for x in c):
             raise LfsimError(f"{type(self).__name__}.colour must be RGB in [0, 1] (got {c})")
-        if not (isinstance(self.alpha, (int, float)) and 0.0 < self.alpha <= 1.0):
-            raise LfsimError(f"{type(self).__name__}.alpha must be in (0, 1] (got {self.alpha!r})")
+        number(self.alpha, f"{type(self).__name__}.alpha", lo=0, hi=1, lo_open=True)
 
     def mask(self) -> np.ndarray | None:
         """Coverage texture (H, W) in [0, 1] over the glyph's uv square, or None (uniform)."""
@@ -453,6 +453,4 @@ def _vec(obj, name: str, n: int) -> tuple:
 
 
 def _positive(obj, name: str) -> None:
-    v = getattr(obj, name)
-    if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-        raise LfsimError(f"{type(obj).__name__}.{name} must be a number > 0 m (got {v!r})")
+    number(getattr(obj, name), f"{type(obj).__name__}.{name}", lo=0, lo_open=True, unit="m")

@@ -41,6 +41,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .._params import number
 from ..errors import LfsimError
 from .eye import EyeCamera
 from .ideal import screen_mask
@@ -199,11 +200,10 @@ class QualityThresholds:
     max_flip: float | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.min_psnr) and -1 <= self.min_ssim <= 1):
-            raise LfsimError("quality thresholds: min_psnr must be finite and min_ssim in [-1, 1]")
-        if self.max_flip is not None and not self.max_flip >= 0:
-            raise LfsimError(f"quality thresholds: max_flip must be >= 0 or None "
-                             f"(got {self.max_flip!r})")
+        number(self.min_psnr, "quality thresholds: min_psnr", unit="dB")
+        number(self.min_ssim, "quality thresholds: min_ssim", lo=-1, hi=1)
+        if self.max_flip is not None:
+            number(self.max_flip, "quality thresholds: max_flip", lo=0, unit="(or None)")
 
 
 DEFAULT_THRESHOLDS = QualityThresholds()

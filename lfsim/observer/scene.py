@@ -43,6 +43,7 @@ import math
 
 import numpy as np
 
+from .._params import number
 from ..errors import LfsimError
 from ._images import as_image_stack
 from .diffuser import Diffuser, register as register_diffuser
@@ -157,8 +158,7 @@ def build_scene(display, images, camera: EyeCamera, *, diffuser: Diffuser | None
     if not mi.variant() or "rgb" not in mi.variant():
         raise LfsimError("the observer scene needs a Mitsuba RGB variant; call "
                          "mitsuba.set_variant(lfsim.backend.mitsuba_variant()) first")
-    if not (isinstance(ambient, (int, float)) and math.isfinite(ambient) and ambient >= 0):
-        raise LfsimError(f"ambient must be a radiance >= 0 (got {ambient!r})")
+    number(ambient, "observer scene: ambient", lo=0, unit="(radiance)")
     register_diffuser()
     register_integrator()
     stack = as_image_stack(images, display.projector_count)

@@ -22,13 +22,12 @@ them does not recompile.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import drjit as dr
 
-from ..errors import LfsimError
+from .._params import number
 from .compositing import FrontToBack
 
 
@@ -52,9 +51,7 @@ class MImDA(FrontToBack):
 
     def __init__(self, gamma: float = 0.5, early_termination: float = 0.99):
         super().__init__(early_termination)
-        if not (isinstance(gamma, (int, float)) and math.isfinite(gamma) and 0.0 <= gamma < 1.0):
-            raise LfsimError(f"MImDA gamma {gamma!r} must be in [0, 1)")
-        self.gamma = float(gamma)
+        self.gamma = number(gamma, "MImDA: gamma", lo=0, hi=1, hi_open=True)
 
     def __repr__(self) -> str:
         return f"MImDA(gamma={self.gamma:g}, early_termination={self.early_termination:g})"

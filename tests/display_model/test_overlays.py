@@ -206,14 +206,14 @@ def test_composite_is_the_over_operator(m):
 
 # -- validation ------------------------------------------------------------------------------
 @pytest.mark.parametrize("make, match", [
-    (lambda: Sphere(radius=0), "radius must be a number > 0"),
+    (lambda: Sphere(radius=0), r"radius=0 must be a finite number > 0"),
     (lambda: Sphere(center=(0, 0)), "center must be 3 finite numbers"),
     (lambda: Box(colour=(2, 0, 0)), r"colour must be RGB in \[0, 1\]"),
     (lambda: Box(size=(1, 0, 1)), "size must be three lengths"),
     (lambda: Quad(u=(1, 0, 0), v=(1, 1, 0)), "perpendicular"),
     (lambda: Mesh(vertices=np.zeros((3, 3)), faces=[(0, 1, 3)]), "indices into the 3"),
     (lambda: Label(text=" "), "non-empty string"),
-    (lambda: Label(text="a", alpha=0), r"alpha must be in \(0, 1\]"),
+    (lambda: Label(text="a", alpha=0), r"alpha=0 must be a finite number in \(0, 1\]"),
     (lambda: Overlay([Sphere()], layers=0), "layers must be an integer"),
     (lambda: Overlay(["sphere"]), "glyphs must be"),
     (lambda: clip_plane_quad((0, 0, 0), 0.0), "normal must be"),
