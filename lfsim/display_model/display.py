@@ -27,12 +27,15 @@ import tomllib
 from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._params import is_number, number, reject_unknown
 from ..errors import LfsimError
+
+if TYPE_CHECKING:   # for the signatures only: projectors imports this module
+    from .projectors import MirrorPlane, Projector, VirtualCentre
 
 PRESETS_DIR = Path(__file__).with_name("presets")
 LAYOUTS = ("line", "arc")
@@ -305,7 +308,7 @@ class Display:
         return (self.screen_width, self.screen_height)
 
     @cached_property
-    def projectors(self):
+    def projectors(self) -> tuple[Projector, ...]:
         """The projectors, left to right, as a tuple of :class:`.projectors.Projector`."""
         from .projectors import projector_row
         return projector_row(self)
@@ -318,13 +321,13 @@ class Display:
         return np.array([p.position for p in self.projectors])
 
     @property
-    def mirror_planes(self):
+    def mirror_planes(self) -> tuple[MirrorPlane, ...]:
         """The side mirrors as :class:`.projectors.MirrorPlane` rectangles (left, right), or
         ``()`` without mirrors."""
         from .projectors import mirror_planes
         return mirror_planes(self)
 
-    def virtual_centres(self):
+    def virtual_centres(self) -> tuple[VirtualCentre, ...]:
         """The centres of projection seen from the screen, left to right, as
         :class:`.projectors.VirtualCentre` (``2N`` uniform ones on a split layout)."""
         from .projectors import virtual_centres
@@ -346,7 +349,7 @@ class Display:
         half = float(z) * math.tan(self.fov / 2) - self.screen_width / 2
         return (-half, half)
 
-    def spatial_resolution(self, z):
+    def spatial_resolution(self, z: float | np.ndarray) -> float | np.ndarray:
         """``s(z)`` in metres at distance ``z`` (m) from the screen (SPEC §1); array in, array out."""
         from .resolution import spatial_resolution
         return spatial_resolution(z, self.pixel_size, self.angular_accuracy_deg)
