@@ -274,6 +274,18 @@ class LightFieldRenderer:
         self.overlay, self._overlay_hits = None, None
         self._mesh_hits = None                                # the meshes stay; the rays changed
 
+    def set_views(self, views) -> None:
+        """Own other projectors of the same display (new Eq. 1 rays at the same resolution); the
+        working set and cache stay, so views migrating between render nodes (:mod:`lfsim.cluster`)
+        keep what the node already loaded. Not with an overlay or meshes (their hits are per ray)."""
+        if self.overlay is not None or self.meshes:
+            raise LfsimError("set_views: a renderer with an overlay or meshes cannot change views")
+        self.batch = generate_rays(self.display, views, resolution=self.batch.resolution,
+                                   module=self.module)
+        self.views = [int(v) for v in views]
+        self.rays = Rays(self.batch.origin, self.batch.direction, self.footprint,
+                         width=self.batch.resolution[0])
+
     # -- frames ----------------------------------------------------------------------------
     def frame(self) -> LightFieldFrame:
         """Render one frame of every view (the working set refines once)."""

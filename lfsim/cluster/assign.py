@@ -1,0 +1,118 @@
+"""Which projectors each render node draws (SPEC §5 "Cluster"): pure functions, no MPI.
+
+An assignment is a list with one entry per render node, each the sorted projector indices that
+node owns; every view appears exactly once. Three strategies:
+
+``block``        the seed's static assignment: contiguous runs of neighbouring projectors (72 over
+                 18 nodes: 4 each; sizes differ by at most one when the count does not divide).
+``interleaved``  view ``v`` on node ``v mod n``: every node sees the whole model from spread-out
+                 angles, so its share of the work is even, but its working set is the union over
+                 far-apart views (no cache coherence).
+``dynamic``      contiguous runs again, but cut where the *measured* per-view costs balance: the
+                 min-max contiguous partition of the cost vector (exact, dynamic programming on
+                 prefix sums). Contiguous because neighbouring projectors see nearly the same
+                 bricks (SPEC §5: the cut uses the finest resolution any of a node's views needs,
+                 and one cache serves them all), so keeping them together keeps each node's
+                 working set near a single view's; it rebalances only *where* the runs are cut.
+                 Greedy LPT would balance time equally well but scatters views like
+                 ``interleaved`` and loses that coherence.
+
+Bound (used by the tests). With total cost ``T`` over ``k`` nodes and largest single cost
+``c_max``, the optimal contiguous partition has ``max ≤ T/k + c_max``: cutting greedily as soon
+as a run reaches ``T/k`` gives at most ``k`` runs each below ``T/k + c_max``. Hence
+``max/avg ≤ 1 + k c_max / T``; 72 views of similar cost over 18 nodes (``k c_max / T ≈ 1/4``)
+can stay up to 1.25 above the mean, the price of contiguity; the DP finds the best cut.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..errors import LfsimError
+
+Assignment = list[list[int]]
+
+
+def _check(n_views: int, n_nodes: int) -> None:
+    if int(n_nodes) < 1:
+        raise LfsimError(f"{n_nodes} render nodes: need at least 1 (run with mpiexec -n 2 or more)")
+    if int(n_views) < int(n_nodes):
+        raise LfsimError(f"{n_nodes} render nodes for {n_views} projectors: every node needs at "
+                         f"least one view; run with at most {n_views + 1} ranks")
+
+
+def block(n_views: int, n_nodes: int) -> Assignment:
+    """The seed's contiguous groups: node ``i`` owns views ``[⌊i N/n⌋, ⌊(i+1) N/n⌋)``."""
+    _check(n_views, n_nodes)
+    edges = [i * n_views // n_nodes for i in range(n_nodes + 1)]
+    return [list(range(a, b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def interleaved(n_views: int, n_nodes: int) -> Assignment:
+    """View ``v`` on node ``v mod n``."""
+    _check(n_views, n_nodes)
+    return [list(range(i, n_views, n_nodes)) for i in range(n_nodes)]
+
+
+def dynamic(costs, n_nodes: int) -> Assignment:
+    """The contiguous partition of ``costs`` (one per view, any unit, ≥ 0) into ``n_nodes``
+    non-empty runs whose largest sum is smallest (exact: ``O(k N²)`` dynamic programming over
+    prefix sums; N = 72, k = 18 is 10⁵ steps)."""
+    c = np.asarray(costs, dtype=np.float64)
+    if c.ndim != 1 or not np.isfinite(c).all() or (c < 0).any():
+        raise LfsimError("per-view costs must be a 1-D array of finite values >= 0")
+    n, k = len(c), int(n_nodes)
+    _check(n, k)
+    prefix = np.concatenate([[0.0], np.cumsum(c)])
+    # best[j][i]: smallest max-run of views [0, i) in j runs; cut[j][i]: where its last run starts
+    best = np.full((k + 1, n + 1), np.inf)
+    cut = np.zeros((k + 1, n + 1), dtype=np.int64)
+    best[0, 0] = 0.0
+    for j in range(1, k + 1):
+        for i in range(j, n - (k - j) + 1):
+            s = np.arange(j - 1, i)                            # last run is views [s, i)
+            cand = np.maximum(best[j - 1, s], prefix[i] - prefix[s])
+            m = int(np.argmin(cand))
+            best[j, i], cut[j, i] = cand[m], s[m]
+    runs, i = [], n
+    for j in range(k, 0, -1):
+        s = int(cut[j, i])
+        runs.append(list(range(s, i)))
+        i = s
+    return runs[::-1]
+
+
+def node_loads(assignment: Assignment, costs) -> np.ndarray:
+    """Sum of ``costs`` over each node's views, shape ``(n_nodes,)``."""
+    c = np.asarray(costs, dtype=np.float64)
+    return np.array([c[views].sum() for views in assignment])
+
+
+def imbalance(loads) -> float:
+    """``max / mean`` of per-node loads (1 is perfect; the seed reports 2,087 / 1,549 ≈ 1.35)."""
+    x = np.asarray(loads, dtype=np.float64)
+    mean = x.mean() if x.size else 0.0
+    return float(x.max() / mean) if mean > 0 else 1.0
+
+
+def check_assignment(assignment: Assignment, n_views: int) -> None:
+    """Raise :class:`LfsimError` unless every view ``0..n_views-1`` is owned exactly once."""
+    flat = sorted(v for views in assignment for v in views)
+    if flat != list(range(n_views)) or any(not views for views in assignment):
+        raise LfsimError(f"assignment {assignment} does not give each of the {n_views} views to "
+                         "exactly one node (and every node at least one)")
+
+
+STRATEGIES: dict[str, Callable] = {"block": block, "interleaved": interleaved, "dynamic": dynamic}
+
+
+def plan(strategy: str, n_views: int, n_nodes: int, costs=None) -> Assignment:
+    """The assignment for this frame: ``dynamic`` needs last frame's measured per-view costs and
+    starts as ``block`` without them."""
+    if strategy not in STRATEGIES:
+        raise LfsimError(f"strategy {strategy!r} is not one of {', '.join(STRATEGIES)}")
+    if strategy == "dynamic":
+        return block(n_views, n_nodes) if costs is None else dynamic(costs, n_nodes)
+    return STRATEGIES[strategy](n_views, n_nodes)

@@ -1,0 +1,135 @@
+"""The front end's jobs: a still light field (the command) and a sequence of poses (the
+load-balance benchmark), each as a list of stages over :class:`~.front.Front`.
+
+    Job (store, display, TF, renderer settings) ──► Front.start: every node opens the store,
+        digests compared (refused before the first frame)
+    per frame: assignment (block | interleaved | dynamic from last frame's per-view costs)
+        ──► Front.render ──► images by view + NodeStats per rank
+    still: one frame ──► the multi-part EXR (atomic) + stats JSON
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import LfsimError
+from . import assign
+from .front import Front, assemble
+from .protocol import Setup
+
+
+@dataclass
+class Job:
+    """What every frame shares. renderer : LightFieldRenderer keyword arguments (resolution,
+    settings, working_set, culling). placement : the still pose (or a sequence's first)."""
+
+    store: object
+    display: object
+    tf: object
+    renderer: dict
+    placement: object
+    n_nodes: int
+    tf_spec: str = ""
+    timeout: float = 600.0
+    meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_args(cls, args, n_nodes: int) -> "Job":
+        """From ``lfsim cluster lightfield``'s arguments, checked before any work."""
+        from ..commands.lightfield import check_output, load_display, resolve_placement
+        from ..renderer.raycaster import RenderSettings
+        from ..renderer.working_set import WorkingSetSettings
+        from ..store.reader import BrickStore
+
+        for flag, path, suffixes in (("-o", args.output, (".exr",)),
+                                     ("--stats", args.stats, (".json",))):
+            check_output(flag, path, suffixes)
+        if args.frames < 0:
+            raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
+        for flag, v in (("--cache-mb", args.cache_mb), ("--rank-timeout", args.rank_timeout),
+                        ("--voxels-per-pixel", args.voxels_per_pixel)):
+            if not v > 0:
+                raise LfsimError(f"{flag} {v:g} must be > 0")
+        display = load_display(args.display, h=args.h)
+        store = BrickStore(args.store)
+        placement = resolve_placement(store, display, args.position, args.rotation, args.scale)
+        ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
+                                voxels_per_pixel=args.voxels_per_pixel)
+        renderer = dict(resolution=args.size, settings=RenderSettings(), working_set=ws,
+                        culling=not args.no_culling)
+        return cls(store, display, load_tf(args.tf), renderer, placement, n_nodes, args.tf,
+                   args.rank_timeout)
+
+    def start(self, comm) -> Front:
+        front = Front(comm, timeout=self.timeout)
+        front.start(Setup(str(self.store.path), self.display, self.tf, self.renderer),
+                    str(self.store.manifest["content_digest"]))
+        return front
+
+
+def load_tf(spec: str):
+    """A transfer function preset or TOML file."""
+    from ..renderer.transfer_function import TransferFunction
+
+    if spec.endswith(".toml") or Path(spec).is_file():
+        return TransferFunction.from_toml(spec)
+    return TransferFunction.preset(spec)
+
+
+def still(comm, job: Job, args) -> int:
+    """One light field (converged, or ``--frames`` renderer frames), written as the EXR."""
+    from .. import backend
+    from ..display_model.exr import write_lightfield
+    from ..display_model.provenance import RenderRecord
+    from ..store.format import write_json_atomic
+
+    front = job.start(comm)
+    n = job.display.projector_count
+    assignment = assign.plan(args.strategy, n, job.n_nodes)
+    images, stats, wall = front.render(0, assignment, job.placement, args.frames)
+    front.stop()
+    lf, views = assemble(images, n)
+    frames = max(s.renderer_frames for s in stats)
+    record = RenderRecord.of(job.store, job.placement, job.tf, job.renderer["settings"],
+                             job.renderer["working_set"], culling=job.renderer["culling"],
+                             frames=frames)
+    write_lightfield(args.output, lf, job.display, views, render=record,
+                     extra={"backend": backend.current(), "tf_spec": job.tf_spec,
+                            "cluster": {"ranks": comm.Get_size(), "strategy": args.strategy}},
+                     dtype="float16" if args.half else "float32")
+    bricks = [s.bricks for s in stats]
+    print(f"{args.output}: {n} views from {job.n_nodes} render ranks ({args.strategy}), "
+          f"bricks per rank max/avg {assign.imbalance(bricks):.2f}, frame {wall:.0f} ms")
+    if args.stats:
+        write_json_atomic(Path(args.stats), {
+            "backend": backend.current(), "ranks": comm.Get_size(), "strategy": args.strategy,
+            "assignment": assignment, "frame_ms": round(wall, 3),
+            "bricks_max_over_avg": assign.imbalance(bricks),
+            "busy_max_over_avg": assign.imbalance([s.busy_ms for s in stats]),
+            "nodes": [s.to_dict() for s in stats]})
+    return 0
+
+
+def sequence(comm, job: Job, placements, strategy: str, *, max_frames: int = 1,
+             warmup: int = 0) -> list[dict]:
+    """Render the poses ``placements`` in order with ``strategy``; the dynamic strategy
+    re-plans each frame from the previous frame's measured per-view costs. Returns one record
+    per frame (``frame``, ``wall_ms``, ``assignment``, ``nodes``: NodeStats dicts); the first
+    ``warmup`` frames are rendered but not returned. The nodes are stopped at the end."""
+    front = job.start(comm)
+    n = job.display.projector_count
+    costs, out = None, []
+    for k, placement in enumerate(placements):
+        assignment = assign.plan(strategy, n, job.n_nodes, costs)
+        _, stats, wall = front.render(k, assignment, placement, max_frames)
+        costs = np.zeros(n)
+        for s in stats:
+            costs[s.views] = s.view_cost_ms
+        if k >= warmup:
+            out.append({"frame": k - warmup, "wall_ms": round(wall, 3), "assignment": assignment,
+                        "nodes": [s.to_dict() for s in stats]})
+    front.stop()
+    return out
