@@ -155,9 +155,14 @@ Execution: Dask distributed. By default a ``LocalCluster`` of ``--workers`` proc
 thread each (default: the CPU count on LLVM, 1 on CUDA; ``--workers 0``: one worker thread in
 this process, for tests and debugging); ``--scheduler tcp://HOST:PORT`` uses a
 running cluster (on Slurm, start one with dask-jobqueue's ``SLURMCluster`` and pass its
-``scheduler_address``). Each worker keeps one light-field renderer per volume (store, transfer
-function, placement, render settings) and re-targets it to each configuration's display, so the
-working set is not rebuilt when only the display, ``h`` or the observers change.
+``scheduler_address``; on several GPUs, one worker per GPU, e.g. dask-cuda's
+``LocalCUDACluster``, since the local default on CUDA is one worker). Each worker keeps one
+light-field renderer per volume (store and render settings) and re-targets it to each
+configuration's display, placement and transfer function, so the working set is not rebuilt
+from the root when only the display, ``h`` or the observers change (a re-targeted renderer
+converges to the images a fresh one renders: ``tests/study/test_tasks.py``).
+``--max-tasks N`` stops after N configurations (continue with ``--resume``); ``--no-report``
+skips the report hook.
 """
 
 from .metrics import MetricContext, Metric, metric_names, register_metric
