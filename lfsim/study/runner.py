@@ -229,11 +229,23 @@ def _ensure_store(spec, out: Path):
     from ..volume.open import open_volume
 
     target = out / "volume.zarr"
-    if not (target / "COMPLETE.json").exists():
-        resume = target.exists()
+    if not _complete_store(target):
         preprocess(open_volume(str(spec.source)), target, BuildParams(brick=spec.brick),
-                   resume=resume, progress=False)
+                   resume=target.exists(), progress=False)
     return replace(spec, store=target)
+
+
+def _complete_store(path: Path) -> bool:
+    """Whether ``path`` is a whole store (it opens and verifies its sealed manifest)."""
+    from ..store.reader import BrickStore
+
+    if not path.exists():
+        return False
+    try:
+        BrickStore(path)
+    except LfsimError:
+        return False
+    return True
 
 
 def _schedule(spec, path, pending, n_done, n_total, backend_name, scheduler, workers,
