@@ -8,6 +8,9 @@
   ``b = min(⌊(v − g0) · 64 / (g1 − g0)⌋, 63)``, the bins computed here in exact integer or float64
   arithmetic; an EMPTY brick, whose voxels are not binned, carries every bin from that of its min
   to that of its max (the module docstring's conservative mask), computed here as a Python int;
+- a 32-bit integer source is binned like any other (no per-value table: it would have 2³² rows);
+- a constant brick has ``scale = 0``, its value as ``offset`` and no codes (the module docstring);
+- ``downsample2`` of signed 8-bit data is the 2×2×2 mean (edge-replicated), computed in float64;
 - the error statistics are those of the decoded bricks, ``offset + q · scale`` on the valid interior
   voxels, against the source voxels, summed by NumPy here.
 """
@@ -17,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lfsim.store.bricking import EMPTY, OCCUPANCY_BINS, STORED, encode_unit, read_padded
+from lfsim.store.bricking import CONSTANT, EMPTY, OCCUPANCY_BINS, STORED, downsample2, encode_unit, read_padded
 from lfsim.store.layout import OctreeLayout
 
 
@@ -179,3 +182,41 @@ def test_error_statistics_are_those_of_the_decoded_valid_interior(apron):
     np.testing.assert_allclose(enc.err_sq_sum, np.sum(err ** 2), rtol=1e-4)
     np.testing.assert_allclose(enc.err_max, np.abs(err).max(), rtol=1e-5)
     assert 0 < enc.err_max <= 0.5 * enc.scale.max() * (1 + 1e-5)
+
+
+# -- further cases: 32-bit integers, constant bricks, signed 8-bit down-sampling ----------------------
+def test_32bit_integer_occupancy_is_binned_exactly():
+    """int32 voxels (beyond any per-value table) at fractions 0.1 … 0.9 of their bin: bit k set iff
+    a voxel lies in bin k; the global min and max give bins 0 and 63."""
+    lay = _layout(4, 1)
+    g0, g1 = -1_000_000, 3_000_000                    # bins 62 500 wide
+    rng = np.random.default_rng(32)
+    k = rng.integers(0, OCCUPANCY_BINS, (10, 10, 10))
+    region = np.rint(g0 + (k + rng.uniform(0.1, 0.9, k.shape)) * 62_500).astype(np.int32)
+    region[1, 1, 1], region[8, 8, 8] = g0, g1
+    k[1, 1, 1], k[8, 8, 8] = 0, OCCUPANCY_BINS - 1
+    enc = encode_unit(region, lay, (8, 8, 8), (float(g0), float(g1)), None, True)
+    for z, y, x in _bricks((2, 2, 2)):
+        assert int(enc.occupancy[z, y, x]) == _mask(k[_window(lay, z, y, x)].ravel()), (z, y, x)
+
+
+@pytest.mark.parametrize("dtype, value", [(np.uint8, 37), (np.int16, -5), (np.float32, 2.75)])
+def test_constant_bricks_have_scale_zero_and_no_codes(dtype, value):
+    lay = _layout(4, 1)
+    region = np.full((10, 10, 10), value, dtype)
+    integer = np.dtype(dtype).kind in "iu"
+    enc = encode_unit(region, lay, (8, 8, 8), (float(value) - 1, float(value) + 1), None, integer)
+    assert (enc.flags == CONSTANT).all()
+    assert (enc.scale == 0).all() and (enc.offset == np.float32(value)).all()
+    assert not enc.q.any()
+    assert enc.err_sq_sum == 0 and enc.err_max == 0 and enc.err_count == 8 ** 3
+
+
+def test_downsample2_of_signed_8bit_is_the_box_mean():
+    rng = np.random.default_rng(8)
+    data = rng.integers(-128, 128, (5, 4, 7)).astype(np.int8)       # odd z and x: edge voxel repeated
+    p = np.pad(data.astype(np.float64), [(0, n % 2) for n in data.shape], mode="edge")
+    want = p.reshape(3, 2, 2, 2, 4, 2).mean(axis=(1, 3, 5))
+    got = downsample2(data)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, want.astype(np.float32))
