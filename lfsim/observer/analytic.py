@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..camera import pixel_directions
 from ..errors import LfsimError
 from ._images import as_image_stack
 from .diffuser import Diffuser, lobe
@@ -117,8 +118,8 @@ def predict_radiance(display, images, cameras: Sequence[EyeCamera], *,
     _, ny, nx, _ = images.shape
     (W, H), (sw, sh) = cams[0].resolution, display.screen_size
 
-    # ---- per-eye constants: position, frame, tangent of half the fov ------------------------
-    per_eye = np.array([[*c.position, *np.concatenate(c.frame()),
+    # ---- per-eye constants: position, (right, up, forward), tangent of half the fov -----------
+    per_eye = np.array([[*c.position, *np.concatenate(c.basis()),
                          math.tan(math.radians(c.fov_for(display.screen_size)) / 2)]
                         for c in cams], dtype=np.float32)                       # (K, 13)
     eyes = m.Float(per_eye.ravel())
@@ -141,11 +142,9 @@ def predict_radiance(display, images, cameras: Sequence[EyeCamera], *,
     px = rest - py * W
     g = [dr.gather(m.Float, eyes, k_eye * 13 + c) for c in range(13)]
     o = m.Array3f(g[0], g[1], g[2])
-    left, up, fwd = m.Array3f(g[3], g[4], g[5]), m.Array3f(g[6], g[7], g[8]), m.Array3f(g[9], g[10], g[11])
+    basis = tuple(m.Array3f(*g[3 + 3 * a:6 + 3 * a]) for a in range(3))     # right, up, forward
     tx = g[12]
-    u = (m.Float(px) + 0.5) * (1.0 / W)
-    v = (m.Float(py) + 0.5) * (1.0 / H)
-    d = left * ((1.0 - 2.0 * u) * tx) + up * ((1.0 - 2.0 * v) * (tx * (H / W))) + fwd
+    d = pixel_directions(m.Float(px), m.Float(py), (W, H), (tx, tx * (H / W)), basis)
     t = -o.z / d.z
     x = o + d * t
     on = (d.z < 0) & (dr.abs(x.x) <= sw / 2) & (dr.abs(x.y) <= sh / 2)

@@ -178,7 +178,6 @@ def geometric_views(renderer, display, cameras: Sequence[EyeCamera], *,
     """G, ``(K, H, W, 3)``: the perfect display's view of each eye (module docstring); eyes of
     one resolution and FOV, rendered as one batch."""
     from ..renderer.cut import View
-    from ..renderer.rays import Footprint
 
     cams = _one_batch(cameras, display)
     (W, H) = cams[0].resolution
@@ -190,8 +189,7 @@ def geometric_views(renderer, display, cameras: Sequence[EyeCamera], *,
         starts.append(x - v * np.linalg.norm(eye - x, axis=-1, keepdims=True))  # same line,
         dirs.append(v)                                                         # eye's distance
         masks.append(mask)
-    tx = math.tan(math.radians(cams[0].fov_for(display.screen_size)) / 2)
-    fp = Footprint(0.0, 2.0 * tx / W, "ray")                          # the ideal view's footprint
+    fp = cams[0].resolved(display.screen_size).footprint             # the ideal view's footprint
     rgb = _render(renderer, np.reshape(starts, (-1, 3)), np.reshape(dirs, (-1, 3)), fp,
                   [View(fp, c.position) for c in cams], W, max_frames).reshape(len(cams), H, W, 3)
     return np.where(np.asarray(masks)[..., None], rgb, 0.0)

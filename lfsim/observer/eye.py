@@ -1,13 +1,15 @@
 """The observer's eye: where it may stand, the pinhole it looks through, and the eye model.
 
 Pinhole (:class:`EyeCamera`). An eye is a pinhole at ``position`` looking at ``target`` (default
-the screen centre) with ``y`` up. Its field of view ``fov_deg`` is **horizontal** (the vertical one
-follows from the image aspect). Its image follows Mitsuba's ``perspective`` sensor exactly: pixel
-``(x, y)`` (column from the left, row from the top, centres at ``+ 1/2``) looks along
-``left * (1 - 2u) t_x + up * (1 - 2v) t_y + forward`` with ``u = (x + 1/2) / W``,
+the screen centre) with ``y`` up. Its field of view ``fov_x_deg`` is **horizontal** (the vertical
+one, ``fov_y_deg``, follows from the image aspect; ``fov_deg`` is the deprecated keyword). It is a
+:class:`lfsim.camera.Camera`, and its pixel rays are the one construction of
+:func:`lfsim.camera.pixel_directions`, which follows Mitsuba's ``perspective`` sensor
+exactly: pixel ``(x, y)`` (column from the left, row from the top, centres at ``+ 1/2``) looks
+along ``left * (1 - 2u) t_x + up * (1 - 2v) t_y + forward`` with ``u = (x + 1/2) / W``,
 ``v = (y + 1/2) / H``, ``t_x = tan(fov_x / 2)`` and ``t_y = t_x H / W``, where
-``left = normalize(up x forward)``; so the analytic predictor and the Mitsuba scene see the same
-rays. :meth:`EyeCamera.at_acuity` sizes the image so that a pixel at the image centre subtends
+``left = normalize(up x forward)`` (``= -right``); so the analytic predictor and the Mitsuba
+scene see the same rays. :meth:`EyeCamera.at_acuity` sizes the image so that a pixel at the image centre subtends
 one arcminute (the resolving power of a normal eye).
 
 Eye model (:class:`Eye`, :class:`EyePair`). A thin-lens eye with a pupil of diameter ``A``
@@ -22,10 +24,12 @@ two such eyes an interocular distance apart (default 63 mm), both converging on 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..camera import (_UNSET, deprecated_fov, fov_pair, pinhole_directions, pinhole_footprint,
+                      pinhole_rays, project_points)
 from ..errors import LfsimError
 
 #: eyes closer to the screen than this (m) are not a sensible viewing position
@@ -63,9 +67,24 @@ def check_eye_positions(eyes) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True)
+def _fov_x(resolution, cls: str, fov_x_deg, fov_y_deg, fov_deg) -> float | None:
+    """The horizontal FOV from the keywords of ``cls`` (``fov_deg``: deprecated, horizontal);
+    ``None`` when none is given (auto: the whole screen)."""
+    fov_x_deg = deprecated_fov(fov_deg, "x", cls, stacklevel=4, fov_x_deg=fov_x_deg,
+                               fov_y_deg=fov_y_deg)
+    if fov_x_deg is None and fov_y_deg is None:
+        return None
+    if fov_y_deg is not None and fov_x_deg is not None:
+        raise LfsimError(f"{cls}: give fov_x_deg (horizontal) or fov_y_deg (vertical), not both")
+    if not isinstance(fov_x_deg if fov_y_deg is None else fov_y_deg, (int, float, np.floating)):
+        raise LfsimError(f"eye fov must be in (0, 180) degrees or None (got "
+                         f"{fov_x_deg if fov_y_deg is None else fov_y_deg!r})")
+    return fov_pair(resolution, fov_x_deg=fov_x_deg, fov_y_deg=fov_y_deg)[0]
+
+
+@dataclass(frozen=True, init=False)
 class EyeCamera:
-    """An eye looking at the screen.
+    """An eye looking at the screen (implements :class:`lfsim.camera.Camera`).
 
     Parameters
     ----------
@@ -73,9 +92,11 @@ class EyeCamera:
         Eye position in metres, ``z > 0`` (validated by :func:`check_eye_positions`).
     resolution : (W, H)
         Image size in pixels.
-    fov_deg : float or None
-        Horizontal field of view in degrees, in (0, 180); ``None``: just wide enough to see the
-        whole screen (see :meth:`auto_fov_deg`).
+    fov_x_deg : float or None
+        **Horizontal** field of view in degrees, in (0, 180); ``None``: just wide enough to see
+        the whole screen (see :meth:`auto_fov_deg`; :meth:`resolved` fixes it for a screen).
+        Or give ``fov_y_deg``, the vertical one (converted with the aspect). ``fov_deg`` is the
+        deprecated name of ``fov_x_deg``.
     target : (x, y, z)
         Point looked at, metres (default the screen centre).
     pupil_diameter : float
@@ -86,29 +107,87 @@ class EyeCamera:
 
     position: tuple[float, float, float]
     resolution: tuple[int, int] = (320, 180)
-    fov_deg: float | None = None
+    fov_x_deg: float | None = None
     target: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pupil_diameter: float = 0.0
 
-    def __post_init__(self) -> None:
-        pos = check_eye_positions(self.position)[0]
+    def __init__(self, position, resolution=(320, 180), fov_x_deg=None, target=(0.0, 0.0, 0.0),
+                 pupil_diameter=0.0, *, fov_y_deg=None, fov_deg=_UNSET):
+        pos = check_eye_positions(position)[0]
         object.__setattr__(self, "position", tuple(float(v) for v in pos))
-        tgt = np.asarray(self.target, dtype=np.float64)
+        tgt = np.asarray(target, dtype=np.float64)
         if tgt.shape != (3,) or not np.all(np.isfinite(tgt)):
-            raise LfsimError(f"eye target must be a finite (x, y, z) point (got {self.target!r})")
+            raise LfsimError(f"eye target must be a finite (x, y, z) point (got {target!r})")
         object.__setattr__(self, "target", tuple(float(v) for v in tgt))
         if np.linalg.norm(tgt - pos) < 1e-6:
             raise LfsimError("eye target coincides with the eye position; look at the screen")
-        res = self.resolution
+        res = resolution
         if (not isinstance(res, (tuple, list)) or len(res) != 2
                 or not all(isinstance(r, (int, np.integer)) and r >= 1 for r in res)):
             raise LfsimError(f"eye resolution must be (width, height) >= 1 pixels (got {res!r})")
         object.__setattr__(self, "resolution", (int(res[0]), int(res[1])))
-        if self.fov_deg is not None and not (isinstance(self.fov_deg, (int, float))
-                                             and 0 < self.fov_deg < 180):
-            raise LfsimError(f"eye fov_deg must be in (0, 180) degrees or None (got {self.fov_deg!r})")
-        if not (isinstance(self.pupil_diameter, (int, float)) and 0 <= self.pupil_diameter < 0.05):
-            raise LfsimError(f"pupil_diameter must be in [0, 0.05) m (got {self.pupil_diameter!r})")
+        object.__setattr__(self, "fov_x_deg",
+                           _fov_x(self.resolution, "EyeCamera", fov_x_deg, fov_y_deg, fov_deg))
+        if not (isinstance(pupil_diameter, (int, float)) and 0 <= pupil_diameter < 0.05):
+            raise LfsimError(f"pupil_diameter must be in [0, 0.05) m (got {pupil_diameter!r})")
+        object.__setattr__(self, "pupil_diameter", pupil_diameter)
+
+    @property
+    def fov_deg(self) -> float | None:
+        """Deprecated: the horizontal field of view (:attr:`fov_x_deg`)."""
+        return self.fov_x_deg
+
+    @property
+    def fov_y_deg(self) -> float | None:
+        """Vertical field of view in degrees (from :attr:`fov_x_deg` and the aspect; ``None``
+        while the FOV is automatic)."""
+        if self.fov_x_deg is None:
+            return None
+        return fov_pair(self.resolution, fov_x_deg=self.fov_x_deg)[1]
+
+    # -- the Camera interface (needs a fixed FOV: see resolved) --------------------------------
+    def resolved(self, screen_size: tuple[float, float]) -> EyeCamera:
+        """This eye with its FOV fixed for a screen of ``screen_size`` m (itself if given)."""
+        if self.fov_x_deg is not None:
+            return self
+        return replace(self, fov_x_deg=self.auto_fov_deg(screen_size))
+
+    def _fixed(self) -> None:
+        if self.fov_x_deg is None:
+            raise LfsimError("this EyeCamera's FOV is automatic (fov_x_deg=None); call "
+                             ".resolved(screen_size) first or give fov_x_deg")
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit ``(right, up, forward)``; ``right = -left`` of :meth:`frame`."""
+        left, up, fwd = self.frame()
+        return -left, up, fwd
+
+    def tan_half(self) -> tuple[float, float]:
+        """``(t_x, t_y)``: ``t_x = tan(fov_x / 2)``, ``t_y = t_x H / W``."""
+        self._fixed()
+        tx = math.tan(math.radians(self.fov_x_deg) / 2)
+        return tx, tx * self.resolution[1] / self.resolution[0]
+
+    @property
+    def footprint(self):
+        """The pinhole footprint ``2 t_x / W`` (:func:`~lfsim.camera.pinhole_footprint`)."""
+        return pinhole_footprint(self.tan_half()[0], self.resolution[0])
+
+    def directions_numpy(self) -> np.ndarray:
+        """``(H, W, 3)`` unit directions (:func:`~lfsim.camera.pinhole_directions`)."""
+        self._fixed()
+        return pinhole_directions(self)
+
+    def generate_rays(self, module):
+        """All pixel rays on a Dr.Jit backend (:func:`~lfsim.camera.pinhole_rays`)."""
+        self._fixed()
+        return pinhole_rays(self, module)
+
+    def project(self, points) -> np.ndarray:
+        """Pixel coordinates ``(..., 2)`` of world points
+        (:func:`~lfsim.camera.project_points`)."""
+        self._fixed()
+        return project_points(self, points)
 
     # -- frame -------------------------------------------------------------------------------
     def frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -143,16 +222,16 @@ class EyeCamera:
 
     @classmethod
     def at_acuity(cls, position, screen_size: tuple[float, float], *,
-                  target=(0.0, 0.0, 0.0), fov_deg: float | None = None,
+                  target=(0.0, 0.0, 0.0), fov_x_deg: float | None = None,
                   arcmin_per_pixel: float = 1.0, margin: float = 1.05,
-                  pupil_diameter: float = 0.0) -> EyeCamera:
+                  pupil_diameter: float = 0.0, fov_deg=_UNSET) -> EyeCamera:
         """A pinhole whose central pixel subtends ``arcmin_per_pixel`` (default 1 arcmin, the
         acuity of a normal eye), wide enough for the whole screen.
 
         The pixel pitch on the image plane at unit distance is ``theta = arcmin_per_pixel``
         (radians), so ``W = ceil(2 t_x / theta)`` and ``H = ceil(2 t_y / theta)``, where ``t_x``,
         ``t_y`` are ``margin`` times the screen's :meth:`screen_tangents` (or ``t_x`` from the
-        horizontal ``fov_deg``); then ``fov_deg`` is reset to ``2 atan(W theta / 2)`` so the pitch
+        horizontal ``fov_x_deg``; ``fov_deg`` is its deprecated name); then ``fov_x_deg`` is reset to ``2 atan(W theta / 2)`` so the pitch
         is exactly ``theta`` (pixels away from the centre subtend less, by ``cos^2`` of their
         angle: never coarser than acuity). For the ``holovizio72`` virtual observer
         ``V = (0, 0, 2)`` m this gives 2888 x 1625 px and a 45.6 deg horizontal FOV; for an eye
@@ -160,33 +239,28 @@ class EyeCamera:
         """
         if not (isinstance(arcmin_per_pixel, (int, float)) and 0.05 <= arcmin_per_pixel <= 60):
             raise LfsimError(f"arcmin_per_pixel must be in [0.05, 60] (got {arcmin_per_pixel!r})")
+        fov_deg = deprecated_fov(fov_deg, "x", "EyeCamera.at_acuity", fov_x_deg=fov_x_deg)
         theta = math.radians(arcmin_per_pixel / 60.0)
-        probe = cls(position, target=target, fov_deg=fov_deg)
+        probe = cls(position, target=target, fov_x_deg=fov_deg)
         tx, ty = probe.screen_tangents(screen_size)
         tx = math.tan(math.radians(fov_deg) / 2) if fov_deg is not None else tx * margin
         W, H = math.ceil(2 * tx / theta - 1e-9), math.ceil(2 * ty * margin / theta - 1e-9)
-        return cls(position, resolution=(W, H), fov_deg=math.degrees(2 * math.atan(W * theta / 2)),
-                   target=target, pupil_diameter=pupil_diameter)
+        return cls(position, resolution=(W, H),
+                   fov_x_deg=math.degrees(2 * math.atan(W * theta / 2)), target=target,
+                   pupil_diameter=pupil_diameter)
 
     def fov_for(self, screen_size: tuple[float, float]) -> float:
         """The horizontal FOV in degrees used for this eye on a screen of ``screen_size``."""
-        return self.fov_deg if self.fov_deg is not None else self.auto_fov_deg(screen_size)
+        return self.fov_x_deg if self.fov_x_deg is not None else self.auto_fov_deg(screen_size)
 
     def ray_directions(self, screen_size: tuple[float, float]) -> np.ndarray:
-        """Unit direction of every pixel centre, ``(H, W, 3)``: the slow NumPy reference."""
-        left, up, fwd = self.frame()
-        (W, H) = self.resolution
-        tx = math.tan(math.radians(self.fov_for(screen_size)) / 2)
-        ty = tx * H / W
-        u = (np.arange(W) + 0.5) / W
-        v = (np.arange(H) + 0.5) / H
-        d = (left * ((1 - 2 * u)[None, :, None] * tx) + up * ((1 - 2 * v)[:, None, None] * ty)
-             + fwd)
-        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+        """Unit direction of every pixel centre, ``(H, W, 3)``, the FOV resolved for
+        ``screen_size``: the NumPy path (:meth:`directions_numpy`)."""
+        return self.resolved(screen_size).directions_numpy()
 
     def __repr__(self) -> str:
         x, y, z = self.position
-        fov = "auto" if self.fov_deg is None else f"{self.fov_deg:g} deg"
+        fov = "auto" if self.fov_x_deg is None else f"{self.fov_x_deg:g} deg (horizontal)"
         pupil = "pinhole" if self.pupil_diameter == 0 else f"pupil {self.pupil_diameter * 1e3:g} mm"
         return (f"EyeCamera(at ({x:g}, {y:g}, {z:g}) m looking at {self.target}, "
                 f"{self.resolution[0]}x{self.resolution[1]} px, fov {fov}, {pupil})")
@@ -219,9 +293,10 @@ class Eye:
     ----------
     position : (x, y, z)
         Centre of the pupil, metres (``z > 0``).
-    resolution, fov_deg, target :
+    resolution, fov_x_deg, target :
         The image of the pupil centre's pinhole (:attr:`camera`): ``(W, H)`` pixels, the
-        **horizontal** field of view in degrees (``None``: the whole screen) and the point looked
+        **horizontal** field of view in degrees (``None``: the whole screen; or give the vertical
+        ``fov_y_deg``; ``fov_deg`` is the deprecated name of ``fov_x_deg``) and the point looked
         at (the eye's axis runs from ``position`` to ``target``).
     pupil_diameter : float
         ``A`` in metres, default 4 mm; 0 is the pinhole :attr:`camera` itself.
@@ -254,11 +329,27 @@ class Eye:
 
     position: tuple[float, float, float]
     resolution: tuple[int, int] = (320, 180)
-    fov_deg: float | None = None
+    fov_x_deg: float | None = None
     target: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pupil_diameter: float = PUPIL_DIAMETER
     focus: str | float = "screen"
     samples: int = PUPIL_SAMPLES
+
+    def __init__(self, position, resolution=(320, 180), fov_x_deg=None, target=(0.0, 0.0, 0.0),
+                 pupil_diameter=PUPIL_DIAMETER, focus="screen", samples=PUPIL_SAMPLES, *,
+                 fov_y_deg=None, fov_deg=_UNSET):
+        probe = EyeCamera(position, resolution, None, target)      # validates the pinhole
+        fov_x_deg = _fov_x(probe.resolution, "Eye", fov_x_deg, fov_y_deg, fov_deg)
+        for k, v in (("position", position), ("resolution", resolution), ("fov_x_deg", fov_x_deg),
+                     ("target", target), ("pupil_diameter", pupil_diameter), ("focus", focus),
+                     ("samples", samples)):
+            object.__setattr__(self, k, v)
+        self.__post_init__()
+
+    @property
+    def fov_deg(self) -> float | None:
+        """Deprecated: the horizontal field of view (:attr:`fov_x_deg`)."""
+        return self.fov_x_deg
 
     def __post_init__(self) -> None:
         cam = self.camera                                           # validates the pinhole
@@ -277,15 +368,17 @@ class Eye:
     @classmethod
     def from_camera(cls, camera: EyeCamera, **kwargs) -> Eye:
         """An eye whose pupil centre sees exactly ``camera`` (its resolution, FOV and target)."""
-        return cls(camera.position, resolution=camera.resolution, fov_deg=camera.fov_deg,
+        return cls(camera.position, resolution=camera.resolution, fov_x_deg=camera.fov_x_deg,
                    target=camera.target, **kwargs)
 
     @classmethod
     def at_acuity(cls, position, screen_size: tuple[float, float], *, target=(0.0, 0.0, 0.0),
-                  fov_deg: float | None = None, arcmin_per_pixel: float = 1.0, **kwargs) -> Eye:
+                  fov_x_deg: float | None = None, arcmin_per_pixel: float = 1.0,
+                  fov_deg=_UNSET, **kwargs) -> Eye:
         """An eye whose image has one pixel per ``arcmin_per_pixel``
-        (:meth:`EyeCamera.at_acuity`)."""
-        cam = EyeCamera.at_acuity(position, screen_size, target=target, fov_deg=fov_deg,
+        (:meth:`EyeCamera.at_acuity`; ``fov_deg``: deprecated name of ``fov_x_deg``)."""
+        fov_x_deg = deprecated_fov(fov_deg, "x", "Eye.at_acuity", fov_x_deg=fov_x_deg)
+        cam = EyeCamera.at_acuity(position, screen_size, target=target, fov_x_deg=fov_x_deg,
                                   arcmin_per_pixel=arcmin_per_pixel)
         return cls.from_camera(cam, **kwargs)
 
@@ -293,7 +386,7 @@ class Eye:
     @property
     def camera(self) -> EyeCamera:
         """The pinhole at the centre of the pupil (the pupil -> 0 limit of this eye)."""
-        return EyeCamera(self.position, resolution=self.resolution, fov_deg=self.fov_deg,
+        return EyeCamera(self.position, resolution=self.resolution, fov_x_deg=self.fov_x_deg,
                          target=self.target)
 
     def focus_distance(self) -> float:
@@ -345,7 +438,7 @@ class Eye:
         tx = math.tan(math.radians(cam.fov_for(screen_size)) / 2) * (W + 2 * pad) / W
         aim = np.asarray(self.target) - np.asarray(self.position)    # same axis for every pinhole
         return [EyeCamera(tuple(p), resolution=(W + 2 * pad, H + 2 * pad),
-                          fov_deg=math.degrees(2 * math.atan(tx)), target=tuple(p + aim))
+                          fov_x_deg=math.degrees(2 * math.atan(tx)), target=tuple(p + aim))
                 for p in self.pupil_points()]
 
     def combine(self, images, screen_size: tuple[float, float]) -> np.ndarray:
@@ -379,7 +472,7 @@ class Eye:
     def __repr__(self) -> str:
         x, y, z = self.position
         focus = "screen" if self.focus == "screen" else f"z = {self.focus:g} m"
-        fov = "auto" if self.fov_deg is None else f"{self.fov_deg:g} deg (horizontal)"
+        fov = "auto" if self.fov_x_deg is None else f"{self.fov_x_deg:g} deg (horizontal)"
         return (f"Eye(at ({x:g}, {y:g}, {z:g}) m looking at {self.target}, "
                 f"{self.resolution[0]}x{self.resolution[1]} px, fov {fov}, "
                 f"pupil {self.pupil_diameter * 1e3:g} mm x {self.samples} pinholes, focus {focus})")
@@ -407,7 +500,7 @@ class EyePair:
     """Two :class:`Eye` s ``ipd`` metres apart (default 63 mm), centred on ``centre`` along the
     interocular axis (the centre eye's ``left``, horizontal and perpendicular to the line of
     sight), both converging on ``target``. ``eye`` holds the other :class:`Eye` parameters;
-    ``fov_deg=None`` is resolved to one FOV for both (the wider), so both render as one batch.
+    ``fov_x_deg=None`` is resolved to one FOV for both (the wider), so both render as one batch.
     """
 
     centre: tuple[float, float, float]
@@ -419,11 +512,12 @@ class EyePair:
             raise LfsimError(f"ipd must be in (0, 0.2) m (got {self.ipd!r})")
         _ = self.left, self.right                                   # validate both eyes
 
-    def _eye(self, side: float, fov_deg=None) -> Eye:
+    def _eye(self, side: float, fov_x_deg=None) -> Eye:
         kw = dict(self.eye or {})
-        if fov_deg is not None:
-            kw["fov_deg"] = fov_deg
-        centre = Eye(self.centre, **{k: v for k, v in kw.items() if k in ("target", "fov_deg")},
+        if fov_x_deg is not None:
+            kw["fov_x_deg"] = fov_x_deg
+        centre = Eye(self.centre, **{k: v for k, v in kw.items()
+                                     if k in ("target", "fov_x_deg", "fov_y_deg", "fov_deg")},
                      pupil_diameter=0.0)
         left, _, _ = centre.camera.frame()
         return Eye(tuple(np.asarray(centre.position) + side * self.ipd / 2 * left), **kw)
@@ -440,7 +534,7 @@ class EyePair:
     def eyes(self, screen_size: tuple[float, float]) -> tuple[Eye, Eye]:
         """``(left, right)`` with one resolved horizontal FOV."""
         l, r = self.left, self.right
-        if l.fov_deg is not None:
+        if l.fov_x_deg is not None:
             return l, r
         fov = max(e.camera.auto_fov_deg(screen_size) for e in (l, r))
         return self._eye(+1.0, fov), self._eye(-1.0, fov)

@@ -24,7 +24,6 @@ prediction needs no mesh: it sees the projector images, which contain it.)
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import numpy as np
@@ -48,24 +47,26 @@ def eye_rays(cameras: Sequence[EyeCamera], screen_size: tuple[float, float], mod
     """The pixel rays of all ``cameras`` as one :class:`~lfsim.renderer.rays.Rays` batch and the
     :class:`~lfsim.renderer.cut.View` of each eye.
 
-    Lanes: eye, then row (top first), then column. The footprint is the pinhole's
-    (``2 tan(fov_x / 2) / W`` metres per metre of ray), taken from the first camera: all cameras of
-    a batch must share resolution and field of view.
+    Lanes: eye, then row (top first), then column. The directions are each camera's
+    (:meth:`EyeCamera.directions_numpy`, the one construction of :mod:`lfsim.camera`, its FOV
+    resolved for ``screen_size``); the footprint is the pinhole's (``2 tan(fov_x / 2) / W``
+    metres per metre of ray), taken from the first camera: all cameras of a batch must share
+    resolution and field of view.
     """
     from ..renderer._device import to_device
     from ..renderer.cut import View
-    from ..renderer.rays import Footprint, Rays
+    from ..renderer.rays import Rays
 
-    cams = list(cameras)
+    cams = [c.resolved(screen_size) for c in cameras]
     if not cams:
         raise LfsimError("ideal views need at least one EyeCamera")
-    fovs = [c.fov_for(screen_size) for c in cams]
+    fovs = [c.fov_x_deg for c in cams]
     if len({c.resolution for c in cams}) != 1 or max(fovs) - min(fovs) > 1e-9:
-        raise LfsimError("eyes of one batch must share resolution and fov_deg; give fov_deg "
+        raise LfsimError("eyes of one batch must share resolution and fov_x_deg; give fov_x_deg "
                          "explicitly or split the batch")
     W, _ = cams[0].resolution
-    footprint = Footprint(0.0, 2.0 * math.tan(math.radians(fovs[0]) / 2) / W, "ray")
-    d = np.concatenate([c.ray_directions(screen_size).reshape(-1, 3) for c in cams])
+    footprint = cams[0].footprint
+    d = np.concatenate([c.directions_numpy().reshape(-1, 3) for c in cams])
     o = np.repeat(np.array([c.position for c in cams]), d.shape[0] // len(cams), axis=0)
     origin = module.Array3f(*(to_device(module.Float, o[:, a]) for a in range(3)))
     direction = module.Array3f(*(to_device(module.Float, d[:, a]) for a in range(3)))

@@ -146,7 +146,7 @@ def viewing_zone_map(display, images, renderer, x: Sequence[float], z: Sequence[
     y = display.observer_height if height is None else float(height)
     eyes = np.array([[xv, y, zv] for zv in zs for xv in xs])
     check_eye_positions(eyes)
-    cams = [EyeCamera(tuple(e), resolution=tuple(resolution), fov_deg=fov_deg) for e in eyes]
+    cams = [EyeCamera(tuple(e), resolution=tuple(resolution), fov_x_deg=fov_deg) for e in eyes]
     seen = perceived_views(display, images, cams, method=method, normalise=normalise)
     ideals = _ideal_views_grouped(renderer, cams, display.screen_size)
     scores = {"psnr": [], "ssim": [], "flip": [], "flip_ppd": []}

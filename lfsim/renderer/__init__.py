@@ -13,7 +13,8 @@ Data flow, one module per stage::
     renderer                            the frame as a list of stages (VolumeRenderer)
     reference                           the dense, slow, obvious oracle
 
-Public names for scripts and the CLI: the camera (:class:`PinholeCamera`, :func:`view_rotation`,
+Public names for scripts and the CLI: the camera (:class:`Camera`, the one interface of
+:mod:`lfsim.camera`; :class:`PinholeCamera`, :func:`view_rotation`,
 :func:`oriented`), the cut's :class:`View`, :func:`full_cut` (the whole finest level in core, for
 benchmarks and references), :func:`render_reference` over a :class:`DenseVolume`,
 :class:`PullUp` (the visibility pull-up plan), :func:`unpack_keys` (octree keys),
@@ -21,7 +22,7 @@ benchmarks and references), :func:`render_reference` over a :class:`DenseVolume`
 """
 
 from ._device import to_device
-from .camera import PinholeCamera, oriented, view_rotation
+from .camera import Camera, PinholeCamera, oriented, view_rotation
 from .compositing import Compositor, FrontToBack
 from .cut import View
 from .incore import full_cut
@@ -44,8 +45,8 @@ from .transfer_function import TransferFunction
 from .visibility import PullUp
 from .working_set import WorkingSet, WorkingSetSettings
 
-__all__ = ["BrickReadWarning", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume", "EPSILON",
-           "Footprint", "Frame", "FrontToBack", "MImDA", "PinholeCamera", "PreintegratedTF",
+__all__ = ["BrickReadWarning", "Camera", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume",
+           "EPSILON", "Footprint", "Frame", "FrontToBack", "MImDA", "PinholeCamera", "PreintegratedTF",
            "PreintegrationTables", "PullUp", "RayCaster", "Rays", "RenderOutput",
            "RenderSettings", "TransferFunction", "View", "VolumeGeometry", "VolumeRenderer",
            "WorkingSet", "WorkingSetSettings", "full_cut", "oriented", "preintegrate",
