@@ -58,7 +58,8 @@ def quality(img: np.ndarray, ref: np.ndarray) -> dict:
 
 def run_mode(store, display, tf, views, size, lod, repeat, placement):
     import drjit as dr
-    from lfsim.display_model.lightfield import LightFieldRenderer
+
+    from lfsim.display_model import LightFieldRenderer
 
     with LightFieldRenderer(store, display, tf, views=views, resolution=size, lod=lod,
                             placement=placement) as lfr:
@@ -81,10 +82,9 @@ def run_mode(store, display, tf, views, size, lod, repeat, placement):
 
 def eye_view(store, display, tf, placement, size, eye_res) -> dict:
     """Predicted eye view at V of each mode's full light field against a level-0 light field's."""
-    from lfsim.display_model.lightfield import render_lightfield
-    from lfsim.observer.eye import EyeCamera
-    from lfsim.observer.quality import perceived_views
-    from lfsim.renderer.raycaster import RenderSettings
+    from lfsim.display_model import render_lightfield
+    from lfsim.observer import EyeCamera, perceived_views
+    from lfsim.renderer import RenderSettings
 
     cam = EyeCamera(tuple(display.observer), resolution=eye_res)
     runs = {lod: dict(lod=lod) for lod in MODES}
@@ -103,8 +103,7 @@ def eye_view(store, display, tf, placement, size, eye_res) -> dict:
 
 def reference_images(lfr, store, volume, tf, n_views, size) -> np.ndarray:
     """The dense level-0 reference along the renderer's own rays, (n, H, W, 4)."""
-    from lfsim.renderer.preintegration import PreintegratedTF
-    from lfsim.renderer.reference import render_reference
+    from lfsim.renderer import PreintegratedTF, render_reference
 
     m = lfr.module
     ptf = PreintegratedTF.bind(tf, value_range=store.value_range, float_type=m.Float)
@@ -134,12 +133,10 @@ def main() -> None:
 
     from lfsim import backend
     name = backend.select(args.backend)
-    from lfsim.renderer.transfer_function import TransferFunction
-    from lfsim.display_model import Display, Placement
-    from lfsim.display_model.lightfield import default_placement, parse_views
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.store.reader import BrickStore
-    from lfsim.volume.raw import NpySource
+    from lfsim.display_model import Display, Placement, default_placement, parse_views
+    from lfsim.renderer import TransferFunction
+    from lfsim.store import BrickStore, BuildParams, preprocess
+    from lfsim.volume import NpySource
 
     display = Display.preset(args.display)
     size = tuple(int(v) for v in args.size.split("x"))

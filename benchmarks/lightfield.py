@@ -74,11 +74,10 @@ def main() -> None:
 
     from lfsim import backend
     name = backend.select(args.backend)
-    from lfsim.renderer.transfer_function import TransferFunction
-    from lfsim.display_model import Display
-    from lfsim.display_model.lightfield import LightFieldRenderer, parse_views
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.raw import NpySource
+    from lfsim.display_model import Display, LightFieldRenderer, parse_views
+    from lfsim.renderer import TransferFunction
+    from lfsim.store import BuildParams, preprocess
+    from lfsim.volume import NpySource
 
     display = Display.preset(args.display)
     size = None if args.full else tuple(int(v) for v in args.size.split("x"))

@@ -55,14 +55,21 @@ def _stages(d, args, store, stack, row: dict) -> dict:
     import drjit as dr
 
     from lfsim.display_model import generate_rays
-    from lfsim.observer import EyeCamera, predict_radiance, prepare_images, psnr
-    from lfsim.observer.analytic import predict_view
-    from lfsim.observer.scene import build_scene, eye_radiance, render_eye_view
+    from lfsim.observer import (
+        EyeCamera,
+        build_scene,
+        eye_radiance,
+        predict_radiance,
+        predict_view,
+        prepare_images,
+        psnr,
+        render_eye_view,
+    )
 
     out = {"rays": lambda: (dr.eval(generate_rays(d, resolution=args.size)), dr.sync_thread())}
     if store is not None:
-        from lfsim.renderer.transfer_function import TransferFunction
-        from lfsim.display_model.lightfield import LightFieldRenderer
+        from lfsim.display_model import LightFieldRenderer
+        from lfsim.renderer import TransferFunction
         lfr = stack.enter_context(LightFieldRenderer(store, d, TransferFunction.load("moderately_opaque"),
                                                      resolution=args.size))
         lfr.converge()
@@ -111,8 +118,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         store = None
         if not args.no_render:
-            from lfsim.store.build import BuildParams, preprocess
-            from lfsim.volume.raw import NpySource
+            from lfsim.store import BuildParams, preprocess
+            from lfsim.volume import NpySource
             store = Path(tmp) / f"{args.volume}.lfs"
             preprocess(NpySource(VOLUMES / args.volume / f"{args.volume}.npy"), store,
                        BuildParams(brick=32, empty_below=6.0))

@@ -81,10 +81,9 @@ resolution = {s['eye']}
 def bare(toml: Path) -> int:
     """Direct library calls, a fresh renderer per configuration."""
     from lfsim import backend
-    from lfsim.display_model.lightfield import LightFieldRenderer
-    from lfsim.observer.ideal import ideal_views
-    from lfsim.observer.quality import eye_metrics, perceived_views
-    from lfsim.study.spec import load_study
+    from lfsim.display_model import LightFieldRenderer
+    from lfsim.observer import eye_metrics, ideal_views, perceived_views
+    from lfsim.study import load_study
 
     backend.select()
     spec = load_study(toml)
@@ -103,7 +102,7 @@ def bare(toml: Path) -> int:
 def loop(toml: Path) -> int:
     """The study's task body, serially, renderer reused."""
     from lfsim import backend
-    from lfsim.study.spec import load_study
+    from lfsim.study import load_study
     from lfsim.study.tasks import close_renderers, run_task
 
     name = backend.select()
@@ -120,8 +119,7 @@ def phases(toml: Path) -> None:
     import tempfile as tf
 
     from lfsim import backend
-    from lfsim.study import runner
-    from lfsim.study.spec import load_study
+    from lfsim.study import load_study, runner
 
     backend.select()
     spent: dict = {}
@@ -174,8 +172,8 @@ def main() -> None:
     if args.child:
         {"bare": bare, "loop": loop, "phases": phases}[args.child](Path(args.toml))
         return
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.volume.open import open_volume
+    from lfsim.store import BuildParams, preprocess
+    from lfsim.volume import open_volume
 
     with tempfile.TemporaryDirectory(prefix="lfsim_study_bench_") as tmp:
         tmp = Path(tmp)
@@ -184,7 +182,7 @@ def main() -> None:
                    BuildParams(brick=32), progress=False)
         toml = tmp / "study.toml"
         toml.write_text(study_toml(args.size, store))
-        from lfsim.study.spec import load_study
+        from lfsim.study import load_study
 
         spec = load_study(toml)
         n = len(spec.configurations())

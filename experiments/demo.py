@@ -50,10 +50,8 @@ N_EYES = 5
 # -- 1. store --------------------------------------------------------------------------------
 def build_store(volume: Path, out: Path, empty_below: float):
     """Preprocess ``volume`` into ``out/NAME.lfs``; write the store summary and level picture."""
-    from lfsim.store.build import BuildParams, preprocess
-    from lfsim.store.info import format_summary, store_summary
-    from lfsim.store.reader import BrickStore
-    from lfsim.volume.open import open_volume
+    from lfsim.store import BrickStore, BuildParams, format_summary, preprocess, store_summary
+    from lfsim.volume import open_volume
 
     src = open_volume(volume)
     path = out / (volume.stem + ".lfs")
@@ -73,7 +71,7 @@ def plot_levels(store, path: Path) -> None:
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
-    from lfsim.store.bricking import EMPTY
+    from lfsim.store import EMPTY
 
     levels, B = store.layout.levels, store.layout.brick
     fig = Figure(figsize=(3.2 * levels, 3.6), dpi=110, layout="constrained")
@@ -102,12 +100,14 @@ def render_light_field(store, display, tf, resolution, out: Path):
 
     Returns the open :class:`LightFieldRenderer` (its volume renderer also draws the ideal
     views) and the :class:`LightFieldFrame`."""
-    from lfsim.display_model.contact_sheet import contact_sheet, save_png
-    from lfsim.display_model.exr import write_lightfield
-    from lfsim.display_model.lightfield import LightFieldRenderer
-    from lfsim.display_model.provenance import RenderRecord
-    from lfsim.renderer.raycaster import RenderSettings
-    from lfsim.renderer.working_set import WorkingSetSettings
+    from lfsim.display_model import (
+        LightFieldRenderer,
+        RenderRecord,
+        contact_sheet,
+        save_png,
+        write_lightfield,
+    )
+    from lfsim.renderer import RenderSettings, WorkingSetSettings
 
     nx, ny = resolution or display.projector_resolution
     print(f"[2/5] rendering {display.projector_count} projector images of {nx}x{ny}")
@@ -149,9 +149,7 @@ def cameras(eyes, resolution, fov_deg):
 
 def observe(display, images, renderer, cams, out: Path) -> list[dict]:
     """Predicted and ideal view of each eye, metrics and error maps; ``eyes.png``."""
-    from lfsim.observer import ideal_views, perceived_views
-    from lfsim.observer.error_maps import write_error_maps
-    from lfsim.observer.quality import eye_metrics
+    from lfsim.observer import eye_metrics, ideal_views, perceived_views, write_error_maps
 
     w, h = cams[0].resolution
     print(f"[3/5] predicting the views of {len(cams)} eyes ({w}x{h} px)")
@@ -172,8 +170,8 @@ def plot_eyes(seen, ideal, records, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from lfsim.display_model.contact_sheet import to_srgb8
-    from lfsim.observer.error_maps import difference_map
+    from lfsim.display_model import to_srgb8
+    from lfsim.observer import difference_map
 
     peak = max(float(np.max(ideal)), 1e-12)
     k, (h, w) = len(records), seen.shape[1:3]
@@ -275,7 +273,7 @@ def draw_rig(display, store, placement, eyes, out: Path) -> None:
 def run(args) -> str:
     from lfsim import backend
     from lfsim.display_model import Display
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer import TransferFunction
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
