@@ -295,7 +295,7 @@ class SequenceRun:
 
         e, display = self.spec.eye, self.spec.display
         cam = EyeCamera(self.states[i].eye, resolution=(e["width"], e["height"]),
-                        fov_deg=e["fov_deg"])
+                        fov_x_deg=e["fov_deg"])
         predicted = perceived_views(display, images, [cam])[0]
         ideal = ideal_views(self._synced_reference(), [cam], display.screen_size)[0]
         return predicted, ideal

@@ -74,7 +74,7 @@ class Observers:
         fov = self.fov_deg
         if fov is None:
             fov = max(EyeCamera(tuple(p)).auto_fov_deg(screen_size) for p in pos.reshape(-1, 3))
-        return [[Eye(tuple(p), resolution=self.resolution, fov_deg=fov,
+        return [[Eye(tuple(p), resolution=self.resolution, fov_x_deg=fov,
                      pupil_diameter=float(a), samples=self.pupil_samples) for p in row]
                 for row, a in zip(pos, self.pupil)]
 
