@@ -36,9 +36,8 @@ ALLOWED = {
 #: work in progress when the scan was written (issue 12, listed for the lead): a script not yet
 #: scanned, and names of the new stages still without a docstring. Remove entries as they land;
 #: a gap not listed here fails.
-PENDING_SCRIPTS = {"benchmarks/cluster.py"}          # lfsim.cluster has no __init__ (face) yet
+PENDING_SCRIPTS = {"benchmarks/cluster.py"}          # being written; lfsim.cluster's face too
 PENDING_DOCS = {"lfsim.study": {"metric_names"}, "lfsim.sequence": {"parse_sequence"}}
-PENDING_STAGES = {"lfsim.cluster"}                   # a namespace package: no __init__ yet
 
 
 def stage_of(module: str) -> str | None:
@@ -97,8 +96,6 @@ def _present_stages():
 
 @pytest.mark.parametrize("stage", list(_present_stages()), ids=lambda m: m.__name__)
 def test_every_exported_name_imports_and_is_documented(stage):
-    if stage.__name__ in PENDING_STAGES and getattr(stage, "__file__", None) is None:
-        pytest.skip(f"{stage.__name__} has no __init__ yet (PENDING_STAGES)")
     assert (stage.__doc__ or "").strip(), f"{stage.__name__} has no module docstring"
     names = getattr(stage, "__all__", None)
     assert names, f"{stage.__name__} declares no __all__"
