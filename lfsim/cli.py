@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from .commands import cluster, display, lightfield, observe, sequence, study
-from .commands import info, preprocess, render
+from .commands import _args, info, preprocess, render
 from .commands._args import size as _size, triple as _triple  # noqa: F401  (old names)
 from .commands.preprocess import open_source  # noqa: F401  (old name: lfsim.cli.open_source)
 from .errors import LfsimError
@@ -33,9 +33,13 @@ def load_tf(spec: str):
 
 # -- entry point ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = argparse.ArgumentParser(prog="lfsim", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"lfsim {__version__}")
     parser.add_argument("--backend", choices=("auto", "llvm", "cuda"), default=None,
-                        help="Dr.Jit backend (default: $LFSIM_BACKEND or auto: CUDA if usable)")
+                        help="Dr.Jit backend (default: $LFSIM_BACKEND or auto: CUDA if usable); "
+                        "also accepted after the subcommand")
     sub = parser.add_subparsers(dest="command", required=True)
     preprocess.add_parser(sub)
     info.add_parser(sub)
@@ -46,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     sequence.add_parser(sub)
     display.add_parser(sub)
     cluster.add_parser(sub)
+    _args.finish(parser)             # help defaults, metavars, -q/-v/--backend on every command
     return parser
 
 
@@ -77,25 +82,53 @@ def _quiet_warnings() -> None:
     warnings.showwarning = show
 
 
+def _verbosity(args) -> None:
+    """-q: no progress bars (``--no-progress`` of the commands that have it); -v: lfsim's log."""
+    import logging
+
+    if args.quiet and hasattr(args, "no_progress"):
+        args.no_progress = True
+    if args.verbose:
+        logging.basicConfig(stream=sys.stderr, format="lfsim: %(name)s: %(message)s")
+        logging.getLogger("lfsim").setLevel(logging.DEBUG if args.verbose > 1 else logging.INFO)
+
+
+def _run(args):
+    """The command, its stdout dropped with -q (unless it prints --json)."""
+    import contextlib
+    import os
+
+    if not args.quiet or getattr(args, "json", False):
+        return args.run(args)
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+        return args.run(args)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    args = parser.parse_args(_args.join_negative_values(argv, _args.coordinate_options(parser)))
+    args.quiet, args.verbose = getattr(args, "quiet", False), getattr(args, "verbose", 0)
     _quiet_warnings()
+    _verbosity(args)
     try:
         if args.backend:
             from . import backend
 
             backend.select(args.backend)
-        status = args.run(args)  # a command may return 1 (a failed check)
-    except LfsimError as e:
-        print(f"lfsim: error: {e}", file=sys.stderr)
-        return 2
-    except OSError as e:  # unreadable input, full disk: say it in one line
+        status = _run(args)  # a command may return 1 (a failed check)
+    except (LfsimError, OSError) as e:  # bad input, unreadable input, full disk: one line
+        if args.verbose:
+            import traceback
+
+            traceback.print_exc()
         print(f"lfsim: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("lfsim: interrupted", file=sys.stderr)
         return 130
+    for notice in getattr(args, "_deprecations", []):   # after the run: an error stays one line
+        print(notice, file=sys.stderr)
     return status if isinstance(status, int) else 0
 
 

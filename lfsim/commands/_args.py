@@ -44,3 +44,220 @@ def check_output(flag: str, path, suffixes: tuple[str, ...]) -> None:
                          f"(got {path.suffix or 'no suffix'!r})")
     if not path.resolve().parent.is_dir():
         raise LfsimError(f"{flag} {path}: folder {path.parent} does not exist; create it first")
+
+
+def span(text: str):
+    """``'START:STOP:N'`` -> ``numpy.linspace(START, STOP, N)`` (``N >= 1``)."""
+    import numpy as np
+
+    try:
+        a, b, n = text.split(":")
+        a, b, n = float(a), float(b), int(n)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not START:STOP:N") from None
+    if n < 1 or not (np.isfinite(a) and np.isfinite(b)):
+        raise argparse.ArgumentTypeError(f"{text!r}: START, STOP finite and N >= 1")
+    return np.linspace(a, b, n)
+
+
+span.coordinates = True
+
+
+# -- renamed flags -------------------------------------------------------------------------------
+class Renamed(argparse.Action):
+    """``store`` under the new name; an old spelling (``deprecated=``) still works for one release
+    and leaves a one-line notice in ``namespace._deprecations``, which :func:`lfsim.cli.main`
+    prints on stderr after the run (so an error stays the one line a script reads)."""
+
+    def __init__(self, option_strings, dest, *, deprecated=(), **kwargs):
+        self.deprecated = tuple(deprecated)
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        spelled = dict(getattr(namespace, "_spelled", {}))
+        spelled[self.dest] = option_string
+        namespace._spelled = spelled
+        if option_string in self.deprecated:
+            notices = list(getattr(namespace, "_deprecations", []))
+            notices.append(f"lfsim: warning: {option_string} is deprecated and will be removed; "
+                           f"use {self.option_strings[0]}")
+            namespace._deprecations = notices
+        setattr(namespace, self.dest, values)
+
+
+def spelled(args, name: str) -> str:
+    """The option string the user typed for the renamed flag ``name`` (e.g. ``--projector-size``
+    or its old ``--size``), so an error names what is on the command line."""
+    dest = name.lstrip("-").replace("-", "_")
+    return getattr(args, "_spelled", {}).get(dest, name)
+
+
+def renamed(group, name: str, *old: str, **kwargs) -> argparse.Action:
+    """``group.add_argument(name, ...)`` that also accepts the deprecated spellings ``old``."""
+    kwargs.setdefault("dest", name.lstrip("-").replace("-", "_"))
+    return group.add_argument(name, *old, action=Renamed, deprecated=old, **kwargs)
+
+
+# -- loaders with -D overrides -------------------------------------------------------------------
+def add_overrides(parser, *targets: str) -> None:
+    """``-D KEY=VALUE`` / ``--set KEY=VALUE`` (repeatable) for the TOML tables ``targets``."""
+    examples = {"display": "display.projectors.count=48", "tf": "tf.extinction=[[0,0],[1,20]]"}
+    parser.add_argument("-D", "--set", action="append", default=[], dest="overrides",
+                        metavar="KEY=VALUE",
+                        help="override a key of the " + " or ".join(
+                            {"display": "display", "tf": "transfer function"}[t] for t in targets)
+                        + " TOML, the value a TOML literal, e.g. "
+                        + ", ".join(examples[t] for t in targets) + "; repeatable")
+    parser.set_defaults(override_targets=targets)
+
+
+def overrides(args, target: str) -> dict:
+    """The ``-D`` overrides of ``target`` (``'display'`` or ``'tf'``), keys without the prefix."""
+    from .._overrides import split_overrides
+
+    return split_overrides(getattr(args, "overrides", []), args.override_targets)[target]
+
+
+def tf_from_args(args, spec: str | None = None):
+    """``--tf`` (or ``spec``) with the ``-D tf.*`` overrides; None when neither names one."""
+    from ..renderer.transfer_function import TransferFunction
+
+    spec = args.tf if spec is None else spec
+    extra = overrides(args, "tf")
+    if spec is None:
+        if extra:
+            raise LfsimError("-D tf.* overrides a transfer function: add --tf NAME_OR_FILE")
+        return None
+    return TransferFunction.load(spec, extra)
+
+
+def display_from_args(args):
+    """``--display`` with the ``-D display.*`` overrides; None when no display is named."""
+    from ..display_model import Display
+
+    extra = overrides(args, "display")
+    if args.display is None:
+        if extra:
+            raise LfsimError("-D display.* overrides a display: add --display NAME_OR_FILE")
+        return None
+    return Display.load(args.display, extra)
+
+
+def tf_help(default: str | None) -> str:
+    """Help of ``--tf``: what it takes and the presets shipped."""
+    from ..renderer.transfer_function import TransferFunction
+
+    return ("transfer function: a preset name or a TOML file; presets: "
+            + ", ".join(TransferFunction.presets())
+            + (f" (default: {default})" if default else ""))
+
+
+def display_help(what: str = "display") -> str:
+    """Help of ``--display``: a preset or a TOML file, the presets listed."""
+    from ..display_model.display import available_presets
+
+    return f"{what}: a preset name or a TOML file; presets: {', '.join(available_presets())}"
+
+
+# -- common options and help ---------------------------------------------------------------------
+def add_common(parser) -> None:
+    """-q/-v, and --backend after the subcommand (default SUPPRESS: the global one stays)."""
+    g = parser.add_argument_group("common options")
+    g.add_argument("-q", "--quiet", action="store_true", default=False,
+                   help="no progress bars and no report on stdout (--json output stays)")
+    g.add_argument("-v", "--verbose", action="count", default=0,
+                   help="more detail on stderr: lfsim's log (-v info, -vv debug) and the "
+                   "traceback of an error")
+    g.add_argument("--backend", choices=("auto", "llvm", "cuda"), default=argparse.SUPPRESS,
+                   help="Dr.Jit backend, as before the subcommand")
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's default in its help (unless the help says it, or there is none), written
+    the way the option is typed: ``1024x576``, ``0,0,2.2``."""
+
+    def _get_help_string(self, action):
+        help = action.help or ""
+        d = action.default
+        if ("default" in help or d is None or d is False or d == [] or d is argparse.SUPPRESS
+                or not action.option_strings or isinstance(action, argparse._VersionAction)
+                or action.nargs == 0):
+            return help
+        if action.type is size:
+            text = f"{d[0]}x{d[1]}"
+        elif isinstance(d, (tuple, list)):
+            text = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in d)
+        else:
+            text = f"{d:g}" if isinstance(d, float) else str(d)
+        return f"{help} (default: {text})".replace("%", "%%")
+
+
+def finish(parser) -> None:
+    """Conventions every subcommand shares, applied after it has added its arguments: the help
+    formatter, ``WxH`` / ``X,Y,Z`` metavars, -q/-v/--backend (leaf parsers)."""
+    parser.formatter_class = HelpFormatter
+    nested = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    for action in parser._actions:
+        if action.metavar is None and action.option_strings:
+            if action.type is size:
+                action.metavar = "WxH"
+            elif getattr(action.type, "coordinates", False) and action.type is not span:
+                action.metavar = "X,Y,Z"
+            elif action.type is span:
+                action.metavar = "START:STOP:N"
+    for sub in nested:
+        for child in sub.choices.values():
+            finish(child)
+    if not nested and not any("--quiet" in a.option_strings for a in parser._actions):
+        add_common(parser)
+
+
+def coordinate_options(parser) -> set[str]:
+    """Option strings whose value is a coordinate list (may start with '-') in any parser; an
+    option string that takes something else anywhere is left out."""
+    coords, other = set(), set()
+
+    def walk(p):
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for child in a.choices.values():
+                    walk(child)
+            elif a.option_strings:
+                (coords if getattr(a.type, "coordinates", False) else other).update(a.option_strings)
+    walk(parser)
+    return coords - other
+
+
+def join_negative_values(argv: list[str], options: set[str]) -> list[str]:
+    """``['--eye', '-0.5,0,2']`` -> ``['--eye=-0.5,0,2']`` for the coordinate ``options``.
+
+    argparse takes a token that starts with '-' for an option unless it is a plain negative
+    number, so ``--eye -0.5,0,2`` fails with "expected one argument"; the ``=`` form is
+    unambiguous. Only a value that starts like a number (``-0``, ``-.5``) is joined."""
+    import re
+
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":                                   # positionals only from here
+            return out + argv[i:]
+        if tok in options and i + 1 < len(argv) and re.match(r"-\.?\d", argv[i + 1]):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+# -- progress ------------------------------------------------------------------------------------
+def progress(args, desc: str, total: int | None = None, unit: str = "frame", iterable=None):
+    """A tqdm bar on stderr for a long step: off with -q, and off without a TTY (``disable=None``)
+    so logs and pipes get no carriage-return noise. A context manager with ``bar.update()``, or
+    an iterator over ``iterable``."""
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
+                disable=True if getattr(args, "quiet", False) else None)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import LfsimError
-from ._args import size, triple
+from ._args import add_overrides, display_from_args, display_help, renamed, size, spelled, triple
 
 
 def add_parser(sub) -> None:
@@ -21,17 +21,21 @@ def add_parser(sub) -> None:
     actions = p.add_subparsers(dest="display_command", required=True)
     show = actions.add_parser("show", help="draw the rig in 3-D into a PNG (off-screen)",
                               description=__doc__.splitlines()[0])
-    show.add_argument("display", help="display preset (holovizio72, small, ...) or TOML file")
+    show.add_argument("display", help=display_help())
+    add_overrides(show, "display")
+    show.add_argument("--json", action="store_true", help="print what was drawn as JSON")
     show.add_argument("-o", "--output", required=True, help="PNG to write (its folder must exist)")
     show.add_argument("--store", help="brick store whose placed box to draw")
     show.add_argument("--position", type=triple(float), help="X,Y,Z model centre, metres")
     show.add_argument("--rotation", type=triple(float), help="RX,RY,RZ model rotation, degrees")
-    show.add_argument("--scale", type=float, help="model's longest edge, metres")
+    renamed(show, "--model-size", "--scale", type=float, metavar="M",
+            help="model's longest edge, metres")
     show.add_argument("--eye", type=triple(float), action="append", default=[],
                       help="X,Y,Z eye position in metres; repeatable")
     show.add_argument("--frusta", type=int, default=4,
                       help="centres of projection whose frustum to draw (default 4)")
-    show.add_argument("--size", type=size, default=(1600, 1000), help="WIDTHxHEIGHT pixels")
+    show.add_argument("--size", type=size, default=(1600, 1000),
+                      help="width x height of the picture written, pixels")
     show.set_defaults(run=run)
 
 
@@ -52,26 +56,36 @@ def run(args) -> None:
     out = check_output(args.output)
     if args.frusta < 0:
         raise LfsimError(f"--frusta {args.frusta} must be >= 0")
-    if min(args.size) < 16:
-        raise LfsimError(f"--size {args.size[0]}x{args.size[1]} must be at least 16x16 pixels")
-    if args.scale is not None and not args.scale > 0:
-        raise LfsimError(f"--scale {args.scale:g} must be > 0 m")
+    w, h = args.size
+    if min(w, h) < 16:
+        raise LfsimError(f"{'--size'} {w}x{h} must be at least 16x16 pixels")
+    model = spelled(args, "--model-size")
+    if args.model_size is not None and not args.model_size > 0:
+        raise LfsimError(f"{model} {args.model_size:g} must be > 0 m")
     if args.store is None and any(v is not None for v in (args.position, args.rotation,
-                                                          args.scale)):
-        raise LfsimError("--position/--rotation/--scale place a model: add --store STORE")
-    from ..display_model import Display
+                                                          args.model_size)):
+        raise LfsimError(f"--position/--rotation/{model} place a model: add --store STORE")
     from ..display_model.rig import rig_picture
 
-    display = Display.load(args.display)
+    display = display_from_args(args)
     placement, shape, spacing = None, (1, 1, 1), (1.0, 1.0, 1.0)
     if args.store is not None:
         from ..store.reader import BrickStore
         from .lightfield import resolve_placement
 
         store = BrickStore(args.store)
-        placement = resolve_placement(store, display, args.position, args.rotation, args.scale)
+        placement = resolve_placement(store, display, args.position, args.rotation,
+                                      args.model_size)
         shape = tuple(store.layout.shape)
         spacing = tuple(store.manifest["source"]["spacing_xyz"])
     rig_picture(display, out, placement=placement, model_shape=shape, model_spacing=spacing,
                 eyes=args.eye, frusta=args.frusta, size=args.size)
-    print(f"wrote {out}")
+    if args.json:
+        import json
+
+        print(json.dumps({"output": str(out), "display": display.to_dict(),
+                          "placement": None if placement is None else placement.to_dict(),
+                          "eyes": [list(e) for e in args.eye], "frusta": args.frusta,
+                          "size": list(args.size)}, indent=1))
+    else:
+        print(f"wrote {out}")

@@ -9,11 +9,16 @@ error: a warning on stderr, empty images, exit 0.
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
 from ..errors import LfsimError
-from ._args import check_output, size, triple
+from ._args import (add_overrides, check_output, display_from_args, display_help, renamed,
+                    progress, size, spelled, tf_from_args, tf_help, triple)
+
+# a CPU light field at most this many pixels per projector by default (--projector-size says)
+CPU_PIXELS = 200 * 150
 
 
 def add_parser(sub) -> None:
@@ -22,20 +27,24 @@ def add_parser(sub) -> None:
                        "display (Eq. 1 rays, one shared working set) until the working set "
                        "converges (or for --frames frames).")
     p.add_argument("store")
-    p.add_argument("--display", required=True,
-                   help="display preset (holovizio72, small) or a display TOML file")
-    p.add_argument("-o", "--output", required=True, help="multi-part EXR to write (VIEWS.exr)")
+    p.add_argument("--display", required=True, help=display_help())
+    p.add_argument("-o", "--output", required=True,
+                   help="multi-part EXR to write (VIEWS.exr; its folder must exist)")
     p.add_argument("--h", type=float, default=None, dest="h",
                    help="Eq. 1 multi-view factor in [0, 1] (default: the display's)")
     p.add_argument("--phi", type=float, default=None,
                    help="angular accuracy Φ in degrees (default: the display's)")
-    p.add_argument("--fov", type=float, default=None,
-                   help="display field of view in degrees (default: the display's)")
+    renamed(p, "--display-fov", "--fov", type=float, default=None, metavar="DEG",
+            help="horizontal field of view of the display (its emission cone), degrees "
+            "(default: the display's)")
     p.add_argument("--views", default=None, help="projectors to render, e.g. 0-7,12 (default all)")
-    p.add_argument("--size", type=size, default=None,
-                   help="WIDTHxHEIGHT per projector (default: the display's projector resolution)")
-    p.add_argument("--tf", default="moderately_opaque",
-                   help="transfer function: a preset name or a TOML file")
+    renamed(p, "--projector-size", "--size", type=size, default=None,
+            help="pixels per projector image (default: the display's projector resolution on "
+            f"CUDA; on the CPU scaled down to at most {CPU_PIXELS} pixels, e.g. 200x150 for "
+            "800x600: 72 full-size views take minutes and gigabytes there)")
+    p.add_argument("--tf", default="moderately_opaque", help=tf_help("moderately_opaque"))
+    add_overrides(p, "display", "tf")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--sheet", help="also write a PNG contact sheet of all views")
     p.add_argument("--sheet-downsample", type=int, default=1, help="average NxN pixels on the sheet")
     p.add_argument("--stats", help="write per-view and total stats to this JSON file")
@@ -45,8 +54,8 @@ def add_parser(sub) -> None:
                    help="X,Y,Z of the model's centre (default 0,0,0)")
     g.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0),
                    help="RX,RY,RZ degrees about the display's x, then y, then z axes")
-    g.add_argument("--scale", type=float, default=None,
-                   help="length of the model's longest side in metres (default: fit the workspace)")
+    renamed(g, "--model-size", "--scale", type=float, default=None, metavar="M",
+            help="length of the model's longest side in metres (default: fit the workspace)")
     g = p.add_argument_group("overlay")
     g.add_argument("--cursor", type=triple(float), default=None,
                    help="draw a 3D cursor at X,Y,Z (display metres)")
@@ -61,7 +70,7 @@ def add_parser(sub) -> None:
     g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
     g.add_argument("--voxels-per-pixel", type=float, default=1.0,
                    help="finest-level voxels per s(z) (level-of-detail target)")
-    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget, MiB")
     g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
     g.add_argument("--step", type=float, default=1.0,
@@ -77,13 +86,13 @@ def load_display(spec: str, *, h=None, phi=None, fov=None):
 
     warnings.warn("lfsim.commands.lightfield.load_display is deprecated; use "
                   "lfsim.display_model.Display.load", DeprecationWarning, stacklevel=2)
-    return _with_flags(Display.load(spec), h=h, phi=phi, fov=fov)
+    return _with_flags(Display.load(spec), h=h, phi=phi, fov=fov, fov_flag="--fov")
 
 
-def _with_flags(display, *, h=None, phi=None, fov=None):
+def _with_flags(display, *, h=None, phi=None, fov=None, fov_flag="--display-fov"):
     """``display`` with the command line's --h/--phi/--fov replacing its values (validated)."""
     for flag, name, value in (("--h", "h", h), ("--phi", "angular_accuracy_deg", phi),
-                              ("--fov", "fov_deg", fov)):
+                              (fov_flag, "fov_deg", fov)):
         if value is not None:
             try:
                 display = dataclasses.replace(display, **{name: value})
@@ -95,10 +104,11 @@ def _with_flags(display, *, h=None, phi=None, fov=None):
 def _check(args) -> None:
     if args.frames < 0:
         raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
-    if args.size is not None and min(args.size) < 1:
-        raise LfsimError(f"--size {args.size[0]}x{args.size[1]} must be at least 1x1 pixels")
-    if args.scale is not None and not args.scale > 0:
-        raise LfsimError(f"--scale {args.scale:g} must be > 0 m")
+    if args.projector_size is not None and min(args.projector_size) < 1:
+        raise LfsimError(f"{spelled(args, '--projector-size')} {args.projector_size[0]}x"
+                         f"{args.projector_size[1]} must be at least 1x1 pixels")
+    if args.model_size is not None and not args.model_size > 0:
+        raise LfsimError(f"{spelled(args, '--model-size')} {args.model_size:g} must be > 0 m")
     for flag, v in (("--cache-mb", args.cache_mb), ("--voxels-per-pixel", args.voxels_per_pixel),
                     ("--step", args.step), ("--cursor-size", args.cursor_size)):
         if not v > 0:
@@ -107,6 +117,24 @@ def _check(args) -> None:
         raise LfsimError(f"--sheet-downsample {args.sheet_downsample} must be >= 1")
     if args.overlay_depth and args.cursor is None:
         raise LfsimError("--overlay-depth needs an overlay; add --cursor X,Y,Z")
+
+
+def projector_size(given, display, backend_name: str) -> tuple[int, int]:
+    """Pixels per projector image: ``given``, else the display's on CUDA, else (CPU) the display's
+    scaled by one factor ``k = sqrt(CPU_PIXELS / (W H))`` (rounded, at least 1) when it has more
+    than :data:`CPU_PIXELS` pixels; a note on stderr says so."""
+    import math
+
+    if given is not None:
+        return tuple(given)
+    w, h = display.projector_resolution
+    if backend_name == "cuda" or w * h <= CPU_PIXELS:
+        return (w, h)
+    k = math.sqrt(CPU_PIXELS / (w * h))
+    small = (max(1, round(w * k)), max(1, round(h * k)))
+    print(f"lfsim: note: on the CPU each projector image is {small[0]}x{small[1]} (the display's "
+          f"{w}x{h} scaled down); pass --projector-size {w}x{h} for full size", file=sys.stderr)
+    return small
 
 
 def resolve_placement(store, display, position=None, rotation=None, scale=None):
@@ -124,7 +152,6 @@ def resolve_placement(store, display, position=None, rotation=None, scale=None):
 
 def run(args) -> None:
     from .. import backend
-    from ..display_model import Display
     from ..display_model.contact_sheet import contact_sheet, save_png
     from ..display_model.exr import write_lightfield
     from ..display_model.lightfield import LightFieldRenderer, parse_views
@@ -132,7 +159,6 @@ def run(args) -> None:
     from ..display_model.overlays import Overlay, cursor
     from ..display_model.provenance import RenderRecord
     from ..renderer.raycaster import RenderSettings
-    from ..renderer.transfer_function import TransferFunction
     from ..renderer.working_set import WorkingSetSettings
     from ..store.format import write_json_atomic
     from ..store.reader import BrickStore
@@ -141,26 +167,32 @@ def run(args) -> None:
     for flag, path, suffixes in (("-o", args.output, (".exr",)), ("--sheet", args.sheet, (".png",)),
                                  ("--stats", args.stats, (".json",))):
         check_output(flag, path, suffixes)                  # fail before rendering, not after
-    display = _with_flags(Display.load(args.display), h=args.h, phi=args.phi, fov=args.fov)
+    display = _with_flags(display_from_args(args), h=args.h, phi=args.phi, fov=args.display_fov,
+                          fov_flag=spelled(args, "--display-fov"))
     views = None if args.views is None else parse_views(args.views, display.projector_count)
-    tf = TransferFunction.load(args.tf)
+    tf = tf_from_args(args)
+    resolution = projector_size(args.projector_size, display, backend.current())
     meshes = [parse_mesh_spec(spec) for spec in args.mesh]   # loaded (and checked) before rendering
     store = BrickStore(args.store)
-    placement = resolve_placement(store, display, args.position, args.rotation, args.scale)
+    placement = resolve_placement(store, display, args.position, args.rotation, args.model_size)
     overlay = None if args.cursor is None else Overlay(cursor(args.cursor, size=args.cursor_size))
     settings = RenderSettings(step=args.step, traversal=args.traversal)
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                             voxels_per_pixel=args.voxels_per_pixel)
     with LightFieldRenderer(store, display, tf, placement=placement, views=views,
-                            resolution=args.size, settings=settings, working_set=ws,
+                            resolution=resolution, settings=settings, working_set=ws,
                             culling=not args.no_culling, overlay=overlay,
                             overlay_depth=args.overlay_depth, meshes=meshes) as r:
-        if args.frames:
-            outs = [r.frame() for _ in range(args.frames)]
-            lf = outs[-1]
-            lf.frames = [f for o in outs for f in o.frames]
-        else:
-            lf = r.converge()
+        with progress(args, "light field", args.frames or None) as bar:
+            if args.frames:
+                outs = []
+                for _ in range(args.frames):
+                    outs.append(r.frame())
+                    bar.update()
+                lf = outs[-1]
+                lf.frames = [f for o in outs for f in o.frames]
+            else:
+                lf = r.converge(on_frame=lambda f: bar.update())
         description = repr(r)
     if not lf.in_view:
         print(f"lfsim: warning: the model ({placement!r}) is outside every projector's view; "
@@ -179,9 +211,17 @@ def run(args) -> None:
         save_png(args.sheet, contact_sheet(lf.images, views=lf.views,
                                            downsample=args.sheet_downsample))
     total = lf.summary()["total"]
-    print(f"{args.output}: {len(lf.views)} views of {lf.resolution[0]}x{lf.resolution[1]}, "
-          f"{len(lf.frames)} frames, {total['working_set_bricks']} bricks in the shared working "
-          f"set, last frame {total['timings_ms']['total']:.1f} ms on {backend.current()}")
+    if args.json:
+        print(json.dumps({"output": str(args.output), "backend": backend.current(),
+                          "views": list(lf.views), "resolution": list(lf.resolution),
+                          "frames": len(lf.frames), "in_view": bool(lf.in_view),
+                          "working_set_bricks": total["working_set_bricks"],
+                          "last_frame_ms": total["timings_ms"]["total"]}, indent=1))
+    else:
+        print(f"{args.output}: {len(lf.views)} views of {lf.resolution[0]}x{lf.resolution[1]}, "
+              f"{len(lf.frames)} frames, {total['working_set_bricks']} bricks in the shared "
+              f"working set, last frame {total['timings_ms']['total']:.1f} ms on "
+              f"{backend.current()}")
     if args.stats:
         write_json_atomic(Path(args.stats), {"backend": backend.current(), "display": repr(display),
                                              "renderer": description, **lf.summary()})

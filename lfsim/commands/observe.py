@@ -5,7 +5,7 @@ store rendered here (``lfsim observe --store STORE --display small --tf ...``, w
 ``lightfield.exr``). The two chains give identical metrics: the EXR's header carries the display,
 placement, transfer function control points, renderer settings and store digest
 (:mod:`lfsim.display_model.provenance`), and the ideal views are rendered from those. A flag that
-contradicts the header (``--display``, ``--tf``, ``--position/--rotation/--scale``, a ``--store``
+contradicts the header (``--display``, ``--tf``, ``--position/--rotation/--model-size``, a ``--store``
 of another digest) is an error naming both values, unless ``--override`` says to use the flag
 (a warning then names both, and ``metrics.json`` lists the overrides).
 For each ``--eye X,Y,Z`` it writes into ``-o DIR``:
@@ -25,7 +25,7 @@ Every output path is checked before any work, the files are written into a hidde
 
 from __future__ import annotations
 
-import argparse
+import json
 import shutil
 import sys
 import tempfile
@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from ._args import size, triple
+from ._args import (add_overrides, display_from_args, display_help, progress, renamed, size, span,
+                    spelled, tf_from_args, tf_help, triple)
 
 
 def add_parser(sub) -> None:
@@ -45,11 +46,13 @@ def add_parser(sub) -> None:
     p.add_argument("lightfield", nargs="?", help="light-field EXR (lfsim lightfield output)")
     p.add_argument("--store", help="brick store: renders the light field (no EXR given) and the "
                    "ideal views")
-    p.add_argument("--display", help="display preset or TOML file (default: the EXR's)")
-    p.add_argument("--tf", default=None, help="transfer function: a preset name or a TOML file "
-                   "(default: the EXR's, else moderately_opaque)")
+    p.add_argument("--display", help=display_help() + " (default: the EXR's)")
+    p.add_argument("--tf", default=None,
+                   help=tf_help(None) + " (default: the EXR's, else moderately_opaque)")
+    add_overrides(p, "display", "tf")
+    p.add_argument("--json", action="store_true", help="print the metrics record as JSON")
     p.add_argument("--override", action="store_true",
-                   help="let --display/--tf/--position/--rotation/--scale/--store replace what "
+                   help="let --display/--tf/--position/--rotation/--model-size/--store replace what "
                    "the EXR's header says (default: a contradiction is an error)")
     p.add_argument("--eye", type=triple(float), action="append", required=True,
                    help="X,Y,Z eye position in metres (z > 0, in front of the screen); repeatable")
@@ -60,12 +63,13 @@ def add_parser(sub) -> None:
     p.add_argument("--spp", type=int, default=1, help="Mitsuba samples per pixel")
     p.add_argument("--normalise", choices=("flat", "gain"), default="flat",
                    help="predicted-view calibration (see lfsim.observer.quality)")
-    p.add_argument("--size", type=size, default=(160, 90), help="eye image WIDTHxHEIGHT")
-    p.add_argument("--fov", type=float, default=None,
-                   help="eye horizontal field of view, degrees (default: fit the screen)")
+    renamed(p, "--eye-size", "--size", type=size, default=(160, 90),
+            help="eye image width x height, pixels")
+    renamed(p, "--eye-fov", "--fov", type=float, default=None, metavar="DEG",
+            help="horizontal field of view of the eye camera, degrees (default: fit the screen)")
     p.add_argument("--projector-size", type=size, default=None,
-                   help="WIDTHxHEIGHT of projector images rendered here (default the display's; "
-                   "with an EXR it must match the EXR's)")
+                   help="pixels per projector image rendered here (default as lfsim lightfield: "
+                   "the display's, scaled down on the CPU; with an EXR it must match the EXR's)")
     p.add_argument("--no-flip", action="store_true", help="skip FLIP (metric and map)")
     p.add_argument("--video", default=None,
                    help="H.264 video (.mp4) of the eyes in order, e.g. an eye path across the "
@@ -79,29 +83,19 @@ def add_parser(sub) -> None:
     g = p.add_argument_group("placement (default: the EXR's, else fit the workspace)")
     g.add_argument("--position", type=triple(float), default=None, help="X,Y,Z model centre, m")
     g.add_argument("--rotation", type=triple(float), default=None, help="RX,RY,RZ degrees")
-    g.add_argument("--scale", type=float, default=None, help="longest model side, metres")
+    renamed(g, "--model-size", "--scale", type=float, default=None, metavar="M",
+            help="longest model side, metres")
     g = p.add_argument_group("viewing-zone map")
     g.add_argument("--zone", action="store_true", help="also map the metrics over eye positions")
-    g.add_argument("--zone-x", type=_span, default=None,
+    g.add_argument("--zone-x", type=span, default=None,
                    help="START:STOP:N eye x positions (default: the display's fov at V_z, 7)")
-    g.add_argument("--zone-z", type=_span, default=None,
+    g.add_argument("--zone-z", type=span, default=None,
                    help="START:STOP:N eye distances (default 0.5 V_z : 1.5 V_z : 5)")
     g.add_argument("--zone-size", type=size, default=(64, 36), help="eye image size of the map")
     p.set_defaults(run=run)
 
 
 _VIDEO = ".eyes.mp4"       # --video in the stage folder
-
-
-def _span(text: str):
-    try:
-        a, b, n = text.split(":")
-        a, b, n = float(a), float(b), int(n)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not START:STOP:N") from None
-    if n < 1 or not (np.isfinite(a) and np.isfinite(b)):
-        raise argparse.ArgumentTypeError(f"{text!r}: START, STOP finite and N >= 1")
-    return np.linspace(a, b, n)
 
 
 # -- inputs ----------------------------------------------------------------------------------------
@@ -122,22 +116,21 @@ class Inputs:
 
 def _read_inputs(args) -> Inputs:
     """Everything from the EXR header and the flags, contradictions settled (module docstring)."""
-    from ..display_model import Display
     from ..display_model.exr import read_lightfield, read_render_record
     from ..renderer.transfer_function import TransferFunction
     from ..store.reader import BrickStore
     from .lightfield import resolve_placement
 
     inp = Inputs()
-    given_display = None if args.display is None else Display.load(args.display)
-    given_tf = None if args.tf is None else TransferFunction.load(args.tf)
+    given_display = display_from_args(args)
+    given_tf = tf_from_args(args)
     inp.store = None if args.store is None else BrickStore(args.store)
     if args.lightfield is None:
         if args.store is None or args.display is None:
             raise LfsimError("give a light-field EXR, or --store and --display to render one")
         inp.display, inp.tf = given_display, given_tf or TransferFunction.load("moderately_opaque")
         inp.placement = resolve_placement(inp.store, inp.display, args.position, args.rotation,
-                                          args.scale)
+                                          args.model_size)
         return inp
     images, display, views, headers = read_lightfield(args.lightfield)
     if sorted(views) != list(range(display.projector_count)):
@@ -152,7 +145,8 @@ def _read_inputs(args) -> Inputs:
                          f"{inp.images.shape[1]}; omit it (it sizes light fields rendered here)")
     if inp.store is None:
         for flag, v in (("--tf", args.tf), ("--position", args.position),
-                        ("--rotation", args.rotation), ("--scale", args.scale)):
+                        ("--rotation", args.rotation),
+                        (spelled(args, "--model-size"), args.model_size)):
             if v is not None:
                 raise LfsimError(f"{flag} only matters for ideal views, which need the volume: "
                                  "add --store (or omit the flag)")
@@ -220,7 +214,7 @@ def _settle_placement(args, recorded, inp):
               "scale": recorded.scale}
     for flag, key, v in (("--position", "position", args.position),
                          ("--rotation", "rotation_deg", args.rotation),
-                         ("--scale", "scale", args.scale)):
+                         (spelled(args, "--model-size"), "scale", args.model_size)):
         if v is None:
             continue
         v = tuple(float(c) for c in v) if key != "scale" else float(v)
@@ -250,8 +244,9 @@ def _check_args(args):
     eyes = check_eye_positions(args.eye)
     if args.spp < 1:
         raise LfsimError(f"--spp {args.spp} must be >= 1")
-    if args.fov is not None and not 0 < args.fov < 180:
-        raise LfsimError(f"--fov {args.fov:g} must be in (0, 180) degrees")
+    if args.eye_fov is not None and not 0 < args.eye_fov < 180:
+        raise LfsimError(f"{spelled(args, '--eye-fov')} {args.eye_fov:g} must be in (0, 180) "
+                         "degrees")
     if args.zone and args.store is None:
         raise LfsimError("--zone compares with ideal views and needs the volume: add --store")
     if args.override and args.lightfield is None:
@@ -311,7 +306,7 @@ def _hold_gate(args, record) -> int:
         return 0
     failed = any(not r.passed for r in results)
     print(f"{'FAIL' if failed else 'PASS'}: {summary(results)}",
-          file=sys.stderr if failed else sys.stdout)
+          file=sys.stderr if failed or args.json else sys.stdout)      # stdout: only the JSON
     return 1 if failed else 0
 
 
@@ -340,6 +335,9 @@ def run(args) -> int:
         _publish(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+    if args.json:
+        print(json.dumps(_jsonable(record), indent=1))
+        return _hold_gate(args, record)
     for k, e in enumerate(record["eyes"]):
         m = "no ideal view"
         if "psnr" in e:
@@ -353,6 +351,7 @@ def run(args) -> int:
 def _observe(args, eyes, out: Path) -> dict:
     """The work of :func:`run`, writing into ``out``; returns the metrics record."""
     from .. import __version__, backend
+    from .lightfield import projector_size
     from ..display_model.exr import write_lightfield
     from ..display_model.lightfield import LightFieldRenderer
     from ..display_model.provenance import RenderRecord
@@ -365,7 +364,7 @@ def _observe(args, eyes, out: Path) -> dict:
 
     inp = _read_inputs(args)
     display, images = inp.display, inp.images
-    cams = [EyeCamera(tuple(e), resolution=args.size, fov_deg=args.fov) for e in eyes]
+    cams = [EyeCamera(tuple(e), resolution=args.eye_size, fov_x_deg=args.eye_fov) for e in eyes]
     if args.method == "mitsuba":
         import mitsuba as mi
         mi.set_variant(backend.mitsuba_variant())
@@ -380,14 +379,16 @@ def _observe(args, eyes, out: Path) -> dict:
             settings = rec.render_settings() if rec else RenderSettings()
             ws = rec.working_set() if rec else WorkingSetSettings()
             culling = rec.culling if rec else True
-            size = args.projector_size if images is None else tuple(images.shape[2:0:-1])
+            size = (projector_size(args.projector_size, display, backend.current())
+                    if images is None else tuple(images.shape[2:0:-1]))
             lf_renderer = LightFieldRenderer(inp.store, display, inp.tf, placement=inp.placement,
                                              resolution=size, settings=settings, working_set=ws,
                                              culling=culling)
             from ..display_model.meshes import meshes_from_record
             meshes = meshes_from_record(rec, inp.placement)     # as the light field drew them
             if images is None:
-                lf = lf_renderer.converge()
+                with progress(args, "light field") as bar:
+                    lf = lf_renderer.converge(on_frame=lambda f: bar.update())
                 images = lf.images
                 rec = RenderRecord.of(inp.store, inp.placement, inp.tf, settings, ws,
                                       culling=culling, frames=len(lf.frames))
@@ -402,7 +403,8 @@ def _observe(args, eyes, out: Path) -> dict:
         seen = perceived_views(display, images, cams, method=args.method,
                                normalise=args.normalise, spp=args.spp)
         video = []
-        for k, (cam, view) in enumerate(zip(cams, seen)):
+        eyes_bar = progress(args, "eyes", len(cams), unit="eye", iterable=cams)
+        for k, (cam, view) in enumerate(zip(eyes_bar, seen)):
             entry = {"eye": list(cam.position), "camera": repr(cam),
                      "files": _save_rgb(out, f"eye_{k:02d}_predicted", view)}
             if lf_renderer is not None:
@@ -430,9 +432,11 @@ def _observe(args, eyes, out: Path) -> dict:
             from ..observer.zones import plot_zone_map, viewing_zone_map
 
             xs, zs = _zone_grid(args, display)
-            zone = viewing_zone_map(display, images, lf_renderer.renderer, xs, zs,
-                                    resolution=args.zone_size, method=args.method,
-                                    normalise=args.normalise, with_flip=not args.no_flip)
+            with progress(args, "zone map", len(xs) * len(zs), unit="eye") as bar:
+                zone = viewing_zone_map(display, images, lf_renderer.renderer, xs, zs,
+                                        resolution=args.zone_size, method=args.method,
+                                        normalise=args.normalise, with_flip=not args.no_flip,
+                                        on_eye=lambda k: bar.update())
             plot_zone_map(zone, out / "zone.png")
             zone.write_json(out / "zone.json")
             record["zone"] = {"files": ["zone.png", "zone.json"],

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from ..errors import LfsimError
 from ._args import triple
@@ -68,6 +69,9 @@ def run(args) -> None:
 
     params = BuildParams(brick=args.brick, apron=args.apron, empty_below=args.empty_below,
                          keep_level0=not args.no_level0, workers=args.workers)
+    out = Path(args.output)
+    if not out.resolve().parent.is_dir():                  # before reading the source
+        raise LfsimError(f"-o {out}: folder {out.parent} does not exist; create it first")
     src = open_source(args)
     preprocess(src, args.output, params, resume=args.resume, force=args.force)
     summary = store_summary(args.output)

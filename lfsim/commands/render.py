@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
 from ..errors import LfsimError
-from ._args import size, triple
+from ._args import (add_overrides, check_output, progress, renamed, size, tf_from_args, tf_help,
+                    triple)
 
 
 def add_parser(sub) -> None:
@@ -13,17 +15,21 @@ def add_parser(sub) -> None:
                        description="Ray-cast an out-of-core store: the working set refines frame "
                        "by frame until it converges (or for --frames frames).")
     p.add_argument("store")
-    p.add_argument("-o", "--output", required=True, help="image to write (.png or .exr)")
-    p.add_argument("--size", type=size, default=(1024, 576), help="WIDTHxHEIGHT (default 1024x576)")
-    p.add_argument("--tf", default="moderately_opaque",
-                   help="transfer function: a preset name or a TOML file")
+    p.add_argument("-o", "--output", required=True,
+                   help="image to write (.png or .exr; its folder must exist)")
+    p.add_argument("--size", type=size, default=(1024, 576),
+                   help="width x height of the image written, pixels")
+    p.add_argument("--tf", default="moderately_opaque", help=tf_help("moderately_opaque"))
+    add_overrides(p, "tf")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     g = p.add_argument_group("camera (world metres; the model is centred at the origin and turned "
                              "by its stored orientation: a patient-frame volume faces +z, "
                              "superior up, so the default camera sees it from the front)")
     g.add_argument("--eye", type=triple(float), default=(0.0, 0.0, 2.2), help="X,Y,Z")
     g.add_argument("--target", type=triple(float), default=(0.0, 0.0, 0.0), help="X,Y,Z")
     g.add_argument("--up", type=triple(float), default=(0.0, 1.0, 0.0), help="X,Y,Z")
-    g.add_argument("--fov", type=float, default=30.0, help="vertical field of view, degrees")
+    renamed(g, "--camera-fov", "--fov", type=float, default=30.0, metavar="DEG",
+            help="vertical field of view of the camera, degrees")
     g.add_argument("--model-size", type=float, default=1.0,
                    help="longest edge of the volume in metres")
     p.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
@@ -32,8 +38,11 @@ def add_parser(sub) -> None:
                    "occludes=yes|no, scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
     g = p.add_argument_group("renderer")
     g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
+    g.add_argument("--benchmark", type=int, default=0, metavar="N",
+                   help="after the frames, render N more of the unchanged view and report the "
+                   "median frame time (a steady frame, not a convergence frame)")
     g.add_argument("--voxels-per-pixel", type=float, default=1.0, help="level-of-detail target")
-    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget")
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget, MiB")
     g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
     g.add_argument("--step", type=float, default=1.0,
@@ -43,7 +52,7 @@ def add_parser(sub) -> None:
     g.add_argument("--on-missing-brick", choices=("error", "parent"), default="error",
                    help="a missing or corrupt brick stops the render (error, default) or is "
                    "warned about, counted in the stats and drawn from its parent's data")
-    g.add_argument("--stats", help="write per-frame stats to this JSON file")
+    g.add_argument("--stats", help="write per-frame stats to this JSON file (.json)")
     p.set_defaults(run=run)
 
 
@@ -55,21 +64,25 @@ def run(args) -> None:
     from ..renderer.raycaster import RenderSettings
     from ..renderer.rays import VolumeGeometry
     from ..renderer.renderer import VolumeRenderer
-    from ..renderer.transfer_function import TransferFunction
     from ..renderer.working_set import WorkingSetSettings
     from ..store.reader import BrickStore
 
     if args.frames < 0 or not args.model_size > 0 or not args.cache_mb > 0:
         raise LfsimError("--frames must be >= 0, --model-size and --cache-mb > 0")
-    camera = PinholeCamera(position=args.eye, target=args.target, up=args.up, fov_deg=args.fov,
-                           width=args.size[0], height=args.size[1])
+    if args.benchmark < 0:
+        raise LfsimError(f"--benchmark {args.benchmark} must be >= 0 (frames to time)")
+    check_output("-o", args.output, (".png", ".exr"))      # fail before rendering, not after
+    check_output("--stats", args.stats, (".json",))
+    camera = PinholeCamera(position=args.eye, target=args.target, up=args.up,
+                           fov_y_deg=args.camera_fov, width=args.size[0],
+                           height=args.size[1])
     import numpy as np
 
     from ..display_model import index_to_model
     from ..display_model.meshes import compose, mesh_set, parse_mesh_spec
 
     meshes = [parse_mesh_spec(s) for s in args.mesh]        # loaded and checked before rendering
-    tf = TransferFunction.load(args.tf)
+    tf = tf_from_args(args)
     store = BrickStore(args.store)
     source = store.manifest["source"]
     geometry = oriented(VolumeGeometry.centred(store.layout.shape, source["spacing_xyz"],
@@ -88,23 +101,38 @@ def run(args) -> None:
         rays, views = camera.rays(m), [View.of_camera(camera)]
         hits = meshes.trace(rays) if meshes else None          # occluding meshes cut the rays
         t_max = hits.t if hits is not None and meshes.occludes else None
-        if args.frames:  # keep the last frame only (each holds its images) and the summaries
-            summaries = []
-            for _ in range(args.frames):
-                frame = renderer.frame(rays, views, t_max=t_max)
-                summaries.append(frame.summary())
-        else:
-            frames = renderer.converge(rays, views, t_max=t_max)
-            frame, summaries = frames[-1], [f.summary() for f in frames]
-            del frames
+        with progress(args, "render", args.frames or None) as bar:
+            if args.frames:  # keep the last frame only (each holds its images) and the summaries
+                summaries = []
+                for _ in range(args.frames):
+                    frame = renderer.frame(rays, views, t_max=t_max)
+                    summaries.append(frame.summary())
+                    bar.update()
+            else:
+                frames = renderer.converge(rays, views, t_max=t_max,
+                                           on_frame=lambda f: bar.update())
+                frame, summaries = frames[-1], [f.summary() for f in frames]
+                del frames
+        with progress(args, "benchmark", args.benchmark) as bar:
+            steady = _time_frames(renderer, rays, views, t_max, args.benchmark, bar.update)
         image = frame.output.image(camera.width, camera.height)
         if hits is not None:
             image = compose(image, *(a[0] for a in hits.images(1, (camera.width, camera.height))))
         save_image(args.output, image)
     last = summaries[-1]
-    print(f"{args.output}: {len(summaries)} frames, {last['working_set_bricks']} bricks in the "
-          f"working set ({last['visible_bricks']} visible), last frame {last['timings_ms']['total']:.1f} ms "
-          f"on {backend.current()}")
+    result = {"output": str(args.output), "backend": backend.current(), "frames": len(summaries),
+              "working_set_bricks": last["working_set_bricks"],
+              "visible_bricks": last["visible_bricks"], "failed_bricks": last["failed_bricks"],
+              "last_frame_ms": last["timings_ms"]["total"], "benchmark": steady}
+    if args.json:
+        print(json.dumps(result, indent=1))
+    else:
+        print(f"{args.output}: {len(summaries)} frames, {last['working_set_bricks']} bricks in the "
+              f"working set ({last['visible_bricks']} visible), last frame "
+              f"{last['timings_ms']['total']:.1f} ms on {backend.current()}")
+        if steady:
+            print(f"steady frame: median {steady['median_ms']:.2f} ms over {steady['frames']} "
+                  f"frames (min {steady['min_ms']:.2f}, max {steady['max_ms']:.2f})")
     if last["failed_bricks"]:
         print(f"lfsim: warning: {last['failed_bricks']} bricks could not be read and were drawn "
               f"from their parents' data; run 'lfsim verify {args.store}'", file=sys.stderr)
@@ -115,4 +143,23 @@ def run(args) -> None:
 
         write_json_atomic(Path(args.stats), {"backend": backend.current(), "camera": repr(camera),
                                              "renderer": repr(renderer),
-                                             "frames": summaries})
+                                             "frames": summaries, "benchmark": steady})
+
+
+def _time_frames(renderer, rays, views, t_max, n: int, tick=lambda: None) -> dict | None:
+    """``n`` frames of the unchanged view after the render, timed by the wall clock (each frame
+    ends with a device sync); median, min, max in ms. ``None`` for ``n = 0``."""
+    import time
+
+    import numpy as np
+
+    if n == 0:
+        return None
+    ms = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        renderer.frame(rays, views, t_max=t_max)
+        ms.append((time.perf_counter() - t0) * 1e3)
+        tick()
+    return {"frames": n, "median_ms": float(np.median(ms)), "min_ms": float(min(ms)),
+            "max_ms": float(max(ms)), "frame_ms": ms}

@@ -292,12 +292,15 @@ class LightFieldRenderer:
         t_max = self._t_max()
         return self._record([self.renderer.frame(self.rays, self.cut_views, t_max=t_max)])
 
-    def converge(self, *, max_frames: int = 100, timeout: float = 30.0) -> LightFieldFrame:
-        """Render frames until the cut stops changing and nothing is left to load."""
+    def converge(self, *, max_frames: int = 100, timeout: float = 30.0,
+                 on_frame=None) -> LightFieldFrame:
+        """Render frames until the cut stops changing and nothing is left to load;
+        ``on_frame(frame)`` after each (a progress bar)."""
         if max_frames < 1:
             raise LfsimError(f"max_frames {max_frames} must be >= 1")
         frames = self.renderer.converge(self.rays, self.cut_views, max_frames=max_frames,
-                                        timeout=timeout, t_max=self._t_max())
+                                        timeout=timeout, t_max=self._t_max(),
+                                        on_frame=on_frame)
         return self._record(frames)
 
     def _t_max(self):

@@ -121,8 +121,10 @@ def zone_edges(display, z_lo: float, z_hi: float, n: int = 64) -> np.ndarray:
 def viewing_zone_map(display, images, renderer, x: Sequence[float], z: Sequence[float], *,
                      height: float | None = None, resolution: tuple[int, int] = (64, 36),
                      fov_deg: float | None = None, method: str = "analytic",
-                     normalise: str = "flat", with_flip: bool = False) -> ZoneMap:
-    """Compare perceived and ideal views for every eye ``(x[j], height, z[i])``.
+                     normalise: str = "flat", with_flip: bool = False,
+                     on_eye=None) -> ZoneMap:
+    """Compare perceived and ideal views for every eye ``(x[j], height, z[i])``;
+    ``on_eye(k)`` after the metrics of eye ``k`` (a progress bar).
 
     Parameters
     ----------
@@ -157,6 +159,8 @@ def viewing_zone_map(display, images, renderer, x: Sequence[float], z: Sequence[
         m = eye_metrics(view, ideal, cam, display.screen_size, with_flip=with_flip)
         for k in scores:
             scores[k].append(m.get(k, np.nan))
+        if on_eye is not None:
+            on_eye(len(scores["psnr"]) - 1)
     shape = (zs.size, xs.size)
     lit = np.array([[_in_zone(display, xv, zv) for xv in xs] for zv in zs], bool)
     dz = 0.5 * (zs.max() - zs.min()) / max(zs.size - 1, 1)

@@ -185,11 +185,14 @@ class VolumeRenderer:
                      stale=stale)
 
     def converge(self, rays: Rays, views: list[View], *, max_frames: int = 100,
-                 timeout: float = 30.0, t_max=None) -> list[Frame]:
-        """Render frames until the cut stops changing and nothing is left to load."""
+                 timeout: float = 30.0, t_max=None, on_frame=None) -> list[Frame]:
+        """Render frames until the cut stops changing and nothing is left to load;
+        ``on_frame(frame)`` after each (a progress bar)."""
         frames = []
         for _ in range(max_frames):
             frames.append(self.frame(rays, views, t_max=t_max))
+            if on_frame is not None:
+                on_frame(frames[-1])
             stats = frames[-1].stats
             if frames[-1].settled:
                 if stats.pending == 0:
