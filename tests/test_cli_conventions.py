@@ -342,3 +342,29 @@ def test_render_convergence_ticks_the_bar_once_per_frame(neghip_store, tmp_path,
                  "16x12", "--json", "--benchmark", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert ticks.count("render") == result["frames"] and ticks.count("benchmark") == 2
+
+
+def test_observe_json_is_the_metrics_record(neghip_store, tmp_path, capsys):
+    exr = tmp_path / "v.exr"
+    assert main(["lightfield", str(neghip_store.path), "--display", "small", "-o", str(exr),
+                 "--projector-size", "8x6", "--frames", "1", "-q"]) == 0
+    assert capsys.readouterr().out == ""
+    assert main(["observe", str(exr), "--eye", "-0.1,0.1,2", "--eye-size", "16x9", "-o",
+                 str(tmp_path / "o"), "--no-flip", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert [e["eye"] for e in record["eyes"]] == [[-0.1, 0.1, 2.0]]
+    assert record == json.loads((tmp_path / "o" / "metrics.json").read_text())
+
+
+# -- deprecated Python names -----------------------------------------------------------------------
+def test_old_loader_names_still_work_and_warn():
+    from lfsim import cli
+    from lfsim.commands import lightfield
+
+    with pytest.warns(DeprecationWarning, match="TransferFunction.load"):
+        tf = cli.load_tf("ct_bone")
+    assert tf == TransferFunction.load("ct_bone") == TransferFunction.preset("ct_bone")
+    with pytest.warns(DeprecationWarning, match="Display.load"):
+        d = lightfield.load_display("small", h=0.5)
+    assert d.h == 0.5 and d.projector_count == Display.load("small").projector_count
+    assert cli.open_source and cli._size("4x3") == (4, 3) and cli._triple(float)("1,2,3")

@@ -63,6 +63,29 @@ def span(text: str):
 span.coordinates = True
 
 
+def add_mesh_option(group, where: str) -> None:
+    """``--mesh FILE[:KEY=VALUE...]``, repeatable (:func:`lfsim.display_model.meshes.parse_mesh_spec`)."""
+    group.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
+                       help=f"surface mesh (OBJ, PLY, STL, GLB, glTF) drawn {where}, repeatable; "
+                       "options frame=display|model, color=R,G,B, opacity=A, occludes=yes|no, "
+                       "scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
+
+
+def add_renderer_options(parser, lod_help: str = "level-of-detail target"):
+    """The ``renderer`` group shared by render and lightfield (RenderSettings and
+    WorkingSetSettings); returns the group for command-specific additions."""
+    g = parser.add_argument_group("renderer")
+    g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
+    g.add_argument("--voxels-per-pixel", type=float, default=1.0, help=lod_help)
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget, MiB")
+    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
+    g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless",
+                   help="how rays walk the brick tree (RenderSettings.traversal)")
+    g.add_argument("--step", type=float, default=1.0,
+                   help="sample step in voxels of the level (RenderSettings.step)")
+    return g
+
+
 # -- renamed flags -------------------------------------------------------------------------------
 class Renamed(argparse.Action):
     """``store`` under the new name; an old spelling (``deprecated=``) still works for one release

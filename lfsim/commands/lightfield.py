@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from ..errors import LfsimError
-from ._args import (add_overrides, check_output, display_from_args, display_help, renamed,
+from ._args import (add_mesh_option, add_overrides, add_renderer_options, check_output, display_from_args, display_help, renamed,
                     progress, size, spelled, tf_from_args, tf_help, triple)
 
 # a CPU light field at most this many pixels per projector by default (--projector-size says)
@@ -62,19 +62,8 @@ def add_parser(sub) -> None:
     g.add_argument("--cursor-size", type=float, default=0.06, help="cursor arm length, metres")
     g.add_argument("--overlay-depth", action="store_true",
                    help="the overlay's depth clips the volume (default: it shines through)")
-    g.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
-                   help="surface mesh (OBJ, PLY, STL, GLB, glTF) drawn in every view, repeatable; "
-                   "options frame=display|model, color=R,G,B, opacity=A, occludes=yes|no, "
-                   "scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
-    g = p.add_argument_group("renderer")
-    g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
-    g.add_argument("--voxels-per-pixel", type=float, default=1.0,
-                   help="finest-level voxels per s(z) (level-of-detail target)")
-    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget, MiB")
-    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
-    g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
-    g.add_argument("--step", type=float, default=1.0,
-                   help="sample step in voxels of the level (RenderSettings.step)")
+    add_mesh_option(g, "in every view")
+    add_renderer_options(p, "finest-level voxels per s(z) (level-of-detail target)")
     p.set_defaults(run=run)
 
 

@@ -6,8 +6,8 @@ import json
 import sys
 
 from ..errors import LfsimError
-from ._args import (add_overrides, check_output, progress, renamed, size, tf_from_args, tf_help,
-                    triple)
+from ._args import (add_mesh_option, add_overrides, add_renderer_options, check_output, progress,
+                    renamed, size, tf_from_args, tf_help, triple)
 
 
 def add_parser(sub) -> None:
@@ -32,21 +32,11 @@ def add_parser(sub) -> None:
             help="vertical field of view of the camera, degrees")
     g.add_argument("--model-size", type=float, default=1.0,
                    help="longest edge of the volume in metres")
-    p.add_argument("--mesh", action="append", default=[], metavar="FILE[:KEY=VALUE...]",
-                   help="surface mesh (OBJ, PLY, STL, GLB, glTF) drawn with the volume, "
-                   "repeatable; options frame=display|model, color=R,G,B, opacity=A, "
-                   "occludes=yes|no, scale=S, translate=X,Y,Z (lfsim.display_model.meshes)")
-    g = p.add_argument_group("renderer")
-    g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
+    add_mesh_option(p, "with the volume")
+    g = add_renderer_options(p)
     g.add_argument("--benchmark", type=int, default=0, metavar="N",
                    help="after the frames, render N more of the unchanged view and report the "
                    "median frame time (a steady frame, not a convergence frame)")
-    g.add_argument("--voxels-per-pixel", type=float, default=1.0, help="level-of-detail target")
-    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget, MiB")
-    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
-    g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless")
-    g.add_argument("--step", type=float, default=1.0,
-                   help="sample step in voxels of the level (RenderSettings.step)")
     g.add_argument("--atlas", choices=("auto", "array", "texture"), default="auto",
                    help="brick atlas layout (auto: hardware texture on CUDA, gathers on LLVM)")
     g.add_argument("--on-missing-brick", choices=("error", "parent"), default="error",
