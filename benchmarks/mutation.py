@@ -62,7 +62,8 @@ TESTS = {
             "summary_ranges_and_occupancy", "constant_bricks_are_not_divided_by",
             "downsample2_is_the_box_filter", "lossless_pyramid_matches_reference")],
     "lfsim/renderer/mimda.py": ["tests/renderer/test_mimda.py"],
-    "lfsim/display_model/resolution.py": ["tests/display_model/test_resolution.py"],
+    "lfsim/display_model/resolution.py": ["tests/display_model/test_resolution.py",
+                                          "tests/display_model/test_resolution_mutants.py"],
     "lfsim/observer/diffuser.py": ["tests/observer/test_diffuser.py"],
     "lfsim/observer/metrics.py": ["tests/observer/test_metrics.py"],
 }
