@@ -4,6 +4,13 @@ Bad input ends in a one-line ``lfsim: error: ...`` on stderr and exit status 2, 
 This module is the shell only: the parser, the error handling and the registration of the
 subcommands, each of which lives in :mod:`lfsim.commands` (``add_parser(sub)`` and a run function);
 shared argument types are in :mod:`lfsim.commands._args`.
+
+Conventions every subcommand follows (issue 14): ``-q`` (no progress bars, no report on stdout;
+``--json`` output stays), ``-v`` (lfsim's log, an error's traceback), ``--backend`` before or after
+the subcommand, defaults and units in ``--help``, coordinate lists that may start with a minus
+(``--eye -0.5,0,2``: the argv is rewritten to ``--eye=-0.5,0,2`` before argparse sees it), output
+paths checked before any work. A deprecated flag spelling prints one warning line after the run,
+not before it, so an error stays the single line a script reads.
 """
 
 from __future__ import annotations
