@@ -64,7 +64,7 @@ TESTS = {
     "lfsim/renderer/mimda.py": ["tests/renderer/test_mimda.py"],
     "lfsim/display_model/resolution.py": ["tests/display_model/test_resolution.py",
                                           "tests/display_model/test_resolution_mutants.py"],
-    "lfsim/observer/diffuser.py": ["tests/observer/test_diffuser.py"],
+    "lfsim/observer/diffuser.py": ["tests/observer/test_diffuser.py", "tests/observer/test_diffuser_mutants.py"],
     "lfsim/observer/metrics.py": ["tests/observer/test_metrics.py"],
 }
 
