@@ -14,8 +14,9 @@ import sys
 from pathlib import Path
 
 from ..errors import LfsimError
-from ._args import (add_mesh_option, add_overrides, add_renderer_options, check_output, display_from_args, display_help, renamed,
-                    progress, size, spelled, tf_from_args, tf_help, triple)
+from ._args import (add_mesh_option, add_overrides, add_renderer_options, add_scene_option,
+                    check_output, display_from_args, display_help, overrides, progress, renamed,
+                    scene_from_args, size, spelled, tf_help, triple)
 
 # a CPU light field at most this many pixels per projector by default (--projector-size says)
 CPU_PIXELS = 200 * 150
@@ -42,7 +43,8 @@ def add_parser(sub) -> None:
             help="pixels per projector image (default: the display's projector resolution on "
             f"CUDA; on the CPU scaled down to at most {CPU_PIXELS} pixels, e.g. 200x150 for "
             "800x600: 72 full-size views take minutes and gigabytes there)")
-    p.add_argument("--tf", default="moderately_opaque", help=tf_help("moderately_opaque"))
+    p.add_argument("--tf", default=None, help=tf_help("moderately_opaque"))
+    add_scene_option(p)
     add_overrides(p, "display", "tf")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--sheet", help="also write a PNG contact sheet of all views")
@@ -104,7 +106,7 @@ def _check(args) -> None:
             raise LfsimError(f"{flag} {v:g} must be > 0")
     if args.sheet_downsample < 1:
         raise LfsimError(f"--sheet-downsample {args.sheet_downsample} must be >= 1")
-    if args.overlay_depth and args.cursor is None:
+    if args.overlay_depth and args.cursor is None and args.scene is None:
         raise LfsimError("--overlay-depth needs an overlay; add --cursor X,Y,Z")
 
 
@@ -129,14 +131,19 @@ def projector_size(given, display, backend_name: str) -> tuple[int, int]:
 def resolve_placement(store, display, position=None, rotation=None, scale=None):
     """The placement the command line asks for: ``Placement.fit`` to the workspace (with the
     given rotation), then the given position and scale replace the fitted ones. ``None`` keeps
-    the default (position at the screen centre, no rotation, fitted scale)."""
+    the default (position at the screen centre, no rotation, fitted scale). The volume is first
+    turned by the store's own orientation (a patient-frame head upright, facing the viewers:
+    :func:`~lfsim.display_model.lightfield.store_orientation`); the placement states it, so the
+    render record does too and ``lfsim observe`` rebuilds the same view."""
     from ..display_model import Placement
+    from ..display_model.lightfield import store_orientation
 
     rotation = (0.0, 0.0, 0.0) if rotation is None else rotation
     fit = Placement.fit(display, tuple(store.layout.shape),
-                        tuple(store.manifest["source"]["spacing_xyz"]), rotation_deg=rotation)
+                        tuple(store.manifest["source"]["spacing_xyz"]), rotation_deg=rotation,
+                        orientation=store_orientation(store))
     return Placement(fit.position if position is None else position, fit.rotation_deg,
-                     fit.scale if scale is None else scale)
+                     fit.scale if scale is None else scale, fit.orientation)
 
 
 def run(args) -> None:
@@ -145,7 +152,6 @@ def run(args) -> None:
     from ..display_model.exr import write_lightfield
     from ..display_model.lightfield import LightFieldRenderer, parse_views
     from ..display_model.meshes import parse_mesh_spec
-    from ..display_model.overlays import Overlay, cursor
     from ..display_model.provenance import RenderRecord
     from ..renderer.raycaster import RenderSettings
     from ..renderer.working_set import WorkingSetSettings
@@ -159,19 +165,23 @@ def run(args) -> None:
     display = _with_flags(display_from_args(args), h=args.h, phi=args.phi, fov=args.display_fov,
                           fov_flag=spelled(args, "--display-fov"))
     views = None if args.views is None else parse_views(args.views, display.projector_count)
-    tf = tf_from_args(args)
+    scene = scene_from_args(args)                             # flags over the scene's keys
+    if args.overlay_depth and scene.cursor is None:
+        raise LfsimError("--overlay-depth needs an overlay; add --cursor X,Y,Z or a scene [cursor]")
+    tf = scene.transfer_function(overrides(args, "tf"))
     resolution = projector_size(args.projector_size, display, backend.current())
-    meshes = [parse_mesh_spec(spec) for spec in args.mesh]   # loaded (and checked) before rendering
+    meshes = scene.mesh_overlays() + [parse_mesh_spec(spec) for spec in args.mesh]   # checked now
     store = BrickStore(args.store)
     placement = resolve_placement(store, display, args.position, args.rotation, args.model_size)
-    overlay = None if args.cursor is None else Overlay(cursor(args.cursor, size=args.cursor_size))
-    settings = RenderSettings(step=args.step, traversal=args.traversal)
+    settings = scene.render_settings(RenderSettings(step=args.step, traversal=args.traversal))
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                             voxels_per_pixel=args.voxels_per_pixel)
     with LightFieldRenderer(store, display, tf, placement=placement, views=views,
                             resolution=resolution, settings=settings, working_set=ws,
-                            culling=not args.no_culling, overlay=overlay,
-                            overlay_depth=args.overlay_depth, meshes=meshes) as r:
+                            culling=not args.no_culling, enhancers=scene.chain(),
+                            compositor=scene.compositor_object(settings.early_termination),
+                            overlay=scene.overlay(), overlay_depth=scene.overlay_depth,
+                            meshes=meshes) as r:
         with progress(args, "light field", args.frames or None) as bar:
             if args.frames:
                 outs = []
@@ -186,15 +196,16 @@ def run(args) -> None:
     if not lf.in_view:
         print(f"lfsim: warning: the model ({placement!r}) is outside every projector's view; "
               "the images are empty (move it with --position/--scale)", file=sys.stderr)
-    overlays = None if args.cursor is None and not meshes else {   # JSON, not prose
-        "cursor": None if args.cursor is None else {"position_m": list(args.cursor),
-                                                    "size_m": args.cursor_size,
-                                                    "depth_clips_volume": args.overlay_depth},
+    c = scene.cursor
+    overlays = None if c is None and not meshes else {   # JSON, not prose
+        "cursor": None if c is None else {"position_m": list(c["position"]), "size_m": c["size"],
+                                          "depth_clips_volume": c["depth_clips_volume"]},
         "meshes": [mesh.to_dict() for mesh in meshes]}
     record = RenderRecord.of(store, placement, tf, settings, ws, culling=not args.no_culling,
-                             frames=len(lf.frames), overlay=overlays)
+                             frames=len(lf.frames), overlay=overlays, scene=scene.record(tf))
     write_lightfield(args.output, lf.images, display, lf.views, render=record,
-                     extra={"backend": backend.current(), "tf_spec": args.tf},
+                     extra={"backend": backend.current(),
+                            "tf_spec": scene.tf if isinstance(scene.tf, str) else tf.name},
                      dtype="float16" if args.half else "float32")
     if args.sheet:
         save_png(args.sheet, contact_sheet(lf.images, views=lf.views,

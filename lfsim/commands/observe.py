@@ -35,8 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import LfsimError
-from ._args import (add_overrides, display_from_args, display_help, progress, renamed, size, span,
-                    spelled, tf_from_args, tf_help, triple)
+from ._args import (add_overrides, add_scene_option, display_from_args, display_help, overrides,
+                    progress, renamed, scene_from_args, size, span, spelled, tf_from_args,
+                    tf_help, triple)
 
 
 def add_parser(sub) -> None:
@@ -49,10 +50,12 @@ def add_parser(sub) -> None:
     p.add_argument("--display", help=display_help() + " (default: the EXR's)")
     p.add_argument("--tf", default=None,
                    help=tf_help(None) + " (default: the EXR's, else moderately_opaque)")
+    add_scene_option(p)
     add_overrides(p, "display", "tf")
     p.add_argument("--json", action="store_true", help="print the metrics record as JSON")
     p.add_argument("--override", action="store_true",
-                   help="let --display/--tf/--position/--rotation/--model-size/--store replace what "
+                   help="let --display/--tf/--scene/--position/--rotation/--model-size/--store "
+                   "replace what "
                    "the EXR's header says (default: a contradiction is an error)")
     p.add_argument("--eye", type=triple(float), action="append", required=True,
                    help="X,Y,Z eye position in metres (z > 0, in front of the screen); repeatable")
@@ -103,7 +106,8 @@ _VIDEO = ".eyes.mp4"       # --video in the stage folder
 class Inputs:
     """What the run works from: light-field images ``(N, H, W, 4)`` (None: render them here),
     display, placement, transfer function, store (None: no ideal views), the EXR's
-    :class:`RenderRecord` (None: no EXR) and the overrides taken (messages)."""
+    :class:`RenderRecord` (None: no EXR), the scene (compositor, enhancers, meshes of the ideal
+    view: the EXR's, else ``--scene``) and the overrides taken (messages)."""
 
     images: np.ndarray | None = None
     display: object = None
@@ -111,13 +115,13 @@ class Inputs:
     tf: object = None
     store: object = None
     record: object = None
+    scene: object = None
     overrides: list[str] = field(default_factory=list)
 
 
 def _read_inputs(args) -> Inputs:
     """Everything from the EXR header and the flags, contradictions settled (module docstring)."""
     from ..display_model.exr import read_lightfield, read_render_record
-    from ..renderer.transfer_function import TransferFunction
     from ..store.reader import BrickStore
     from .lightfield import resolve_placement
 
@@ -128,7 +132,8 @@ def _read_inputs(args) -> Inputs:
     if args.lightfield is None:
         if args.store is None or args.display is None:
             raise LfsimError("give a light-field EXR, or --store and --display to render one")
-        inp.display, inp.tf = given_display, given_tf or TransferFunction.load("moderately_opaque")
+        inp.scene = scene_from_args(args)                    # flags over the scene's keys
+        inp.display, inp.tf = given_display, inp.scene.transfer_function(overrides(args, "tf"))
         inp.placement = resolve_placement(inp.store, inp.display, args.position, args.rotation,
                                           args.model_size)
         return inp
@@ -144,7 +149,7 @@ def _read_inputs(args) -> Inputs:
                          f"contradicts the EXR's images of {inp.images.shape[2]}x"
                          f"{inp.images.shape[1]}; omit it (it sizes light fields rendered here)")
     if inp.store is None:
-        for flag, v in (("--tf", args.tf), ("--position", args.position),
+        for flag, v in (("--tf", args.tf), ("--scene", args.scene), ("--position", args.position),
                         ("--rotation", args.rotation),
                         (spelled(args, "--model-size"), args.model_size)):
             if v is not None:
@@ -158,6 +163,9 @@ def _read_inputs(args) -> Inputs:
                        f"the store the light field was rendered from ({rec.store_path}, digest "
                        f"{rec.store_digest[:12]}...)", "--store")
     inp.tf = _settle(args, "--tf", args.tf, given_tf, rec.tf, _tf_difference, inp)
+    given_scene = None if args.scene is None else scene_from_args(args)
+    inp.scene = _settle(args, "--scene", args.scene, given_scene, rec.scene(), _scene_difference,
+                        inp)
     inp.placement = _settle_placement(args, rec.placement, inp)
     return inp
 
@@ -207,6 +215,15 @@ def _tf_difference(given, recorded):
             "with other control points")
 
 
+def _scene_difference(given, recorded):
+    """The first scene key (the TF aside: --tf settles it) on which the two differ, or None."""
+    a, b = _flat(given.to_dict()), _flat(recorded.to_dict())
+    keys = [k for k in sorted(set(a) | set(b)) if not k.startswith("tf") and a.get(k) != b.get(k)]
+    if not keys:
+        return None
+    return f"{keys[0]} = {a.get(keys[0])!r}", f"scene {keys[0]} = {b.get(keys[0])!r}"
+
+
 def _settle_placement(args, recorded, inp):
     from ..display_model import Placement
 
@@ -222,7 +239,8 @@ def _settle_placement(args, recorded, inp):
             _contradiction(args, inp, f"{flag} {_fmt(v)} contradicts {args.lightfield}'s header "
                            f"(placement {key} {_fmt(values[key])})", flag)
             values[key] = v
-    return Placement(**values)
+    # the recorded turn of the volume (None in a record from before it was recorded: the store's)
+    return Placement(**values, orientation=recorded.orientation)
 
 
 def _fmt(v) -> str:
@@ -376,22 +394,28 @@ def _observe(args, eyes, out: Path) -> dict:
     try:
         if inp.store is not None:
             rec = inp.record
-            settings = rec.render_settings() if rec else RenderSettings()
+            scene = inp.scene
+            settings = rec.render_settings() if rec else scene.render_settings(RenderSettings())
             ws = rec.working_set() if rec else WorkingSetSettings()
             culling = rec.culling if rec else True
             size = (projector_size(args.projector_size, display, backend.current())
                     if images is None else tuple(images.shape[2:0:-1]))
             lf_renderer = LightFieldRenderer(inp.store, display, inp.tf, placement=inp.placement,
                                              resolution=size, settings=settings, working_set=ws,
-                                             culling=culling)
+                                             culling=culling, enhancers=scene.chain(),
+                                             compositor=scene.compositor_object(
+                                                 settings.early_termination),
+                                             meshes=() if rec else scene.mesh_overlays())
             from ..display_model.meshes import meshes_from_record
-            meshes = meshes_from_record(rec, inp.placement)     # as the light field drew them
+            # as the light field drew them: the EXR's, or the scene's when rendered here
+            meshes = meshes_from_record(rec, inp.placement) if rec else lf_renderer.meshes
             if images is None:
                 with progress(args, "light field") as bar:
                     lf = lf_renderer.converge(on_frame=lambda f: bar.update())
                 images = lf.images
                 rec = RenderRecord.of(inp.store, inp.placement, inp.tf, settings, ws,
-                                      culling=culling, frames=len(lf.frames))
+                                      culling=culling, frames=len(lf.frames),
+                                      scene=scene.record(inp.tf))
                 write_lightfield(out / "lightfield.exr", images, display, lf.views, render=rec,
                                  extra={"backend": backend.current()})
                 record["lightfield"] = str(Path(args.output) / "lightfield.exr")
@@ -399,7 +423,7 @@ def _observe(args, eyes, out: Path) -> dict:
                                  "content_digest": inp.store.manifest["content_digest"]},
                           placement=inp.placement.to_dict(), tf=inp.tf.to_dict(),
                           renderer={"settings": asdict(settings), "working_set": asdict(ws),
-                                    "culling": culling})
+                                    "culling": culling, "scene": scene.record(inp.tf)})
         seen = perceived_views(display, images, cams, method=args.method,
                                normalise=args.normalise, spp=args.spp)
         video = []

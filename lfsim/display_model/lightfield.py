@@ -78,17 +78,41 @@ def display_footprint(display: Display, lod: str = "isotropic") -> Footprint:
     return Footprint(display.pixel_size, 2.0 * math.tan(display.phi / 2.0), "screen", vertical)
 
 
+def store_orientation(store: BrickStore) -> np.ndarray:
+    """The volume's own turn ``O`` (3x3) for a store: a patient-frame (RAS) volume upright and
+    seen from the front by viewers at +z, else the file's own frame (identity for most files) --
+    the turn ``lfsim render`` gives its default view (:func:`lfsim.renderer.camera.view_rotation`),
+    so the desktop picture and the display's agree."""
+    from ..renderer.camera import view_rotation
+
+    source = store.manifest["source"]
+    return view_rotation(source.get("orientation"), source.get("space"))
+
+
+def for_store(placement: Placement, store: BrickStore) -> Placement:
+    """``placement`` with the store's own turn filled in where it has none (``orientation``
+    ``None``); a placement that states one (a render record's) keeps it."""
+    if placement.orientation is not None:
+        return placement
+    return placement.with_orientation(store_orientation(store))
+
+
 def placement_geometry(store: BrickStore, placement: Placement) -> VolumeGeometry:
-    """Where ``placement`` puts the store's volume in display metres (the renderer's world)."""
+    """Where ``placement`` puts the store's volume in display metres (the renderer's world); the
+    one place a light-field placement becomes a geometry, so the store's orientation is applied
+    here (:func:`for_store`) for every path (lightfield, display show, observe, study,
+    sequence)."""
     shape = tuple(store.layout.shape)
     spacing = tuple(store.manifest["source"]["spacing_xyz"])
-    return VolumeGeometry(shape, placement.index_to_display(shape, spacing))
+    return VolumeGeometry(shape, for_store(placement, store).index_to_display(shape, spacing))
 
 
 def default_placement(store: BrickStore, display: Display) -> Placement:
-    """The largest centred placement that fits the display's workspace (:meth:`Placement.fit`)."""
+    """The largest centred placement that fits the display's workspace (:meth:`Placement.fit`),
+    the volume turned by its own orientation (:func:`store_orientation`)."""
     return Placement.fit(display, tuple(store.layout.shape),
-                         tuple(store.manifest["source"]["spacing_xyz"]))
+                         tuple(store.manifest["source"]["spacing_xyz"]),
+                         orientation=store_orientation(store))
 
 
 def parse_views(text: str, count: int) -> list[int]:
@@ -186,6 +210,7 @@ class LightFieldRenderer:
     settings : ray-caster settings. working_set : cache / loader settings; its
         ``voxels_per_pixel`` scales ``s(z)`` (1: one finest-level voxel per ``s(z)``).
     culling : refine only what the last frame saw. enhancers : the ray caster's enhancer chain.
+    compositor : the ray caster's compositor (default front-to-back; :class:`~lfsim.renderer.mimda.MImDA`).
     overlay : an :class:`~.overlays.Overlay` drawn over every view (default none).
     overlay_depth : the overlay's depth clips the volume rays (default: it shines through).
     meshes : :class:`~.meshes.MeshOverlay` surfaces (or a :class:`~.meshes.MeshSet`), traced along
@@ -200,14 +225,15 @@ class LightFieldRenderer:
                  placement: Placement | None = None, views=None, resolution=None,
                  settings: RenderSettings = RenderSettings(),
                  working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
-                 enhancers=(), overlay: Overlay | None = None, overlay_depth: bool = False,
-                 meshes=(), module=None, lod: str = "isotropic"):
+                 enhancers=(), compositor=None, overlay: Overlay | None = None,
+                 overlay_depth: bool = False, meshes=(), module=None, lod: str = "isotropic"):
         if not isinstance(display, Display):
             raise LfsimError(f"display must be a Display (got {type(display).__name__})")
         self.store = store if isinstance(store, BrickStore) else BrickStore(store)
         self.display = display
         self.module = module or backend.array_module()
-        self.placement = placement or default_placement(self.store, display)
+        self.placement = (default_placement(self.store, display) if placement is None
+                          else for_store(placement, self.store))
         self.batch: RayBatch = generate_rays(display, views, resolution=_resolution(resolution),
                                              module=self.module)
         self.views = (list(range(display.projector_count)) if views is None
@@ -219,7 +245,8 @@ class LightFieldRenderer:
         self.cut_views = [View(self.footprint)]
         self.renderer = VolumeRenderer(self.store, tf, placement_geometry(self.store, self.placement),
                                        settings=settings, working_set=working_set, culling=culling,
-                                       enhancers=enhancers, module=self.module)
+                                       enhancers=enhancers, compositor=compositor,
+                                       module=self.module)
         self.overlay, self.overlay_depth = overlay, bool(overlay_depth)
         self._overlay_hits, self.overlay_ms = None, 0.0
         self.meshes, self._mesh_hits = mesh_set(meshes, self.placement), None
@@ -248,7 +275,12 @@ class LightFieldRenderer:
 
     # -- changes between frames ----------------------------------------------------------
     def set_placement(self, placement: Placement) -> None:
-        """Move the model (takes effect on the next frame; the cut follows)."""
+        """Move the model (takes effect on the next frame; the cut follows). The store's
+        orientation is filled in (:func:`for_store`); the same placement again changes nothing
+        (the recorded kernels stay)."""
+        placement = for_store(placement, self.store)
+        if placement == self.placement:
+            return
         self.placement = placement
         self.renderer.set_geometry(placement_geometry(self.store, placement))
         if self.meshes and any(m.frame == "model" for m in self.meshes.meshes):
