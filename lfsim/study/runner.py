@@ -2,12 +2,14 @@
 
 The run, as a list of stages::
 
+    DIR/volume.zarr: built from the study's source volume first (a store study skips this)
+    a Dask client: a LocalCluster of processes (one thread each) or --scheduler ADDRESS,
+        started in a thread while the parent writes the template
     DIR/results.zarr: the whole Dataset written once as a template (NaN, done = False), or,
         with resume, opened and checked (same study digest) and its done mask read
-    DIR/volume.zarr: built from the study's source volume first (a store study skips this)
-    a Dask client: a LocalCluster of processes (one thread each) or --scheduler ADDRESS
-    one task per unfinished configuration (tasks.run_task) ──► as each finishes, in the parent:
-        region write of its values (ds.to_zarr(region=...)), then of its done flag
+    one task per unfinished configuration (tasks.run_task) ──► as tasks finish, in the parent:
+        their values written into their chunks (zarr, no xarray round trip), then their done
+        flags (the tasks that finished together in one write)
     the final Dataset ──► DIR/results.csv, and the report (if lfsim.study.report imports)
 
 Resume: only the parent writes, one task's region at a time, and a task's ``done`` flag is
@@ -100,30 +102,38 @@ def _encoding(ds, cdims) -> dict:
 
 
 # -- the region write --------------------------------------------------------------------------
-def write_result(path: Path, spec, result) -> None:
-    """Write one task's values into its region of the store, then its done flag."""
-    import xarray as xr
+def write_results(path: Path, spec, results) -> None:
+    """Write finished tasks' values into their regions of the store, then their done flags.
 
-    cdims, shape = config_dims(spec), spec.shape
-    idx = np.unravel_index(result.index, shape) if shape else ()
-    region = {d: slice(int(i), int(i) + 1) for d, i in zip(cdims, idx)}
-    one = (1,) * len(cdims)
-    n_obs, n_eye = len(spec.observers), len(spec.observers.eye_labels)
-    per_dims = {"eye": ("observer", "eye"), "observer": ("observer",), "config": ()}
-    data = {}
-    for name, per in spec.outputs().items():
-        v = np.asarray(result.values[name], np.float64)
-        data[name] = (cdims + per_dims[per], v.reshape(one + v.shape))
-    data["frames"] = (cdims, np.full(one, result.frames, np.int64))
-    data["render_seconds"] = (cdims, np.full(one, result.render_seconds))
-    data["task_seconds"] = (cdims, np.full(one, result.task_seconds))
-    full = {"observer": slice(0, n_obs), "eye": slice(0, n_eye)}
-    if not cdims:               # one configuration (no sweep): its task owns every array
-        xr.Dataset(data).to_zarr(path, mode="r+")
-        xr.Dataset({"done": ((), np.ones((), bool))}).to_zarr(path, mode="r+")
-        return
-    xr.Dataset(data).to_zarr(path, region={**region, **full}, mode="r+")
-    xr.Dataset({"done": (cdims, np.ones(one, bool))}).to_zarr(path, region=region, mode="r+")
+    Written straight into the Zarr arrays the template laid out (one chunk per configuration,
+    :func:`_encoding`), so a task's write touches only its own chunks and needs no xarray
+    round trip; every array keeps its shape, so the consolidated metadata stays right. An
+    output's array spans ``(*config, observer, eye)``, ``(*config, observer)`` or ``config``
+    alone (its ``per``): the task's value fills everything after the configuration index, which
+    is ``()`` in a study without a sweep. Several results are written in one call (what
+    finished together): all values first, then all done flags, so a kill in between leaves
+    those configurations not done.
+    """
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r+", zarr_format=ZARR_FORMAT)
+    shape = spec.shape
+    index = {r.index: (np.unravel_index(r.index, shape) if shape else ()) for r in results}
+    for r in results:
+        idx = tuple(int(i) for i in index[r.index])
+        for name in spec.outputs():
+            group[name][idx] = np.asarray(r.values[name], np.float64)
+        group["frames"][idx] = r.frames
+        group["render_seconds"][idx] = r.render_seconds
+        group["task_seconds"][idx] = r.task_seconds
+    done = group["done"]
+    for r in results:
+        done[tuple(int(i) for i in index[r.index])] = True
+
+
+def write_result(path: Path, spec, result) -> None:
+    """One task's values, then its done flag (:func:`write_results` of one result)."""
+    write_results(path, spec, [result])
 
 
 def read_done(path: Path) -> np.ndarray:
@@ -156,34 +166,37 @@ def run_study(spec, out_dir, *, scheduler: str | None = None, workers: int | Non
     import xarray as xr
 
     from .. import backend
-    from .._atomic import temp_sibling
 
     out = Path(out_dir)
     path = out / RESULTS
     backend_name = backend.current()
+    _check_client_args(scheduler, workers)
     _check_output(out, path, spec, resume)
     out.mkdir(exist_ok=True)
     _copy_study(spec, out)
     spec = _ensure_store(spec, out)
-    if not path.exists():
-        from ..store.reader import BrickStore
-
-        digest = BrickStore(spec.store).manifest["content_digest"]
-        ds = template(spec, backend_name, digest)
-        tmp = temp_sibling(path)              # whole or absent: a kill here leaves no store
-        try:
-            ds.to_zarr(tmp, mode="w", encoding=_encoding(ds, config_dims(spec)),
-                       zarr_format=ZARR_FORMAT)
-            os.replace(tmp, path)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-    done = read_done(path)
-    pending = [int(k) for k in np.flatnonzero(~done)]
-    if max_tasks is not None:
-        pending = pending[:max(0, int(max_tasks))]
-    if pending:
-        _schedule(spec, path, pending, int(done.sum()), done.size, backend_name, scheduler,
-                  workers, progress)
+    starting = None                 # the Dask client, started in a thread (_start_client)
+    try:
+        if not path.exists():
+            if max_tasks is None or max_tasks > 0:
+                starting = _start_client(scheduler, workers, backend_name)
+            _write_template(path, spec, backend_name)
+        done = read_done(path)
+        pending = [int(k) for k in np.flatnonzero(~done)]
+        if max_tasks is not None:
+            pending = pending[:max(0, int(max_tasks))]
+        if pending:
+            if starting is None:
+                starting = _start_client(scheduler, workers, backend_name)
+            client, _ = starting.result()
+            _schedule(spec, path, pending, int(done.sum()), done.size, backend_name, client,
+                      progress)
+    finally:
+        if starting is not None and starting.exception() is None:
+            client, cluster = starting.result()
+            client.close()
+            if cluster is not None:
+                cluster.close()
     with xr.open_zarr(path) as stored:
         ds = stored.load()
     if bool(ds["done"].all()):
@@ -248,39 +261,61 @@ def _complete_store(path: Path) -> bool:
     return True
 
 
-def _schedule(spec, path, pending, n_done, n_total, backend_name, scheduler, workers,
-              progress) -> None:
-    from distributed import Client, as_completed
+def _write_template(path: Path, spec, backend_name: str) -> None:
+    """The empty store (:func:`template`), whole or absent: a kill here leaves no store."""
+    from .._atomic import temp_sibling
+    from ..store.reader import BrickStore
+
+    digest = BrickStore(spec.store).manifest["content_digest"]
+    ds = template(spec, backend_name, digest)
+    tmp = temp_sibling(path)
+    try:
+        ds.to_zarr(tmp, mode="w", encoding=_encoding(ds, config_dims(spec)),
+                   zarr_format=ZARR_FORMAT)
+        os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _schedule(spec, path, pending, n_done, n_total, backend_name, client, progress) -> None:
+    """Submit ``pending`` (flat configuration indices) to ``client``; write results as they
+    come, those that finished together in one write."""
+    from distributed import as_completed
     from tqdm import tqdm
 
-    from .tasks import run_task
+    from .tasks import close_renderers, run_task
 
-    client, cluster = _client(scheduler, workers, backend_name)
+    if progress:
+        _print_dashboard(client)
+    spec_f = client.scatter(spec, broadcast=True)
+    tag = spec.digest[:10]
+    futures = [client.submit(run_task, spec_f, k, backend_name, key=f"lfsim-study-{tag}-{k}",
+                             pure=False) for k in pending]
+    bar = tqdm(total=n_total, initial=n_done, unit="config", file=sys.stderr,
+               disable=not progress, desc=spec.name)
     try:
-        if progress:
-            _print_dashboard(client)
-        spec_f = client.scatter(spec, broadcast=True)
-        tag = spec.digest[:10]
-        futures = [client.submit(run_task, spec_f, k, backend_name, key=f"lfsim-study-{tag}-{k}",
-                                 pure=False) for k in pending]
-        bar = tqdm(total=n_total, initial=n_done, unit="config", file=sys.stderr,
-                   disable=not progress, desc=spec.name)
-        try:
-            for fut in as_completed(futures):
-                result = fut.result()             # a task's error stops the run (done stays)
-                write_result(path, spec, result)
-                bar.update(1)
-        finally:
-            bar.close()
-            for f in futures:
-                f.cancel()
-        from .tasks import close_renderers        # end the workers' loader threads
-
-        client.run(close_renderers)
+        for batch in as_completed(futures).batches():   # what finished together
+            results = [f.result() for f in batch]   # a task's error stops the run (done stays)
+            write_results(path, spec, results)
+            bar.update(len(results))
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        bar.close()
+        for f in futures:
+            f.cancel()
+    client.run(close_renderers)                     # end the workers' loader threads
+
+
+def _start_client(scheduler, workers, backend_name):
+    """:func:`_client` started in a thread: a LocalCluster takes a second or more to spawn and
+    import its workers, time the parent spends writing the empty store. Returns a
+    ``concurrent.futures.Future`` of ``(client, cluster)``."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(1, thread_name_prefix="lfsim-study-client")
+    try:
+        return pool.submit(_client, scheduler, workers, backend_name)
+    finally:
+        pool.shutdown(wait=False)
 
 
 def _print_dashboard(client) -> None:
@@ -294,21 +329,26 @@ def _print_dashboard(client) -> None:
           file=sys.stderr)
 
 
+def _check_client_args(scheduler, workers) -> None:
+    """The cluster options, checked before DIR is touched."""
+    if scheduler is not None and workers is not None:
+        raise LfsimError("--workers sizes a local cluster; with --scheduler the cluster "
+                         "has its own workers (drop --workers)")
+    if workers is not None and workers < 0:
+        raise LfsimError(f"--workers {workers} must be >= 0 (0: one worker thread in this "
+                         "process)")
+
+
 def _client(scheduler, workers, backend_name):
     """A Dask client: to ``scheduler``, or to a new LocalCluster of ``workers`` processes."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        if workers is not None:
-            raise LfsimError("--workers sizes a local cluster; with --scheduler the cluster "
-                             "has its own workers (drop --workers)")
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as e:
             raise LfsimError(f"--scheduler {scheduler}: cannot connect ({e})") from None
     n = workers if workers is not None else (1 if backend_name == "cuda" else os.cpu_count() or 1)
-    if n < 0:
-        raise LfsimError(f"--workers {n} must be >= 0 (0: one worker thread in this process)")
     if n == 0:              # in-process: tests and debugging (kernels compiled once, here)
         cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                                dashboard_address=":0", silence_logs=logging.CRITICAL)
