@@ -115,7 +115,54 @@ class BrickSampler:
 
     def gradient(self, b: Brick, p):
         """∇s (source units per level-0 voxel), central differences with h = 1 voxel of the
-        brick's level."""
+        brick's level: :meth:`gradient_shared` on a flat array atlas, else
+        :meth:`gradient_reference`."""
+        if type(self.atlas) is BrickAtlas:
+            return self.gradient_shared(b, p)
+        return self.gradient_reference(b, p)
+
+    def gradient_shared(self, b: Brick, p):
+        """:meth:`gradient_reference` from 32 voxel reads instead of 48 (flat array atlas).
+
+        The six trilinear lookups at ``q ± e_a`` read 8 voxels each, but together only the 32
+        voxels of a 4×4×4 block around ``q`` that lie in one of the three 4×2×2 "bars" (the
+        2×2×2 core is in all three): with ``i = ⌊q − ½⌋`` and ``f = q − ½ − i``, the lookup at
+        ``q + e_x`` is the trilinear blend with weights ``f`` of the voxels ``i + (1..2, 0..1,
+        0..1)``, the one at ``q − e_x`` of ``i + (−1..0, 0..1, 0..1)``, and so on. Each voxel is
+        gathered once and the six blends are summed in :meth:`~.atlas.BrickAtlas.sample_at`'s
+        order. Equal to the reference up to float rounding of ``f`` (``q ± 1`` is rounded there)
+        wherever ``q`` is at least 1.5 voxels inside the padded brick, i.e. everywhere a leaf
+        or its parent is sampled with an apron of ≥ 2; nearer the edge the block is clamped
+        inside the brick (the reference clamps each lookup instead).
+        """
+        m, P, data = self.m, self.atlas.padded, self.atlas.data
+        q = dr.fma(p, b.inv_size, -b.origin) - 0.5
+        i = dr.clip(m.Array3i(dr.floor(q)), 1, P - 3)
+        f = dr.clip(q - m.Array3f(i), 0.0, 1.0)
+        corner = b.where + m.UInt32(((i.z - 1) * P + (i.y - 1)) * P + (i.x - 1))
+        voxels = {}
+
+        def voxel(x, y, z):                    # offsets 0..3 from the block's corner i − 1
+            if (x, y, z) not in voxels:
+                voxels[x, y, z] = m.Float(dr.gather(m.UInt8, data, corner + (z * P + y) * P + x))
+            return voxels[x, y, z]
+
+        def lookup(ox, oy, oz):               # trilinear at q + (ox, oy, oz), ox etc. in −1, 0, 1
+            out = m.Float(0)
+            for dz in (0, 1):
+                wz = f.z if dz else 1.0 - f.z
+                for dy in (0, 1):
+                    wy = f.y if dy else 1.0 - f.y
+                    z, y, x = 1 + oz + dz, 1 + oy + dy, 1 + ox
+                    out += wz * wy * dr.lerp(voxel(x, y, z), voxel(x + 1, y, z), f.x)
+            return out
+
+        diff = [lookup(*e) - lookup(*(-v for v in e)) for e in ((1, 0, 0), (0, 1, 0), (0, 0, 1))]
+        return m.Array3f(*diff) * (0.5 * b.scale * b.inv_size)
+
+    def gradient_reference(self, b: Brick, p):
+        """Central differences from six :meth:`~.atlas.BrickAtlas.sample_at` lookups (any
+        atlas)."""
         m = self.m
         q = dr.fma(p, b.inv_size, -b.origin)
         axes = (m.Array3f(1, 0, 0), m.Array3f(0, 1, 0), m.Array3f(0, 0, 1))
