@@ -103,7 +103,7 @@ def loop(toml: Path) -> int:
     """The study's task body, serially, renderer reused."""
     from lfsim import backend
     from lfsim.study import load_study
-    from lfsim.study.tasks import close_renderers, run_task
+    from lfsim.study import close_renderers, run_task
 
     name = backend.select()
     spec = load_study(toml)

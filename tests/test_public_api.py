@@ -28,16 +28,13 @@ STAGES = ("lfsim.volume", "lfsim.store", "lfsim.renderer", "lfsim.renderer.enhan
 
 #: known exceptions, ``(script, imported module)``; each says why and goes when its stage grows
 #: the name. The study package is being written by others (issue 12: listed for the lead).
-ALLOWED = {
-    ("benchmarks/study.py", "lfsim.study.tasks"),   # run_task/close_renderers: a worker's loop,
-                                                    # timed without Dask; not in lfsim.study yet
-}
+ALLOWED: set = set()
 
 #: work in progress when the scan was written (issue 12, listed for the lead): a script not yet
 #: scanned, and names of the new stages still without a docstring. Remove entries as they land;
 #: a gap not listed here fails.
 PENDING_SCRIPTS = {"benchmarks/cluster.py"}          # being written; lfsim.cluster's face too
-PENDING_DOCS = {"lfsim.study": {"metric_names"}, "lfsim.sequence": {"parse_sequence"}}
+PENDING_DOCS: dict = {}
 
 
 def stage_of(module: str) -> str | None:

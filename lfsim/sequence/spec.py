@@ -152,6 +152,11 @@ def load_sequence(path, *, store=None) -> SequenceSpec:
 
 
 def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> SequenceSpec:
+    """Validate a sequence document already read from TOML (:func:`load_sequence` without the
+    file): ``doc`` is the parsed table, ``path`` the file it came from (relative paths in it
+    resolve against its folder, and messages name it; default: the current folder, named
+    "sequence"), ``store`` overrides its ``store`` key. Bad input: a one-line
+    :class:`~lfsim.errors.LfsimError` naming the key."""
     from ..renderer.raycaster import RenderSettings
     from ..renderer.reconstruction import ReconstructionSettings
     from ..renderer.working_set import WorkingSetSettings

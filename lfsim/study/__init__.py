@@ -168,7 +168,7 @@ skips the report hook.
 from .metrics import MetricContext, Metric, metric_names, register_metric
 
 __all__ = ["MetricContext", "Metric", "metric_names", "register_metric", "StudySpec",
-           "load_study", "run_study"]
+           "load_study", "run_study", "run_task", "close_renderers"]
 
 
 def __getattr__(name):
@@ -179,4 +179,7 @@ def __getattr__(name):
     if name == "run_study":
         from . import runner
         return runner.run_study
+    if name in ("run_task", "close_renderers"):    # one task without Dask (benchmarks, debugging)
+        from . import tasks
+        return getattr(tasks, name)
     raise AttributeError(name)

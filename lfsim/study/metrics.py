@@ -93,6 +93,8 @@ def get_metric(name: str) -> Metric:
 
 
 def metric_names() -> list[str]:
+    """The registered metric names, sorted: the built-ins and every plug-in imported so far
+    (what a study's ``metrics`` may list)."""
     return sorted(_REGISTRY)
 
 
