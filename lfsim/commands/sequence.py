@@ -25,6 +25,8 @@ def add_parser(sub) -> None:
     p.add_argument("--frames", action="store_true", default=None,
                    help="also write DIR/frames/NNNNN.png (as save_frames = true)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary (DIR/stats.json, with the output paths) as JSON")
     p.set_defaults(run=run)
 
 
@@ -35,6 +37,11 @@ def run(args) -> int:
     spec = load_sequence(args.sequence, store=args.store)
     summary = run_sequence(spec, Path(args.output), video=args.video, save_frames=args.frames,
                            progress=not args.no_progress)
+    if args.json:
+        import json
+
+        print(json.dumps({"output": str(args.output), "video": args.video, **summary}, indent=1))
+        return 0
     fps = summary["fps_frame_to_frame"]
     print(f"{args.output}: {summary['frames']} frames, {fps} fps frame to frame "
           f"(median {summary['median_frame_ms']} ms){', ' + args.video if args.video else ''}")

@@ -24,6 +24,8 @@ job's environment, e.g. ``job_script_prologue=["export LFSIM_BACKEND=cuda"]``).
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -54,6 +56,9 @@ def add_parser(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-report", action="store_true",
                    help="skip the report (plots, HTML); results.zarr/.csv are written")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary record as JSON (configurations done, sizes, files, "
+                   "with --check each check's result)")
     p.set_defaults(run=run)
 
 
@@ -82,17 +87,29 @@ def run(args) -> int:
                    resume=args.resume, max_tasks=args.max_tasks, progress=not args.no_progress,
                    report=not args.no_report)
     done, total = int(ds["done"].sum()), int(ds["done"].size)
-    if done < total:
+    record = {"study": str(args.study), "name": spec.name, "output": str(out),
+              "configurations": total, "done": done, "complete": done == total,
+              "observers": int(ds.sizes["observer"]), "eyes": int(ds.sizes["eye"]),
+              "results": {"zarr": str(out / "results.zarr"), "csv": str(out / "results.csv")},
+              "checks": None}
+    results = evaluate_checks(ds, spec) if args.check and done == total else None
+    if results is not None:
+        write_junit(junit, spec.name, results)
+        record["checks"] = {"passed": all(r.passed for r in results),
+                            "summary": summary(results), "junit": str(junit),
+                            "cases": [dataclasses.asdict(r) for r in results]}
+    if args.json:
+        print(json.dumps(record, indent=1))
+    elif done < total:
         print(f"{out}: {done} of {total} configurations done; finish with "
               f"'lfsim study {args.study} -o {out} --resume'")
+    else:
+        print(f"{out}: {total} configurations x {record['observers']} observers x "
+              f"{record['eyes']} eye(s): results.zarr, results.csv")
+    if results is None:
         return 0
-    print(f"{out}: {total} configurations x {ds.sizes['observer']} observers x "
-          f"{ds.sizes['eye']} eye(s): results.zarr, results.csv")
-    if not args.check:
-        return 0
-    results = evaluate_checks(ds, spec)
-    write_junit(junit, spec.name, results)
-    line = summary(results)
-    failed = any(not r.passed for r in results)
-    print(f"{'FAIL' if failed else 'PASS'}: {line} ({junit})", file=sys.stderr if failed else sys.stdout)
+    failed = not record["checks"]["passed"]
+    if not args.json or failed:      # --json: stdout holds the record only; a failure on stderr
+        print(f"{'FAIL' if failed else 'PASS'}: {record['checks']['summary']} ({junit})",
+              file=sys.stderr if failed else sys.stdout)
     return 1 if failed else 0

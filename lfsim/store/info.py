@@ -33,6 +33,10 @@ def _summary(store: BrickStore) -> dict:
     return {
         "store": str(store.path),
         "source": m["source"],
+        "unit": m["source"].get("unit"),
+        "space": m["source"].get("space"),
+        "orientation": m["source"].get("orientation"),
+        "axes": axis_codes(m["source"].get("orientation"), m["source"].get("space")),
         "value_range": m["value_range"],
         "layout": {k: m["layout"][k] for k in ("brick", "apron", "levels")},
         "levels": m["levels"],
@@ -53,6 +57,25 @@ def _summary(store: BrickStore) -> dict:
     }
 
 
+def axis_codes(orientation, space) -> str:
+    """Where the array axes x, y, z point, one letter each: the patient direction in a ``'RAS'``
+    space (``R``/``L``, ``A``/``P``, ``S``/``I``, nibabel's ``aff2axcodes`` convention), else the
+    nearest axis of the file's own world (``+x``..``-z``); columns of ``orientation`` are the
+    axes' world directions (:mod:`lfsim.volume.orientation`), identity when unknown."""
+    import numpy as np
+
+    d = np.eye(3) if orientation is None else np.asarray(orientation, float).reshape(3, 3)
+    codes = []
+    for col in d.T:
+        row = int(np.argmax(np.abs(col)))
+        positive = col[row] > 0
+        if space == "RAS":
+            codes.append("RAS"[row] if positive else "LPI"[row])
+        else:
+            codes.append(("+" if positive else "-") + "xyz"[row])
+    return ("" if space == "RAS" else ",").join(codes)
+
+
 def format_summary(s: dict) -> str:
     """Human-readable form of :func:`store_summary`."""
     src = s["source"]
@@ -63,6 +86,10 @@ def format_summary(s: dict) -> str:
         f"source     {src['name']} ({src['type']}), {x}x{y}x{z} {src['dtype']}, "
         f"spacing {tuple(src['spacing_xyz'])} {src.get('unit') or '(unit unknown)'}, "
         f"values [{s['value_range'][0]:g}, {s['value_range'][1]:g}]",
+        f"unit       {s['unit'] or '(unknown: give preprocess --unit)'}",
+        (f"space      RAS (patient), array x,y,z run {'/'.join(s['axes'])}: shown upright from "
+         "the front" if s["space"] == "RAS" else
+         f"space      the file's own (no patient frame), array x,y,z along {s['axes']}"),
         f"bricks     {s['layout']['brick']}^3 + apron {s['layout']['apron']}, {s['layout']['levels']} levels, "
         f"{s['bricks']} bricks, {100 * s['empty_fraction']:.1f} % empty",
         f"disk       {s['bytes_on_disk'] / 2**20:.1f} MiB ({s['brick_bytes_on_disk'] / 2**20:.1f} MiB bricks), "
