@@ -86,6 +86,24 @@ def add_renderer_options(parser, lod_help: str = "level-of-detail target"):
     return g
 
 
+def add_scene_option(parser) -> None:
+    """``--scene SCENE.toml`` (:mod:`lfsim.display_model.scene`): the illustrative tools."""
+    parser.add_argument(
+        "--scene", default=None, metavar="SCENE.toml",
+        help="scene file: transfer function, compositor (dvr, or mimda with gamma), refraction, "
+        "multilevel, shading, the enhancer chain in order (clip_plane, probe, band_picker, "
+        "view_layer, multilevel_shading; poses in display metres) and overlays (cursor, meshes); "
+        "examples in experiments/scenes/. Precedence: defaults < scene < flags and -D")
+
+
+def scene_from_args(args):
+    """The ``--scene`` file (an empty scene without one) with the flags replacing its keys."""
+    from ..display_model.scene import Scene
+
+    path = getattr(args, "scene", None)
+    return (Scene() if path is None else Scene.load(path)).apply_flags(args)
+
+
 # -- renamed flags -------------------------------------------------------------------------------
 class Renamed(argparse.Action):
     """``store`` under the new name; an old spelling (``deprecated=``) still works for one release

@@ -6,8 +6,9 @@ import json
 import sys
 
 from ..errors import LfsimError
-from ._args import (add_mesh_option, add_overrides, add_renderer_options, check_output, progress,
-                    renamed, size, tf_from_args, tf_help, triple)
+from ._args import (add_mesh_option, add_overrides, add_renderer_options, add_scene_option,
+                    check_output, overrides, progress, renamed, scene_from_args, size, tf_help,
+                    triple)
 
 
 def add_parser(sub) -> None:
@@ -19,7 +20,8 @@ def add_parser(sub) -> None:
                    help="image to write (.png or .exr; its folder must exist)")
     p.add_argument("--size", type=size, default=(1024, 576),
                    help="width x height of the image written, pixels")
-    p.add_argument("--tf", default="moderately_opaque", help=tf_help("moderately_opaque"))
+    p.add_argument("--tf", default=None, help=tf_help("moderately_opaque"))
+    add_scene_option(p)
     add_overrides(p, "tf")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     g = p.add_argument_group("camera (world metres; the model is centred at the origin and turned "
@@ -71,8 +73,12 @@ def run(args) -> None:
     from ..display_model import index_to_model
     from ..display_model.meshes import compose, mesh_set, parse_mesh_spec
 
-    meshes = [parse_mesh_spec(s) for s in args.mesh]        # loaded and checked before rendering
-    tf = tf_from_args(args)
+    scene = scene_from_args(args)                           # flags over the scene's keys
+    meshes = scene.mesh_overlays() + [parse_mesh_spec(s) for s in args.mesh]   # checked now
+    tf = scene.transfer_function(overrides(args, "tf"))
+    if scene.cursor is not None:
+        print("lfsim: note: the scene's cursor is drawn by lightfield and observe, not by render",
+              file=sys.stderr)
     store = BrickStore(args.store)
     source = store.manifest["source"]
     geometry = oriented(VolumeGeometry.centred(store.layout.shape, source["spacing_xyz"],
@@ -81,13 +87,15 @@ def run(args) -> None:
     # the desktop world is the display frame; 'model' meshes follow the volume, as it is oriented
     meshes = mesh_set(meshes, np.asarray(geometry.voxel_to_world, float) @ np.linalg.inv(
         index_to_model(store.layout.shape, source["spacing_xyz"])))
-    settings = RenderSettings(step=args.step, traversal=args.traversal)
+    settings = scene.render_settings(RenderSettings(step=args.step, traversal=args.traversal))
     ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                             voxels_per_pixel=args.voxels_per_pixel, atlas=args.atlas,
                             on_missing_brick=args.on_missing_brick)
     m = backend.array_module()
     with VolumeRenderer(store, tf, geometry, settings=settings, working_set=ws,
-                        culling=not args.no_culling, module=m) as renderer:
+                        culling=not args.no_culling, enhancers=scene.chain(),
+                        compositor=scene.compositor_object(settings.early_termination),
+                        module=m) as renderer:
         rays, views = camera.rays(m), [View.of_camera(camera)]
         hits = meshes.trace(rays) if meshes else None          # occluding meshes cut the rays
         t_max = hits.t if hits is not None and meshes.occludes else None

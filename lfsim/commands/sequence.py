@@ -21,6 +21,10 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", required=True,
                    help="folder to write (must not exist; its parent must)")
     p.add_argument("--store", default=None, help="brick store (overrides the file's store)")
+    p.add_argument("--scene", default=None, metavar="SCENE.toml",
+                   help="scene file (TF, renderer switches, enhancer chain; experiments/scenes/); "
+                   "replaces the sequence file's scene key, its own tf, [render] and keyframe "
+                   "tools still win")
     p.add_argument("--video", default=None, help="H.264 video of the frames (.mp4/.mkv/.mov)")
     p.add_argument("--frames", action="store_true", default=None,
                    help="also write DIR/frames/NNNNN.png (as save_frames = true)")
@@ -34,7 +38,7 @@ def run(args) -> int:
     from ..sequence.runner import run_sequence
     from ..sequence.spec import load_sequence
 
-    spec = load_sequence(args.sequence, store=args.store)
+    spec = load_sequence(args.sequence, store=args.store, scene=args.scene)
     summary = run_sequence(spec, Path(args.output), video=args.video, save_frames=args.frames,
                            progress=not args.no_progress)
     if args.json:

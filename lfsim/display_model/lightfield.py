@@ -210,7 +210,8 @@ class LightFieldRenderer:
     settings : ray-caster settings. working_set : cache / loader settings; its
         ``voxels_per_pixel`` scales ``s(z)`` (1: one finest-level voxel per ``s(z)``).
     culling : refine only what the last frame saw. enhancers : the ray caster's enhancer chain.
-    compositor : the ray caster's compositor (default front-to-back; :class:`~lfsim.renderer.mimda.MImDA`).
+    compositor : the ray caster's compositor (default front-to-back;
+        :class:`~lfsim.renderer.mimda.MImDA`).
     overlay : an :class:`~.overlays.Overlay` drawn over every view (default none).
     overlay_depth : the overlay's depth clips the volume rays (default: it shines through).
     meshes : :class:`~.meshes.MeshOverlay` surfaces (or a :class:`~.meshes.MeshSet`), traced along

@@ -39,7 +39,8 @@ class RenderRecord:
     placement : Placement. tf : TransferFunction. store_path : the store as the renderer was given
     it. store_digest : the store manifest's ``content_digest`` (SHA-256 hex). renderer : ``{'settings':
     RenderSettings fields, 'working_set': WorkingSetSettings fields, 'culling': bool, 'frames':
-    int, 'overlay': None or a JSON table of the cursor and meshes}``. version : the lfsim that
+    int, 'overlay': None or a JSON table of the cursor and meshes, 'scene': the scene (optional,
+    :meth:`.scene.Scene.record`)}``. version : the lfsim that
     rendered it.
     """
 
@@ -52,15 +53,18 @@ class RenderRecord:
 
     @classmethod
     def of(cls, store, placement, tf, settings, working_set, *, culling: bool = True,
-           frames: int = 0, overlay: dict | str | None = None) -> RenderRecord:
+           frames: int = 0, overlay: dict | str | None = None,
+           scene: dict | None = None) -> RenderRecord:
         """The record of a render of ``store`` (a :class:`BrickStore`) with these settings
-        (``RenderSettings``, ``WorkingSetSettings``)."""
+        (``RenderSettings``, ``WorkingSetSettings``); ``scene`` is
+        :meth:`lfsim.display_model.scene.Scene.record` (compositor, enhancer chain, overlays)."""
         from .. import __version__
 
         return cls(placement, tf, str(store.path), str(store.manifest["content_digest"]),
                    {"settings": dataclasses.asdict(settings),
                     "working_set": dataclasses.asdict(working_set), "culling": bool(culling),
-                    "frames": int(frames), "overlay": overlay}, __version__)
+                    "frames": int(frames), "overlay": overlay,
+                    **({} if scene is None else {"scene": scene})}, __version__)
 
     # -- JSON ------------------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -117,6 +121,14 @@ class RenderRecord:
             return WorkingSetSettings(**d)
         except TypeError as e:
             raise LfsimError(f"{HEADER}.renderer.working_set: {e}") from None
+
+    def scene(self):
+        """The :class:`~.scene.Scene` of the render (an empty scene for a record without one: a
+        light field rendered before scenes, plain DVR)."""
+        from .scene import Scene
+
+        d = self.renderer.get("scene")
+        return Scene() if d is None else Scene.from_record(d, f"{HEADER}.renderer.scene")
 
     @property
     def culling(self) -> bool:

@@ -11,6 +11,7 @@ A TOML file (paths relative to it)::
     psnr_every = 10               # PSNR against a converged render at every k-th frame (0: never)
     save_frames = false           # DIR/frames/NNNNN.png
     tf = "moderately_opaque"      # initial transfer function: preset name or a table
+    scene = "clip.toml"           # a scene file (lfsim.display_model.scene) or a [scene] table
 
     [camera]                      # desktop image: width, height, fov_deg (vertical)
     [display]                     # lightfield: preset, resolution = [W, H], views = [...]
@@ -42,11 +43,19 @@ camera's world (default: centred, longest edge 1 m); in light-field mode in disp
 
 Everything is read and validated before anything is rendered or written; a misspelt key, a
 non-increasing time, a bad quaternion or an unknown preset is one :class:`LfsimError` naming the
-key. (A ``[scene]`` table is reserved for scene files: it is rejected until they exist.)
+key.
+
+The scene (``scene = "FILE"`` or a ``[scene]`` table, :mod:`lfsim.display_model.scene`) gives the
+initial transfer function, the renderer switches (refraction, multilevel, shading) and the enhancer
+chain; the sequence's own keys win over it (``tf``, ``[render]``, and keyframe ``tools``, which
+replace the scene's chain from their first keyframe on: the scene's chain is the tools track's key
+at time 0 when no keyframe at 0 gives one). A sequence renders with front-to-back compositing and
+without overlays: a scene with ``compositor = "mimda"``, a cursor or meshes is an error here.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -59,7 +68,7 @@ from ..errors import LfsimError
 
 _TOP = {"store", "mode", "fps", "duration", "interpolation", "reconstruction", "psnr_every",
         "save_frames", "tf", "camera", "display", "render", "working_set", "quincunx",
-        "keyframe", "tracker", "eye"}
+        "keyframe", "tracker", "eye", "scene"}
 _TRACKS = ("model", "camera", "tools", "tf", "eye")
 MODES = ("desktop", "lightfield")
 INTERPOLATIONS = ("linear", "catmull_rom")
@@ -126,6 +135,7 @@ class SequenceSpec:
     working_set: Any                      # WorkingSetSettings
     tracks: dict = field(default_factory=dict)    # name -> tuple[Key, ...]
     tracker: TrackerMapping | None = None
+    scene: Any = None                     # the Scene it was built with, or None
 
     @property
     def n_frames(self) -> int:
@@ -139,8 +149,9 @@ class SequenceSpec:
 # =============================================================================================
 # Loading
 # =============================================================================================
-def load_sequence(path, *, store=None) -> SequenceSpec:
-    """Read and validate a sequence file; ``store`` overrides its ``store`` key."""
+def load_sequence(path, *, store=None, scene=None) -> SequenceSpec:
+    """Read and validate a sequence file; ``store`` overrides its ``store`` key, ``scene`` (a
+    scene file, ``--scene``) its ``scene`` key."""
     path = Path(path)
     try:
         doc = tomllib.loads(path.read_text())
@@ -148,6 +159,8 @@ def load_sequence(path, *, store=None) -> SequenceSpec:
         raise LfsimError(f"sequence file {path} does not exist") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise LfsimError(f"cannot read sequence file {path}: {e}") from None
+    if scene is not None:
+        doc["scene"] = str(Path(scene).resolve())
     return parse_sequence(doc, path, store=store)
 
 
@@ -163,7 +176,8 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
 
     where = str(path) if path else "sequence"
     base = path.parent if path else Path(".")
-    _unknown(doc, _TOP, where, "a [scene] table is not supported yet" if "scene" in doc else "")
+    _unknown(doc, _TOP, where)
+    scene = _scene(doc, base, where)
     mode = _choice(doc.get("mode", "desktop"), MODES, f"{where}: mode")
     fps = _number(doc.get("fps", 30.0), f"{where}: fps", lo=0.0, lo_open=True)
     interpolation = _choice(doc.get("interpolation", "linear"), INTERPOLATIONS,
@@ -178,13 +192,22 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
     reconstruction = ReconstructionSettings(**q) if recon == "quincunx" else None
     psnr_every = _integer(doc.get("psnr_every", 10), f"{where}: psnr_every", lo=0)
     save_frames = _bool(doc.get("save_frames", False), f"{where}: save_frames")
-    tf = parse_tf(doc.get("tf", "moderately_opaque"), f"{where}: tf")
+    tf = (scene.transfer_function() if "tf" not in doc and scene is not None and scene.tf
+          is not None else parse_tf(doc.get("tf", "moderately_opaque"), f"{where}: tf"))
     render = RenderSettings.from_dict(_table(doc.get("render", {}), f"{where}: [render]"))
+    if scene is not None:                      # defaults < scene < [render]
+        given = _table(doc.get("render", {}), f"{where}: [render]")
+        render = dataclasses.replace(scene.render_settings(), **{
+            k: tuple(v) if isinstance(v, list) else v for k, v in given.items()})
     ws = _table(doc.get("working_set", {}), f"{where}: [working_set]")
     _unknown(ws, set(WorkingSetSettings.__dataclass_fields__), f"{where}: [working_set]")
     working_set = WorkingSetSettings(**ws)
     camera, display, resolution, views = _view_setup(doc, mode, where)
     tracks = _keyframes(doc.get("keyframe", []), mode, where)
+    if scene is not None and scene.enhancers:  # the scene's chain holds until keyframe tools
+        keys = tracks.get("tools", ())
+        if not keys or keys[0].time > 0:
+            tracks["tools"] = (Key(0.0, tuple(dict(e) for e in scene.enhancers)), *keys)
     eye = _eye_image(doc.get("eye"), "eye" in tracks, views, where)
     tracker = _tracker(doc.get("tracker"), base, where)
     _check_tool_targets(tracker, tracks, where)
@@ -202,7 +225,23 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
                         psnr_every=psnr_every, save_frames=save_frames, tf=tf, camera=camera,
                         display=display, eye=eye, resolution=resolution, views=views,
                         render=render,
-                        working_set=working_set, tracks=tracks, tracker=tracker)
+                        working_set=working_set, tracks=tracks, tracker=tracker, scene=scene)
+
+
+def _scene(doc: dict, base: Path, where: str):
+    """The ``scene`` key as a :class:`~lfsim.display_model.scene.Scene` (None when absent)."""
+    if "scene" not in doc:
+        return None
+    from ..display_model.scene import scene_from
+
+    scene = scene_from(doc["scene"], where, base)
+    unsupported = [what for what, on in (("compositor = \"mimda\"", scene.compositor != "dvr"),
+                                         ("a cursor", scene.cursor is not None),
+                                         ("meshes", bool(scene.meshes))) if on]
+    if unsupported:
+        raise LfsimError(f"{where}: scene: {', '.join(unsupported)} is not rendered by sequences "
+                         "(front-to-back, no overlays); drop it from the scene")
+    return scene
 
 
 def parse_tf(value, where: str):

@@ -22,7 +22,7 @@ from . import axes as ax
 from .observers import Observers, parse as parse_observers
 
 _TOP = {"name", "volume", "display", "render", "sweep", "observers", "metrics", "checks",
-        "golden", "plugins"}
+        "golden", "plugins", "scene"}
 _VOLUME = {"store", "source", "brick", "tf", "placement"}
 _DISPLAY = {"preset", "file", "set"}
 _RENDER = {"resolution", "max_frames", "voxels_per_pixel", "step", "cache_mb", "lod", "timeout"}
@@ -104,6 +104,7 @@ class StudySpec:
     checks: tuple[Check, ...]
     golden: Golden | None
     plugins: tuple[str, ...]
+    scene: object = None              # the Scene (``scene`` key) of every task, or None
 
     # -- derived -------------------------------------------------------------------------
     @property
@@ -232,6 +233,7 @@ def parse_study(doc: dict, path: Path | None = None) -> StudySpec:
     observers = parse_observers(_table(doc, "observers", where, required=True),
                                 f"{where}: observers")
     metrics = tuple(_list_of_str(doc.get("metrics", list(DEFAULT_METRICS)), f"{where}: metrics"))
+    scene = _scene(doc, vol, base, where)
     from .metrics import get_metric
 
     for m in metrics:
@@ -242,15 +244,37 @@ def parse_study(doc: dict, path: Path | None = None) -> StudySpec:
     spec = StudySpec(
         name=str(doc.get("name", path.stem if path else "study")), path=path, document=doc,
         store=store, source=source, brick=int(vol.get("brick", 32)),
-        tf=str(vol.get("tf", "moderately_opaque")), placement=vol.get("placement"),
+        tf=str(vol.get("tf", scene.tf if scene and scene.tf else "moderately_opaque")),
+        placement=vol.get("placement"),
         display_base=display_base, display_set=display_set, render=render, dims=dims,
-        observers=observers, metrics=metrics, checks=(), golden=None, plugins=plugins)
+        observers=observers, metrics=metrics, checks=(), golden=None, plugins=plugins,
+        scene=scene)
     outputs = spec.outputs()
     checks = _checks(doc.get("checks", []), outputs, where)
     golden = _golden(doc.get("golden"), base, outputs, where)
     spec = StudySpec(**{**spec.__dict__, "checks": checks, "golden": golden})
     _build_every_configuration(spec)
     return spec
+
+
+def _scene(doc: dict, vol: dict, base: Path, where: str):
+    """The ``scene`` key (a scene file or table, :mod:`lfsim.display_model.scene`): the
+    compositor, renderer switches and enhancer chain of every task; its TF unless
+    ``volume.tf`` names one. ``doc['scene']`` becomes the resolved table, so the digest follows
+    the file's content. Overlays are not drawn by studies: a cursor or meshes is an error."""
+    if "scene" not in doc:
+        return None
+    from ..display_model.scene import scene_from
+
+    scene = scene_from(doc["scene"], where, base)
+    if scene.cursor is not None or scene.meshes:
+        raise LfsimError(f"{where}: scene: a cursor or meshes are not drawn by studies; drop "
+                         "them from the scene")
+    if isinstance(scene.tf, dict) and "tf" not in vol:
+        raise LfsimError(f"{where}: scene: a study names its transfer function by preset or "
+                         "file: write tf = \"NAME_OR_FILE\" in the scene or volume.tf")
+    doc["scene"] = scene.to_dict()
+    return scene
 
 
 def _build_every_configuration(spec: StudySpec) -> None:

@@ -110,11 +110,17 @@ def _renderer(spec, config: dict, display, tf):
     if lf is None:
         store = BrickStore(spec.store)
         shape, spacing = tuple(store.layout.shape), tuple(store.manifest["source"]["spacing_xyz"])
+        scene = getattr(spec, "scene", None)             # the study's scene file, if any
+        settings = RenderSettings(step=r.step)
+        if scene is not None:
+            settings = scene.render_settings(settings)
         lf = LightFieldRenderer(
             store, display, tf, placement=spec.placement_for(config, display, shape, spacing),
-            resolution=r.resolution, settings=RenderSettings(step=r.step),
+            resolution=r.resolution, settings=settings,
             working_set=WorkingSetSettings(cache_bytes=int(r.cache_mb * 2**20),
-                                           voxels_per_pixel=vpp), lod=r.lod)
+                                           voxels_per_pixel=vpp), lod=r.lod,
+            enhancers=scene.chain() if scene is not None else (),
+            compositor=scene.compositor_object(settings.early_termination) if scene else None)
         _RENDERERS[key] = lf
         return lf
     shape = tuple(lf.store.layout.shape)
