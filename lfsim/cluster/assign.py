@@ -105,14 +105,27 @@ def check_assignment(assignment: Assignment, n_views: int) -> None:
                          "exactly one node (and every node at least one)")
 
 
+def rebalance(current: Assignment, costs, *, gain: float = 0.05) -> Assignment:
+    """The dynamic strategy's step: the min-max contiguous partition of the measured ``costs``,
+    adopted only if its predicted ``max/avg`` is below ``current``'s by more than ``gain``
+    (hysteresis). Moving views costs the nodes new rays (and a kernel trace) and a colder cache,
+    so measurement noise must not move them every frame."""
+    proposal = dynamic(costs, len(current))
+    now = imbalance(node_loads(current, costs))
+    new = imbalance(node_loads(proposal, costs))
+    return proposal if new < now - gain else current
+
+
 STRATEGIES: dict[str, Callable] = {"block": block, "interleaved": interleaved, "dynamic": dynamic}
 
 
-def plan(strategy: str, n_views: int, n_nodes: int, costs=None) -> Assignment:
-    """The assignment for this frame: ``dynamic`` needs last frame's measured per-view costs and
-    starts as ``block`` without them."""
+def plan(strategy: str, n_views: int, n_nodes: int, costs=None, current=None) -> Assignment:
+    """The assignment for this frame: ``dynamic`` starts as ``block`` and then
+    re-plans ``current`` (:func:`rebalance`) from the measured per-view ``costs``."""
     if strategy not in STRATEGIES:
         raise LfsimError(f"strategy {strategy!r} is not one of {', '.join(STRATEGIES)}")
     if strategy == "dynamic":
-        return block(n_views, n_nodes) if costs is None else dynamic(costs, n_nodes)
+        if costs is None:
+            return block(n_views, n_nodes)
+        return rebalance(current or block(n_views, n_nodes), costs)
     return STRATEGIES[strategy](n_views, n_nodes)

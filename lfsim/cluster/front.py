@@ -17,6 +17,7 @@ ends every rank (no rank is left waiting), before anything is written.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -30,7 +31,24 @@ from ..errors import LfsimError
 from .protocol import TO_FRONT, TO_NODE, Failure, FrameState, Hello, NodeStats, Result
 
 LIVENESS_S = 0.02       # how often pending nodes on this host are checked (s)
+CONFIRM_S = 0.5        # how long a death signal waits to see which pending node is gone (s)
 POLL_S = 0.002          # sleep between polls of the pending messages (s)
+
+
+_STATUS: dict = {}
+
+
+def note_status(**fields) -> None:
+    """Merge ``fields`` into the job's status file (``LFSIM_CLUSTER_STATUS``, set by the
+    supervising launcher :mod:`.launch`; nothing without it), written whole (temp + rename)."""
+    path = os.environ.get("LFSIM_CLUSTER_STATUS")
+    if not path:
+        return
+    _STATUS.update(fields)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(_STATUS, f)
+    os.replace(tmp, path)
 
 
 class ClusterError(LfsimError):
@@ -45,7 +63,7 @@ def _gone(pid: int) -> bool:
     """Whether process ``pid`` on this host has exited (absent or a zombie)."""
     try:
         with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+            return f.read().rsplit(")", 1)[1].split()[0] in "ZXx"
     except OSError:
         return True
 
@@ -69,6 +87,7 @@ class Front:
         for r in self.nodes:
             self.comm.send(setup, dest=r, tag=TO_NODE)
         self.hello = self._gather(self.nodes, "start")
+        note_status(pids={r: h.pid for r, h in self.hello.items()})
         for r, h in sorted(self.hello.items()):
             if h.error:
                 raise ClusterError(f"render rank {r} ({h.host}) cannot open the store {h.store}: "
@@ -85,6 +104,7 @@ class Front:
         ``(images by view, [NodeStats], wall_ms)``; stats carry the nodes' idle time."""
         t0 = time.perf_counter()
         self.frame = frame
+        note_status(frame=frame)
         for r, views in zip(self.nodes, assignment):
             self.comm.send(FrameState(frame, tuple(views), placement, max_frames), dest=r,
                            tag=TO_NODE)
@@ -144,9 +164,15 @@ class Front:
     def _on_rank_death(self) -> None:
         """``SIGUSR1`` from Hydra: a rank died. Say which rank and frame now (from the watcher
         thread, whatever the main thread is doing), and exit (writing nothing)."""
-        dead = self._dead() or self.pending
+        t_end = time.monotonic() + CONFIRM_S
+        while not self._dead() and time.monotonic() < t_end:
+            time.sleep(0.005)                               # a big process takes a while to exit
+        dead = self._dead()
         what = "start" if self.frame < 0 else f"frame {self.frame}"
-        os.write(2, f"lfsim: error: render rank(s) {dead or 'unknown'} died during {what}\n".encode())
+        message = (f"render rank(s) {dead} died during {what}" if dead else
+                   f"a render rank died during {what} (one of {self.pending})")
+        note_status(error=message)                          # first: stderr may not get through
+        os.write(2, f"lfsim: error: {message}\n".encode())
         os._exit(1)
 
 

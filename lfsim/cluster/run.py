@@ -114,20 +114,23 @@ def still(comm, job: Job, args) -> int:
 
 
 def sequence(comm, job: Job, placements, strategy: str, *, max_frames: int = 1,
-             warmup: int = 0) -> list[dict]:
+             warmup: int = 0, smoothing: float = 0.5) -> list[dict]:
     """Render the poses ``placements`` in order with ``strategy``; the dynamic strategy
-    re-plans each frame from the previous frame's measured per-view costs. Returns one record
+    re-plans each frame from the measured per-view costs (an exponential moving average over
+    frames, weight ``smoothing`` on the newest, so one noisy frame does not move views; views are
+    moved only for a predicted gain, :func:`.assign.rebalance`). Returns one record
     per frame (``frame``, ``wall_ms``, ``assignment``, ``nodes``: NodeStats dicts); the first
     ``warmup`` frames are rendered but not returned. The nodes are stopped at the end."""
     front = job.start(comm)
     n = job.display.projector_count
-    costs, out = None, []
+    costs, assignment, out = None, None, []
     for k, placement in enumerate(placements):
-        assignment = assign.plan(strategy, n, job.n_nodes, costs)
+        assignment = assign.plan(strategy, n, job.n_nodes, costs, assignment)
         _, stats, wall = front.render(k, assignment, placement, max_frames)
-        costs = np.zeros(n)
+        measured = np.zeros(n)
         for s in stats:
-            costs[s.views] = s.view_cost_ms
+            measured[s.views] = s.view_cost_ms
+        costs = measured if costs is None else smoothing * measured + (1 - smoothing) * costs
         if k >= warmup:
             out.append({"frame": k - warmup, "wall_ms": round(wall, 3), "assignment": assignment,
                         "nodes": [s.to_dict() for s in stats]})

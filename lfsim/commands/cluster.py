@@ -48,7 +48,23 @@ def add_parser(sub) -> None:
     p.add_argument("--no-culling", action="store_true")
     p.add_argument("--rank-timeout", type=float, default=600.0,
                    help="seconds a frame may take before silent ranks count as hung")
+    p.add_argument("--ranks", type=int, default=None,
+                   help="start the job itself with this many render ranks (mpiexec -n RANKS+1) "
+                   "and supervise it: a dead rank is always named (lfsim.cluster.launch)")
     p.set_defaults(run=run)
+
+
+def _without_ranks(argv: list[str]) -> list[str]:
+    """The command line again, minus ``--ranks N`` / ``--ranks=N`` (the ranks run the job)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--ranks":
+            skip = True
+        elif not a.startswith("--ranks="):
+            out.append(a)
+    return out
 
 
 def _mpi():
@@ -82,6 +98,10 @@ def pin_gpu(comm) -> None:
 
 
 def run(args) -> int:
+    if args.ranks is not None:                              # launch and supervise the job
+        from ..cluster.launch import supervise
+
+        return supervise(_without_ranks(sys.argv[1:]), args.ranks)
     from ..cluster.front import block_rank_death_signal, node_on_death, watch_rank_deaths
 
     block_rank_death_signal()                                # before MPI starts any thread
@@ -99,6 +119,9 @@ def run(args) -> int:
     try:
         return _front(comm, args)
     except LfsimError as e:                                  # a refusal or a failed rank
+        from ..cluster.front import note_status
+
+        note_status(error=str(e))
         print(f"lfsim: error: {e}", file=sys.stderr, flush=True)
         comm.Abort(getattr(e, "status", 2))                  # ends every rank: nobody waits
     return 2

@@ -72,3 +72,14 @@ def test_bad_input_is_refused():
         assign.plan("random", 8, 2)
     with pytest.raises(LfsimError, match="exactly one"):
         assign.check_assignment([[0, 1], [1, 2]], 3)
+
+
+def test_rebalance_moves_views_only_for_a_predicted_gain():
+    current = assign.block(8, 2)
+    even = np.ones(8)
+    assert assign.rebalance(current, even) == current                   # balanced: stays
+    assert assign.rebalance(current, even + np.array([0.04] + [0] * 7)) == current  # noise: stays
+    skewed = np.array([5.0, 3, 1, 1, 1, 1, 1, 1])            # block: 10 vs 4
+    moved = assign.rebalance(current, skewed)
+    assert moved == [[0, 1], [2, 3, 4, 5, 6, 7]]
+    assert assign.imbalance(assign.node_loads(moved, skewed)) == pytest.approx(8 / 7)

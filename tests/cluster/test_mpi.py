@@ -1,12 +1,13 @@
 """``lfsim cluster lightfield`` under ``mpiexec -n 3`` (front end + 2 render ranks) on a tiny
 store: the EXR equals the single-process light field bit for bit (LLVM), a SIGKILLed rank is
-ends the job within 10 s and leaves no EXR and no process (naming it is not yet reliable
-under Hydra: see the xfail), a rank that raises has its
+ends the job within 10 s and leaves no EXR and no process (and is named with its frame when
+lfsim launches the job, ``--ranks``), a rank that raises has its
 one-line error printed, and a different store on one rank is refused before the first frame."""
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -91,12 +92,24 @@ def _kill_rank_2(stores, tmp_path):
     return p, seconds, out
 
 
-@pytest.mark.xfail(reason="Hydra's mpiexec exits as soon as a rank dies, usually before the front "
-                   "end's report (written within milliseconds of SIGUSR1) is forwarded; a "
-                   "supervising launcher is needed to make this reliable", strict=False)
-def test_a_killed_rank_is_named_by_the_front_end(stores, tmp_path):
-    p, _, _ = _kill_rank_2(stores, tmp_path)
-    assert "render rank(s) [2] died during frame 0" in p.stderr, p.stderr
+def test_a_killed_rank_is_named_with_its_frame_by_the_supervised_launch(stores, tmp_path):
+    """``--ranks 2``: lfsim starts mpiexec itself; the front end's record of the dead rank reaches
+    the user even though Hydra ends mpiexec first."""
+    store, _ = stores
+    out = tmp_path / "killed.exr"
+    out.write_bytes(b"previous file")
+    env = {**os.environ, "LFSIM_BACKEND": "llvm", "LFSIM_CLUSTER_FAULT": "kill:2:0"}
+    t0 = time.monotonic()
+    p = subprocess.run([*_lfsim_argv(store, out), "--ranks", "2"], capture_output=True,
+                       text=True, env=env, timeout=60)
+    assert p.returncode != 0
+    named = re.findall(r"lfsim: error: render rank\(s\) \[([\d, ]+)\] died during frame 0\b",
+                       p.stderr)
+    # rank 2, or [1, 2] when MPICH ended rank 1 within the same 2 ms poll (see lfsim.cluster.launch)
+    assert len(named) == 1 and "2" in named[0].split(", "), p.stderr
+    assert time.monotonic() - t0 < 10 + 5                            # start-up + the 10 s
+    assert out.read_bytes() == b"previous file"
+    assert _left_over(str(out)) == []                                 # reaped before it returned
 
 
 def test_a_killed_rank_ends_the_job_and_nothing_is_written(stores, tmp_path):
