@@ -16,6 +16,11 @@ dependence can be seen:
 - a three-tool chain (clip plane, probe, layer) in one kernel;
 - transparent material with continuous refraction.
 
+Each row is a scene file of ``experiments/scenes/`` (:mod:`lfsim.display_model.scene`: TF,
+compositor, refraction, enhancer chain), loaded through the public API. Their band limits and
+``gradient_max`` are in source units of an 8-bit volume (0-255) whose longest side, 256 voxels,
+is scaled to 1 m, as ``chris_t1``; another volume gets a note that they may not fit it.
+
 Writes ``OUT/gallery.png`` and ``OUT/gallery.json`` (the configuration of every row and its frame
 time; default ``OUT`` = ``out/gallery``). Usage::
 
@@ -37,6 +42,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 VOLUMES = REPO.parent / "shared" / "data" / "volumes"
+SCENES = REPO / "experiments" / "scenes"
+#: (label, scene file): one row each, in this order
+ROWS = [("plain", "dvr.toml"), ("clip plane", "clip_context.toml"), ("probe", "probe.toml"),
+        ("band picker + MImDA", "mimda_bandpicker.toml"), ("view layer (scalp, GM)", "layers.toml"),
+        ("multilevel shading", "multilevel_shading.toml"),
+        ("chain: clip, probe, layer", "chain.toml"),
+        ("transparent + refraction", "refraction.toml")]
 
 
 def build_store(volume: str, workdir: Path):
@@ -48,46 +60,21 @@ def build_store(volume: str, workdir: Path):
     return BrickStore(out)
 
 
-def rows(store, voxel_size: float):
-    """(label, transfer function preset, enhancer configs, MImDA γ or None, refraction)."""
-    lo, hi = store.value_range
-    at = lambda *u: [lo + (hi - lo) * x for x in u]  # noqa: E731  (normalised axis → source units)
-    clip = {"type": "clip_plane", "normal": [0, 1, 0], "point": [0, 0.02, 0], "thickness": 0.015}
-    probe = {"type": "probe", "centre": [0, 0.3, 0.05], "radius": 0.2, "axis": [0, -1, 0],
-             "gradient_max": (hi - lo) / (4 * voxel_size), "g_low": 0.05, "g_high": 0.4}
-    # T1: scalp ≈ 0.4–0.5, grey matter ≈ 0.35, white matter ≈ 0.5 of the range, skull dark
-    skin = {"type": "view_layer", "band": at(0.28, 0.32, 0.45, 0.49), "axis": [0, -1, 0],
-            "opacity": [[0, 0.03], [25, 0.03], [55, 1.0]]}
-    return [
-        ("plain", "mri_head", [], None, False),
-        ("clip plane", "mri_head", [clip], None, False),
-        ("probe", "mri_head", [probe], None, False),
-        ("band picker + MImDA", "mri_head",
-         [{"type": "band_picker", "band": at(0.47, 0.5, 0.56, 0.6), "axis": [0, -1, 0]}], 0.8,
-         False),
-        ("view layer (scalp, GM)", "mri_head", [skin], None, False),
-        ("multilevel shading", "mri_head",
-         [{"type": "multilevel_shading", "unsharp": 2.0, "exaggeration": 0.6}], None, False),
-        ("chain: clip, probe, layer", "mri_head", [clip, probe, skin], None, False),
-        ("transparent + refraction", "transparent", [], None, True),
-    ]
+def rows():
+    """(label, scene file, :class:`~lfsim.display_model.scene.Scene`) of every row."""
+    from lfsim.display_model import Scene
+
+    return [(label, name, Scene.load(SCENES / name)) for label, name in ROWS]
 
 
-def render_row(store, label, preset, configs, gamma, refraction, cameras, m) -> tuple[list, float]:
-    from lfsim.renderer import (
-        MImDA,
-        RenderSettings,
-        TransferFunction,
-        View,
-        VolumeRenderer,
-    )
-    from lfsim.renderer.enhancers import chain_from_config
+def render_row(store, label, scene, cameras, m) -> tuple[list, float]:
+    from lfsim.renderer import View, VolumeRenderer
 
-    tf = TransferFunction.preset(preset)
-    compositor = None if gamma is None else MImDA(gamma)
+    settings = scene.render_settings()
     images, times = [], []
-    with VolumeRenderer(store, tf, settings=RenderSettings(refraction=refraction),
-                        enhancers=chain_from_config(configs), compositor=compositor,
+    with VolumeRenderer(store, scene.transfer_function(), settings=settings,
+                        enhancers=scene.chain(),
+                        compositor=scene.compositor_object(settings.early_termination),
                         module=m) as r:
         for cam in cameras:
             rays, views = cam.rays(m), [View.of_camera(cam)]
@@ -129,17 +116,25 @@ def main() -> None:
             a = np.radians(angle)
             cameras.append(PinholeCamera(position=(args.distance * np.sin(a),
                                                    args.distance * np.cos(a), 0.0),
-                                         target=(0, 0, 0), up=(0, 0, 1), fov_deg=34,
+                                         target=(0, 0, 0), up=(0, 0, 1), fov_y_deg=34,
                                          width=args.size, height=args.size))
+        if tuple(store.value_range) != (0.0, 255.0) or geometry.voxel_size != 1 / 256:
+            print(f"note: the scenes are written for an 8-bit volume of 256 voxels on its longest "
+                  f"side (chris_t1); {args.volume} has values {store.value_range} and voxels of "
+                  f"{geometry.voxel_size:.3g} m: bands and gradient_max may not fit it", flush=True)
         tiles, labels, record = [], [], []
-        for label, preset, configs, gamma, refraction in rows(store, geometry.voxel_size):
+        for label, name, scene in rows():
             if args.only and not any(w in label for w in args.only.split(",")):
                 continue
-            images, ms = render_row(store, label, preset, configs, gamma, refraction, cameras, m)
+            images, ms = render_row(store, label, scene, cameras, m)
             tiles += images
             labels += [f"{label} 0", f"{label} {args.angle:g}"]
-            record.append({"row": label, "tf": preset, "enhancers": configs, "mimda_gamma": gamma,
-                           "refraction": refraction, "render_ms_median": round(ms, 1)})
+            record.append({"row": label, "scene": f"experiments/scenes/{name}",
+                           "tf": scene.tf, "enhancers": [dict(e) for e in scene.to_dict().get(
+                               "enhancer", [])],
+                           "mimda_gamma": scene.gamma if scene.compositor == "mimda" else None,
+                           "refraction": bool(scene.refraction),
+                           "render_ms_median": round(ms, 1)})
     sheet = contact_sheet(np.stack(tiles), columns=2, labels=labels)
     save_png(out / "gallery.png", sheet)
     (out / "gallery.json").write_text(json.dumps(

@@ -5,7 +5,8 @@ turns projectors into a :class:`RayBatch` for the ray caster; :class:`Placement`
 display metres; :func:`spatial_resolution` (horizontal), :func:`vertical_resolution` and
 :func:`level_of_detail` tell the loader how fine to sample; :func:`rig_picture` draws the rig in 3-D
 (:func:`rig_mesh` its geometry); :class:`MeshOverlay` loads a surface mesh (trimesh) drawn with the
-volume by depth (:mod:`.meshes`).
+volume by depth (:mod:`.meshes`); a :class:`Scene` (:mod:`.scene`) reads a scene file: TF,
+compositor, renderer switches, enhancer chain and overlays of a render.
 
 Rendering (these names load Dr.Jit, so they are imported on first use): a
 :class:`LightFieldRenderer` renders the projector images of a :class:`Display` for a brick store
@@ -25,6 +26,7 @@ from .rays import (RayBatch, eq1_origin, eq1_ray, generate_rays, reference_rays,
                    screen_point_h1)
 from .resolution import level_of_detail, spatial_resolution, vertical_resolution
 from .rig import rig_mesh, rig_picture
+from .scene import Scene
 
 __all__ = [
     "Display", "available_presets", "Placement", "index_to_model", "transform_points",
@@ -35,7 +37,7 @@ __all__ = [
     "compose", "mesh_set", "meshes_from_record", "parse_mesh_spec",
     "LightFieldRenderer", "default_placement", "parse_views", "render_lightfield",
     "Overlay", "cursor", "RenderRecord", "read_lightfield", "read_render_record",
-    "write_lightfield", "contact_sheet", "save_png", "to_srgb8",
+    "write_lightfield", "contact_sheet", "save_png", "to_srgb8", "Scene",
 ]
 
 # modules that load Dr.Jit (or Mitsuba): imported only when one of their names is asked for
