@@ -38,7 +38,8 @@ VTK: ``RenderWindow.Render()`` after the first (which builds its gradient tables
 volume is cast every frame, nothing is carried over. lfsim: ``VolumeRenderer.frame`` (working-set
 update + kernel, synchronised) after :meth:`converge` (the cut no longer changes and nothing is
 loading): the working set of that view, replayed frozen kernel. Neither time includes reading
-the image back to NumPy. Repeats of the two (and of all sizes) are interleaved, medians reported.
+the image back to NumPy. Repeats of the two (and of all sizes) are interleaved; medians and the
+ratio of the best times are reported (on a shared machine the best is the least disturbed).
 
 Usage::
 
@@ -229,6 +230,7 @@ def main() -> None:
         results.append({
             "size": c["size"], "lfsim_ms_median": round(lf, 2), "vtk_ms_median": round(vt, 2),
             "lfsim_over_vtk_time": round(lf / vt, 3),
+            "lfsim_over_vtk_time_best": round(min(c["lfsim_ms"]) / min(c["vtk_ms"]), 3),
             "lfsim_ms": [round(v, 2) for v in c["lfsim_ms"]],
             "vtk_ms": [round(v, 2) for v in c["vtk_ms"]],
             "psnr_db": round(float(psnr(mine, theirs, data_range=1.0)), 2),
