@@ -408,7 +408,9 @@ def _observe(args, eyes, out: Path) -> dict:
                                              meshes=() if rec else scene.mesh_overlays())
             from ..display_model.meshes import meshes_from_record
             # as the light field drew them: the EXR's, or the scene's when rendered here
-            meshes = meshes_from_record(rec, inp.placement) if rec else lf_renderer.meshes
+            # (lf_renderer.placement: with the store's turn where an old record has none)
+            meshes = (meshes_from_record(rec, lf_renderer.placement) if rec
+                      else lf_renderer.meshes)
             if images is None:
                 with progress(args, "light field") as bar:
                     lf = lf_renderer.converge(on_frame=lambda f: bar.update())
