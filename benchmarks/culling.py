@@ -41,15 +41,21 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from vtk_compare import volume_path  # noqa: E402  (this folder; VTK itself is imported lazily)
 
-def breakdown(renderer) -> dict:
-    """Kept bricks of the renderer's converged cut, by kind (see the module docstring)."""
-    from lfsim.renderer.visibility import read_back
+
+def breakdown(renderer, frame) -> dict:
+    """Kept bricks of the renderer's converged cut, by kind (see the module docstring), from the
+    visibility of ``frame``, rendered with that cut."""
+    import drjit as dr
+
+    from lfsim.renderer import PullUp
 
     cut = renderer.ws.cut
     needs, child = cut.needs, cut.child
-    raw = read_back(renderer._visibility) != 0           # per node, as the kernel wrote it
-    seen = renderer.ws._pull(renderer._visibility)       # pulled up: something below was seen
+    dr.eval(frame.output.visibility)
+    raw = np.asarray(frame.output.visibility) != 0       # per node, as the kernel wrote it
+    seen = PullUp(renderer.ws.arrays)(raw.astype(np.uint8))   # something below was seen
     leaf = child == 0
     inner = np.flatnonzero(~leaf)
     kids = child[inner].astype(np.int64)[:, None] + np.arange(8)
@@ -83,15 +89,16 @@ def converged(store, tf, camera, m, culling: bool, invisible_frames: int,
         frames += r.converge(rays, views, max_frames=200)
         seconds = time.perf_counter() - t0
         last = r.frame(rays, views)                       # one more: its visibility is current
-        out = {"culling": culling, "cache_mb": cache_mb, "cache_bricks": r.ws.cache.capacity,
-               "frames_to_converge": len(frames),
-               "converge_s": round(seconds, 2), **breakdown(r)}
+        out = {"culling": culling, "settled": not last.stats.changed, "cache_mb": cache_mb,
+               "cache_bricks": r.ws.cache.capacity, "frames_to_converge": len(frames),
+               "converge_s": round(seconds, 2), **breakdown(r, last)}
         return out, last.output.image(camera.width, camera.height)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--volume", default=str(REPO / "data" / "embryo" / "embryo.slc"))
+    ap.add_argument("--volume", default=str(REPO / "data" / "embryo" / "embryo.slc"),
+                    help="a volume file, or a shared volume's name (e.g. vispy_mri_head)")
     ap.add_argument("--empty-below", type=float, default=12.0)
     ap.add_argument("--tf", default="ct_bone")
     ap.add_argument("--extinction-scale", type=float, default=1.0,
@@ -113,7 +120,7 @@ def main() -> None:
 
     m = backend.array_module()
     store = Path(tempfile.mkdtemp()) / "volume.lfs"
-    preprocess(open_volume(args.volume), store, BuildParams(brick=args.brick, empty_below=args.empty_below))
+    preprocess(open_volume(volume_path(args.volume)), store, BuildParams(brick=args.brick, empty_below=args.empty_below))
     tf = TransferFunction.load(args.tf)
     if args.extinction_scale != 1.0:
         d = tf.to_dict()

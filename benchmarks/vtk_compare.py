@@ -159,12 +159,21 @@ def vtk_image(window) -> np.ndarray:
     return rgb[::-1].astype(np.float32) / 255.0
 
 
+VOLUMES = REPO.parent / "shared" / "data" / "volumes"
+
+
+def volume_path(name: str) -> Path:
+    """A volume file, or the name of one of the shared real volumes (``VOLUMES/NAME/NAME.npy``)."""
+    path = Path(name)
+    return path if path.exists() or path.suffix else VOLUMES / name / f"{name}.npy"
+
+
 def build_store(path: Path, empty_below: float | None) -> tuple[Path, np.ndarray]:
     """An lfsim store of the volume at ``path`` in a temp dir, and its voxels ``(z, y, x)``."""
     from lfsim.store import BuildParams, preprocess
     from lfsim.volume import open_volume
 
-    src = open_volume(path)
+    src = open_volume(volume_path(str(path)))
     out = Path(tempfile.mkdtemp()) / "volume.lfs"
     preprocess(src, out, BuildParams(empty_below=empty_below))
     return out, src.read(slice(None), slice(None), slice(None))
@@ -173,7 +182,7 @@ def build_store(path: Path, empty_below: float | None) -> tuple[Path, np.ndarray
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--volume", default=str(REPO / "data" / "embryo" / "embryo.slc"),
-                    help="a volume file (any format lfsim opens)")
+                    help="a volume file (any format lfsim opens), or a shared volume's name")
     ap.add_argument("--empty-below", type=float, default=12.0,
                     help="preprocessing: bricks entirely below this are empty (embryo: 12)")
     ap.add_argument("--tf", default="moderately_opaque")

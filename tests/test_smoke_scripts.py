@@ -43,6 +43,10 @@ FAST = {
                              "--tf", "transparent"],
     "benchmarks/render_profile.py": ["--store", STORE, "--size", "16x12", "--repeats", "1",
                                      "--tf", "transparent"],
+    "benchmarks/vtk_compare.py": ["--volume", "neghip", "--sizes", "16x12", "--repeats", "1",
+                                  "--tf-points", "16"],
+    "benchmarks/culling.py": ["--volume", "neghip", "--brick", "8", "--size", "16x12",
+                              "--invisible-frames", "1", "--cache-mb", "600"],
 }
 SLOW = {
     "benchmarks/observer.py": ["--width", "32", "--height", "18", "--batch", "1",

@@ -11,7 +11,6 @@ from lfsim.renderer.cut import View
 from lfsim.renderer.keys import unpack_keys
 from lfsim.renderer.renderer import VolumeRenderer
 from lfsim.renderer.transfer_function import TransferFunction
-from lfsim.renderer.visibility import read_back
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.volume.raw import NpySource
 
@@ -48,7 +47,7 @@ def converged(store, culling: bool):
         last = r.frame(rays, views)
         levels = unpack_keys(r.ws.cut.keys)[0]
         leaf0 = (r.ws.cut.child == 0) & (levels == 0) & r.ws.cut.needs
-        seen = read_back(r._visibility) != 0
+        seen = np.asarray(last.output.visibility) != 0
         return (frames[-1].stats, last.output.image(CAMERA.width, CAMERA.height),
                 int(leaf0.sum()), int((leaf0 & seen).sum()))
 
