@@ -121,7 +121,8 @@ def run(args) -> None:
     result = {"output": str(args.output), "backend": backend.current(), "frames": len(summaries),
               "working_set_bricks": last["working_set_bricks"],
               "visible_bricks": last["visible_bricks"], "failed_bricks": last["failed_bricks"],
-              "last_frame_ms": last["timings_ms"]["total"], "benchmark": steady}
+              "last_frame_ms": last["timings_ms"]["total"], "benchmark": steady,
+              "scene": args.scene, "scene_overridden": list(scene.overridden)}
     if args.json:
         print(json.dumps(result, indent=1))
     else:
@@ -140,7 +141,7 @@ def run(args) -> None:
         from ..store.format import write_json_atomic
 
         write_json_atomic(Path(args.stats), {"backend": backend.current(), "camera": repr(camera),
-                                             "renderer": repr(renderer),
+                                             "renderer": repr(renderer), "scene": scene.record(tf),
                                              "frames": summaries, "benchmark": steady})
 
 

@@ -130,10 +130,14 @@ def _render(store, out: Path, *extra) -> np.ndarray:
 
 def test_tf_flag_beats_the_scene_tf(neghip_store, tmp_path):
     scene = _write(tmp_path / "s.toml", 'tf = "ct_bone"\n')
-    flag = _render(neghip_store, tmp_path / "a.exr", "--scene", str(scene), "--tf", "mri_head")
+    stats = tmp_path / "stats.json"
+    flag = _render(neghip_store, tmp_path / "a.exr", "--scene", str(scene), "--tf", "mri_head",
+                   "--stats", str(stats))
     plain = _render(neghip_store, tmp_path / "b.exr", "--tf", "mri_head")
     by_scene = _render(neghip_store, tmp_path / "c.exr", "--scene", str(scene))
     assert np.array_equal(flag, plain) and not np.array_equal(by_scene, plain)
+    recorded = json.loads(stats.read_text())["scene"]             # the override is recorded
+    assert recorded["overridden"] == ["tf (--tf)"] and recorded["tf"]["name"] == "mri_head"
 
 
 def test_clip_plane_scene_equals_the_python_api(neghip_store, tmp_path):
