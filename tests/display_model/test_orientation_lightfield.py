@@ -18,7 +18,8 @@ from lfsim.cli import main
 from lfsim.display_model.exr import read_lightfield, read_render_record
 
 
-def _patient_store(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def patient(tmp_path_factory):
     """The store of a (z, y, x) volume whose affine runs i -> inferior, j -> left, k -> anterior,
     a bright block at the superior end (i small) centred on j and k; and that block's centre in
     index coordinates (x, y, z)."""
@@ -27,11 +28,11 @@ def _patient_store(tmp_path, capsys):
     xyz = np.zeros((ni, nj, nk), np.uint8)     # nibabel's (i, j, k)
     xyz[4:8, 8:12, 5:11] = 1                   # a faint body
     xyz[0:4, 8:12, 5:11] = 255                 # superior end
+    tmp_path = tmp_path_factory.mktemp("patient")
     nib.save(nib.Nifti1Image(xyz, affine), tmp_path / "p.nii")
     store = tmp_path / "p.lfs"
     assert main(["preprocess", str(tmp_path / "p.nii"), "-o", str(store), "--brick", "8",
-                 "--unit", "mm", "-q"]) == 0
-    capsys.readouterr()
+                 "--unit", "mm", "-q"]) == 0            # -q: nothing on stdout
     return store, (2.0, 10.0, 8.0)
 
 
@@ -41,8 +42,8 @@ def _rows_of_bright(image) -> np.ndarray:
     return np.nonzero(lum > 0.5 * lum.max())[0]
 
 
-def test_lightfield_shows_the_head_upright(tmp_path, capsys):
-    store, _ = _patient_store(tmp_path, capsys)
+def test_lightfield_shows_the_head_upright(tmp_path, patient):
+    store, _ = patient
     out = tmp_path / "lf.exr"
     assert main(["lightfield", str(store), "--display", "small", "-o", str(out), "--views", "3,4",
                  "--projector-size", "48x36", "--frames", "3", "--tf", "moderately_opaque",
@@ -58,8 +59,8 @@ def test_lightfield_shows_the_head_upright(tmp_path, capsys):
     np.testing.assert_allclose(o @ [1, 0, 0], [0, -1, 0], atol=1e-12)  # array i (S->I) runs down
 
 
-def test_display_show_and_json_state_the_turn(tmp_path, capsys):
-    store, _ = _patient_store(tmp_path, capsys)
+def test_display_show_and_json_state_the_turn(tmp_path, patient, capsys):
+    store, _ = patient
     assert main(["display", "show", "small", "--store", str(store),
                  "-o", str(tmp_path / "rig.png"), "--json", "-q"]) == 0
     placement = json.loads(capsys.readouterr().out)["placement"]
@@ -69,7 +70,7 @@ def test_display_show_and_json_state_the_turn(tmp_path, capsys):
     np.testing.assert_allclose(o, [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
 
 
-def test_model_meshes_follow_the_turn(tmp_path, capsys):
+def test_model_meshes_follow_the_turn(patient):
     """A ``'model'`` mesh vertex lands where the volume's geometry puts the same model point."""
     import trimesh
 
@@ -79,7 +80,7 @@ def test_model_meshes_follow_the_turn(tmp_path, capsys):
     from lfsim.renderer.transfer_function import TransferFunction
     from lfsim.store.reader import BrickStore
 
-    path, marker = _patient_store(tmp_path, capsys)
+    path, marker = patient
     store = BrickStore(path)
     shape, spacing = tuple(store.layout.shape), tuple(store.manifest["source"]["spacing_xyz"])
     model_point = transform_points(index_to_model(shape, spacing), marker)
@@ -116,3 +117,30 @@ def test_placement_orientation_round_trip_fit_and_errors():
         Placement(orientation=[[1, 0, 0], [0, 2, 0], [0, 0, 1]])
     with pytest.raises(LfsimError, match="orthogonal 3x3"):
         Placement.from_dict({**p.to_dict(), "orientation": "RAS"})
+
+
+def test_every_placement_meets_the_store_turned(patient):
+    """The study's and sequence's placements (no orientation of their own) are turned where they
+    become a geometry; moving to the same placement again keeps the geometry (and so the
+    recorded kernels)."""
+    from lfsim.display_model import Display, LightFieldRenderer, Placement
+    from lfsim.display_model.lightfield import placement_geometry
+    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.store.reader import BrickStore
+
+    path, _ = patient
+    store = BrickStore(path)
+    plain = Placement(scale=0.4)                      # as sequence.runner._placement builds it
+    up = placement_geometry(store, plain).voxel_to_world
+    # index x runs inferior: one step along it goes down the display, never sideways
+    step = np.asarray(up, float)[:3, 0]
+    assert step[1] < 0 and abs(step[0]) < 1e-12 and abs(step[2]) < 1e-12
+    with LightFieldRenderer(store, Display.load("small"), TransferFunction.load("moderately_opaque"),
+                            views=[3], resolution=(8, 6), placement=plain) as lf:
+        assert lf.placement.orientation is not None
+        np.testing.assert_allclose(lf.renderer.geometry.voxel_to_world, up)
+        geometry = lf.renderer.geometry
+        lf.set_placement(plain)
+        assert lf.renderer.geometry is geometry
+        lf.set_placement(Placement(position=(0.0, 0.1, 0.0), scale=0.4))
+        assert lf.renderer.geometry is not geometry and lf.placement.orientation is not None
