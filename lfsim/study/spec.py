@@ -17,6 +17,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .. import _params
 from ..errors import LfsimError
 from . import axes as ax
 from .observers import Observers, parse as parse_observers
@@ -223,10 +224,10 @@ def parse_study(doc: dict, path: Path | None = None) -> StudySpec:
     for mod in plugins:
         _import_plugin(mod, where)
     vol = _table(doc, "volume", where, required=True)
-    _only(vol, _VOLUME, f"{where}: [volume]", "volume.")
+    _only(vol, _VOLUME, where, "volume.")
     store, source = _volume_paths(vol, base, where)
     disp = _table(doc, "display", where, required=True)
-    _only(disp, _DISPLAY, f"{where}: [display]", "display.")
+    _only(disp, _DISPLAY, where, "display.")
     display_base, display_set = _display(disp, base, where)
     render = _render(_table(doc, "render", where), where)
     dims = _sweep(_table(doc, "sweep", where), where)
@@ -346,22 +347,21 @@ def _display(disp: dict, base: Path, where: str):
 
 
 def _render(t: dict, where: str) -> RenderSpec:
-    _only(t, _RENDER, f"{where}: [render]", "render.")
     from ..display_model.lightfield import LOD_MODES
 
-    res = t.get("resolution")
-    if res is not None and not (isinstance(res, list) and len(res) == 2 and all(
-            isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in res)):
-        raise LfsimError(f"{where}: render.resolution must be [width, height] >= 1 px (got {res!r})")
-    r = RenderSpec(**{k: (tuple(v) if k == "resolution" else v) for k, v in t.items()})
-    if not (isinstance(r.max_frames, int) and r.max_frames >= 1):
-        raise LfsimError(f"{where}: render.max_frames must be an integer >= 1")
-    for k in ("voxels_per_pixel", "step", "cache_mb", "timeout"):
-        v = getattr(r, k)
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise LfsimError(f"{where}: render.{k} must be a number > 0 (got {v!r})")
-    if r.lod not in LOD_MODES:
-        raise LfsimError(f"{where}: render.lod must be one of {', '.join(LOD_MODES)}")
+    p, d = _params.Params(t, where, "render."), RenderSpec()
+    res = p.raw("resolution", None)
+    if res is not None:
+        if not (isinstance(res, list) and len(res) == 2):
+            raise LfsimError(f"{p.key('resolution')}={res!r} must be [width, height] >= 1 px")
+        res = tuple(_params.number(v, p.key("resolution"), lo=1, integer=True, unit="px")
+                    for v in res)
+    r = RenderSpec(resolution=res,
+                   max_frames=p.number("max_frames", d.max_frames, lo=1, integer=True),
+                   **{k: p.number(k, getattr(d, k), lo=0, lo_open=True)
+                      for k in ("voxels_per_pixel", "step", "cache_mb", "timeout")},
+                   lod=p.choice("lod", LOD_MODES, d.lod))
+    p.report_unused()
     return r
 
 
@@ -403,26 +403,23 @@ def _checks(raw, outputs: dict, where: str) -> tuple:
         raise LfsimError(f"{where}: checks must be [[checks]] tables")
     out = []
     for c in raw:
-        _only(c, _CHECK, f"{where}: [[checks]]", "checks.")
+        _only(c, _CHECK, where, "checks.")
         m = c.get("metric")
         if m not in outputs:
             raise LfsimError(f"{where}: check on {m!r}, which no metric of the study fills; "
                              f"the study's variables: {', '.join(outputs)}")
         if "min" not in c and "max" not in c:
             raise LfsimError(f"{where}: check on {m!r} needs min and/or max")
-        for k in ("min", "max"):
-            if k in c and not (isinstance(c[k], (int, float)) and math.isfinite(c[k])):
-                raise LfsimError(f"{where}: check on {m!r}: {k} must be a finite number")
-        if c.get("over", "all") not in ("all", "mean"):
-            raise LfsimError(f"{where}: check on {m!r}: over must be 'all' or 'mean'")
-        out.append(Check(m, c.get("min"), c.get("max"), c.get("over", "all"), c.get("name", "")))
+        p = _params.Params(c, f"{where}: check on {m!r}", "checks.")
+        out.append(Check(m, p.number("min", None), p.number("max", None),
+                         p.choice("over", ("all", "mean"), "all"), p.string("name", "")))
     return tuple(out)
 
 
 def _golden(raw, base: Path, outputs: dict, where: str):
     if raw is None:
         return None
-    _only(raw, _GOLDEN, f"{where}: [golden]", "golden.")
+    _only(raw, _GOLDEN, where, "golden.")
     if not {"file", "sha256"} <= set(raw):
         raise LfsimError(f"{where}: [golden] needs file and sha256 (its content digest)")
     p = Path(raw["file"])
@@ -439,19 +436,16 @@ def _golden(raw, base: Path, outputs: dict, where: str):
     for m in metrics:
         if m not in outputs:
             raise LfsimError(f"{where}: golden metric {m!r} is not a variable of the study")
-        if not isinstance(atol.get(m), (int, float)) or atol[m] < 0:
-            raise LfsimError(f"{where}: golden.atol.{m} must be a number >= 0")
+        _params.number(atol.get(m), f"{where}: golden.atol.{m}", lo=0)
     return Golden(p, digest, metrics, dict(atol))
 
 
 # -- helpers --------------------------------------------------------------------------------
 def _only(t: dict, allowed: set, where: str, prefix: str = "") -> None:
+    """:func:`lfsim._params.reject_unknown` of table ``t`` at dotted path ``prefix``."""
     if not isinstance(t, dict):
-        raise LfsimError(f"{where} must be a table")
-    bad = sorted(set(t) - allowed)
-    if bad:
-        raise LfsimError(f"{where}: unknown key {prefix}{bad[0]!r}; expected one of "
-                         f"{', '.join(sorted(allowed))}")
+        raise LfsimError(f"{where}: {prefix.rstrip('.') or 'the study'} must be a table")
+    _params.reject_unknown(t, allowed, where, prefix=prefix)
 
 
 def _table(doc: dict, key: str, where: str, required: bool = False) -> dict:

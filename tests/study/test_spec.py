@@ -39,7 +39,7 @@ def _write(tmp_path, text: str, source) -> str:
 
 @pytest.mark.parametrize("edit, message", [
     (lambda t: t + "\ncolour = 3\n", "unknown key 'colour'"),
-    (lambda t: t.replace("[display]", "[display]\nzoom = 2"), "unknown key display.'zoom'"),
+    (lambda t: t.replace("[display]", "[display]\nzoom = 2"), "unknown key display.zoom"),
     (lambda t: t.replace('"observer.h" = [0.5, 1.0]', '"observer.hh" = [0.5]'),
      "unknown sweep key 'observer.hh'"),
     (lambda t: t.replace("[0.5, 1.0]", "[]"), "axis is empty"),
