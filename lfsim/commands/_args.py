@@ -97,11 +97,14 @@ def add_scene_option(parser) -> None:
 
 
 def scene_from_args(args):
-    """The ``--scene`` file (an empty scene without one) with the flags replacing its keys."""
+    """The ``--scene`` file (an empty scene without one) with its ``-D scene.*`` overrides, then
+    the flags replacing its keys."""
     from ..display_model.scene import Scene
 
-    path = getattr(args, "scene", None)
-    return (Scene() if path is None else Scene.load(path)).apply_flags(args)
+    path, extra = getattr(args, "scene", None), overrides(args, "scene")
+    scene = (Scene.from_dict({}, "-D scene.*").with_overrides(extra) if path is None
+             else Scene.load(path, extra))
+    return scene.apply_flags(args)
 
 
 # -- renamed flags -------------------------------------------------------------------------------
@@ -142,21 +145,27 @@ def renamed(group, name: str, *old: str, **kwargs) -> argparse.Action:
 # -- loaders with -D overrides -------------------------------------------------------------------
 def add_overrides(parser, *targets: str) -> None:
     """``-D KEY=VALUE`` / ``--set KEY=VALUE`` (repeatable) for the TOML tables ``targets``."""
-    examples = {"display": "display.projectors.count=48", "tf": "tf.extinction=[[0,0],[1,20]]"}
+    examples = {"display": "display.projectors.count=48", "tf": "tf.extinction=[[0,0],[1,20]]",
+                "scene": "scene.gamma=0.3"}
     parser.add_argument("-D", "--set", action="append", default=[], dest="overrides",
                         metavar="KEY=VALUE",
                         help="override a key of the " + " or ".join(
-                            {"display": "display", "tf": "transfer function"}[t] for t in targets)
+                            {"display": "display", "tf": "transfer function",
+                             "scene": "scene"}[t] for t in targets)
                         + " TOML, the value a TOML literal, e.g. "
                         + ", ".join(examples[t] for t in targets) + "; repeatable")
     parser.set_defaults(override_targets=targets)
 
 
 def overrides(args, target: str) -> dict:
-    """The ``-D`` overrides of ``target`` (``'display'`` or ``'tf'``), keys without the prefix."""
+    """The ``-D`` overrides of ``target`` (``'display'``, ``'tf'`` or ``'scene'``), keys without
+    the prefix (``{}`` for a target the command does not take)."""
     from .._overrides import split_overrides
 
-    return split_overrides(getattr(args, "overrides", []), args.override_targets)[target]
+    targets = getattr(args, "override_targets", ())
+    if target not in targets:
+        return {}
+    return split_overrides(getattr(args, "overrides", []), targets)[target]
 
 
 def tf_from_args(args, spec: str | None = None):

@@ -45,7 +45,7 @@ def add_parser(sub) -> None:
             "800x600: 72 full-size views take minutes and gigabytes there)")
     p.add_argument("--tf", default=None, help=tf_help("moderately_opaque"))
     add_scene_option(p)
-    add_overrides(p, "display", "tf")
+    add_overrides(p, "display", "tf", "scene")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--sheet", help="also write a PNG contact sheet of all views")
     p.add_argument("--sheet-downsample", type=int, default=1, help="average NxN pixels on the sheet")

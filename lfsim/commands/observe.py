@@ -51,7 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--tf", default=None,
                    help=tf_help(None) + " (default: the EXR's, else moderately_opaque)")
     add_scene_option(p)
-    add_overrides(p, "display", "tf")
+    add_overrides(p, "display", "tf", "scene")
     p.add_argument("--json", action="store_true", help="print the metrics record as JSON")
     p.add_argument("--override", action="store_true",
                    help="let --display/--tf/--scene/--position/--rotation/--model-size/--store "
@@ -163,7 +163,8 @@ def _read_inputs(args) -> Inputs:
                        f"the store the light field was rendered from ({rec.store_path}, digest "
                        f"{rec.store_digest[:12]}...)", "--store")
     inp.tf = _settle(args, "--tf", args.tf, given_tf, rec.tf, _tf_difference, inp)
-    given_scene = None if args.scene is None else scene_from_args(args)
+    given_scene = (None if args.scene is None and not overrides(args, "scene")
+                   else scene_from_args(args))
     inp.scene = _settle(args, "--scene", args.scene, given_scene, rec.scene(), _scene_difference,
                         inp)
     inp.placement = _settle_placement(args, rec.placement, inp)

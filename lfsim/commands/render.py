@@ -22,7 +22,7 @@ def add_parser(sub) -> None:
                    help="width x height of the image written, pixels")
     p.add_argument("--tf", default=None, help=tf_help("moderately_opaque"))
     add_scene_option(p)
-    add_overrides(p, "tf")
+    add_overrides(p, "tf", "scene")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     g = p.add_argument_group("camera (world metres; the model is centred at the origin and turned "
                              "by its stored orientation: a patient-frame volume faces +z, "

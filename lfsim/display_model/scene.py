@@ -78,8 +78,10 @@ class Scene:
 
     # -- reading -----------------------------------------------------------------------------
     @classmethod
-    def load(cls, path: str | Path) -> Scene:
-        """A scene TOML file; relative paths in it (TF file, meshes) are relative to the file."""
+    def load(cls, path: str | Path, overrides: dict | None = None) -> Scene:
+        """A scene TOML file; relative paths in it (TF file, meshes) are relative to the file.
+        ``overrides`` (dotted keys, ``-D scene.KEY=VALUE``) are set before validation and listed
+        in :attr:`overridden`."""
         path = Path(path)
         try:
             d = tomllib.loads(path.read_text())
@@ -89,7 +91,7 @@ class Scene:
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
             raise LfsimError(f"scene file {path} cannot be read as TOML: "
                              f"{str(e).splitlines()[0]}") from None
-        return cls.from_dict(d, str(path), base=path.parent)
+        return cls.from_dict(d, str(path), base=path.parent).with_overrides(overrides)
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "scene", *, base: str | Path | None = None,
@@ -138,6 +140,19 @@ class Scene:
         return out
 
     # -- flags over the scene ----------------------------------------------------------------
+    def with_overrides(self, overrides: dict | None) -> Scene:
+        """This scene with the dotted keys of ``overrides`` set on its :meth:`to_dict` (paths in
+        it are absolute already; :func:`lfsim._overrides.apply_overrides`), validated again and
+        listed in :attr:`overridden` as ``KEY (-D)``."""
+        if not overrides:
+            return self
+        from .._overrides import apply_overrides
+
+        source = "-D scene.*"
+        d = apply_overrides(self.to_dict(), overrides, source)
+        return replace(Scene.from_dict(d, source), overridden=self.overridden + tuple(
+            f"{k} (-D)" for k in overrides))
+
     def apply_flags(self, args) -> Scene:
         """This scene with the command line's flags replacing its keys: ``--tf`` the TF,
         ``--cursor`` (with ``--cursor-size``, ``--overlay-depth``) the cursor, ``--mesh`` the

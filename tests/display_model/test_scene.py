@@ -24,6 +24,12 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
+def _clip_scene(tmp_path: Path) -> Path:
+    """A scene file whose only key is the :data:`CLIP` enhancer."""
+    return _write(tmp_path / "clip.toml", "[[enhancer]]\n" + "".join(
+        f"{k} = {json.dumps(v)}\n" for k, v in CLIP.items()))
+
+
 # -- files ---------------------------------------------------------------------------------------
 def test_scenes_are_shipped():
     names = {p.stem for p in SCENES}
@@ -152,8 +158,7 @@ def test_clip_plane_scene_equals_the_python_api(neghip_store, tmp_path):
     from lfsim.renderer.rays import VolumeGeometry
     from lfsim.renderer.transfer_function import TransferFunction
 
-    scene = _write(tmp_path / "clip.toml", "[[enhancer]]\n" + "\n".join(
-        f"{k} = {json.dumps(v)}" for k, v in CLIP.items()) + "\n")
+    scene = _clip_scene(tmp_path)
     cli = _render(neghip_store, tmp_path / "clip.exr", "--scene", str(scene))
     plain = _render(neghip_store, tmp_path / "plain.exr")
 
@@ -174,8 +179,7 @@ def test_clip_plane_scene_equals_the_python_api(neghip_store, tmp_path):
 
 # -- the scene in the light-field record, and observe ----------------------------------------------
 def test_lightfield_scene_is_recorded_and_observe_uses_it(neghip_store, tmp_path):
-    scene = _write(tmp_path / "clip.toml", "[[enhancer]]\n" + "\n".join(
-        f"{k} = {json.dumps(v)}" for k, v in CLIP.items()) + "\n")
+    scene = _clip_scene(tmp_path)
     common = ["--projector-size", "32x18", "-q"]
     observe = ["--eye", "0,0.05,1.5", "--eye-size", "40x24", "--no-flip", *common[-1:]]
     lf = tmp_path / "lf.exr"
@@ -250,8 +254,7 @@ normal = [0, 0, 1]
 
 
 def test_sequence_command_with_a_scene_file(neghip_store, tmp_path):
-    scene = _write(tmp_path / "clip.toml", "[[enhancer]]\n" + "\n".join(
-        f"{k} = {json.dumps(v)}" for k, v in CLIP.items()) + "\n")
+    scene = _clip_scene(tmp_path)
     seq = _sequence(tmp_path, neghip_store, "")
     assert main(["sequence", str(seq), "--scene", str(scene), "-o", str(tmp_path / "out"),
                  "--no-progress", "-q"]) == 0
@@ -280,7 +283,7 @@ def test_study_takes_a_scene_and_its_tasks_render_with_it(neghip_store, tmp_path
     from lfsim.study import tasks
     from lfsim.study.spec import parse_study
 
-    scene = _write(tmp_path / "s.toml", 'tf = "ct_bone"\ncompositor = "mimda"\ngamma = 0.3\n'
+    _write(tmp_path / "s.toml", 'tf = "ct_bone"\ncompositor = "mimda"\ngamma = 0.3\n'
                    '[[enhancer]]\ntype = "clip_plane"\n')
     study = _write(tmp_path / "study.toml",
                    'scene = "s.toml"\n' + STUDY.format(store=neghip_store.path))
@@ -298,3 +301,18 @@ def test_study_takes_a_scene_and_its_tasks_render_with_it(neghip_store, tmp_path
     inline["scene"] = {"gamma": 0.3}
     with pytest.raises(LfsimError, match=r"scene\.gamma"):
         parse_study(inline, study)
+
+
+def test_dash_d_sets_scene_keys_over_the_file(tmp_path):
+    from lfsim.commands._args import scene_from_args
+
+    path = _write(tmp_path / "s.toml", 'compositor = "mimda"\ngamma = 0.8\n')
+    args = argparse.Namespace(scene=str(path), overrides=["scene.gamma=0.3", "tf.name=x"],
+                              override_targets=("tf", "scene"), tf=None, cursor=None, mesh=[])
+    scene = scene_from_args(args)
+    assert scene.gamma == 0.3 and scene.overridden == ("gamma (-D)",)
+    args.overrides = ["scene.gamma=true"]
+    with pytest.raises(LfsimError, match=r"gamma=True"):
+        scene_from_args(args)
+    args.scene, args.overrides = None, ["scene.refraction=true"]    # no file: on the defaults
+    assert scene_from_args(args).render_settings().refraction is True
