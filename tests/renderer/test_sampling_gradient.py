@@ -7,6 +7,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from lfsim.renderer.atlas import BrickAtlas
 from lfsim.renderer.camera import PinholeCamera
@@ -51,6 +52,7 @@ def test_shared_gradient_is_the_central_difference_of_the_trilinear_filter(m, re
                                rtol=1e-5, atol=1e-4 * scale)
 
 
+@pytest.mark.slow                       # two renderers, two kernels compiled (~15 s on LLVM)
 def test_frame_with_shared_gradient_matches_the_six_lookup_gradient(m, neghip_store, monkeypatch):
     camera = PinholeCamera(position=(0.35, 0.3, 1.5), fov_y_deg=35, width=96, height=64)
     rays, views = camera.rays(m), [View.of_camera(camera)]
