@@ -64,6 +64,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import _params
 from ..errors import LfsimError
 
 _TOP = {"store", "mode", "fps", "duration", "interpolation", "reconstruction", "psnr_every",
@@ -447,11 +448,9 @@ def quaternion(q, w: str) -> tuple:
     return tuple(float(c) for c in v / n)
 
 
-def _unknown(d: dict, known: set, w: str, hint: str = "") -> None:
-    bad = sorted(set(d) - set(known))
-    if bad:
-        raise LfsimError(f"{w}: unknown key(s) {', '.join(bad)}; "
-                         f"{hint or 'known: ' + ', '.join(sorted(known))}")
+def _unknown(d: dict, known: set, w: str) -> None:
+    """:func:`lfsim._params.reject_unknown`: the keys of ``d`` not in ``known``, named in ``w``."""
+    _params.reject_unknown(d, known, w)
 
 
 def _table(d, w: str) -> dict:
@@ -467,20 +466,11 @@ def _choice(v, options, w: str) -> str:
 
 
 def _bool(v, w: str) -> bool:
-    if not isinstance(v, bool):
-        raise LfsimError(f"{w} must be true or false (got {v!r})")
-    return v
+    return _params.boolean(v, w)
 
 
 def _number(v, w: str, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    ok = ok and (lo is None or (v > lo if lo_open else v >= lo))
-    ok = ok and (hi is None or (v < hi if hi_open else v <= hi))
-    if not ok:
-        rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, " \
-              f"{hi if hi is not None else 'inf'}{')' if hi_open else ']'}"
-        raise LfsimError(f"{w} = {v!r} must be a finite number in {rng}")
-    return float(v)
+    return _params.number(v, w, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open)
 
 
 def _integer(v, w: str, lo=None, hi=None) -> int:

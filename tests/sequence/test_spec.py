@@ -42,7 +42,7 @@ def test_a_good_file(write_seq):
 
 
 @pytest.mark.parametrize("body, words", [
-    ("fsp = 3\n", "unknown key(s) fsp"),
+    ("fsp = 3\n", "unknown key fsp"),
     ("[scene]\ncolour = 1\n", "scene.colour"),
     ("mode = \"vr\"\n", "mode"),
     ("fps = 0\n", "fps"),
