@@ -7,14 +7,21 @@ compilation, as a user's run does) and is timed from outside (wall clock):
 * ``bare``: a loop of direct library calls per configuration, a fresh renderer each
   (``LightFieldRenderer`` + ``converge``, ``perceived_views``, ``ideal_views``,
   ``eye_metrics``): what a script without the study layer does;
-* ``loop``: ``lfsim.study.tasks.run_task`` over the configurations in one process (the study's
+* ``loop``: ``lfsim.study.run_task`` over the configurations in one process (the study's
   task body with its renderer reuse, no Dask, no Zarr);
+* ``loop-2``: two such processes at once, each doing every other configuration, the cores
+  split between them as the runner splits them between its workers (``LFSIM_STUDY_THREADS``);
 * ``study-1``, ``study-2``: ``lfsim study STUDY -o DIR --workers N --no-report``
   (LocalCluster start, scheduling, region writes, CSV; the report's plots are not the
   scheduling layer and are left out).
 
-``overhead_vs_loop`` = study wall / loop wall - 1 is the layer's own cost (issue 13: <= 10 % on
-2 CPU workers, i.e. ``study-2`` against the same work done serially, ``loop``).
+``overhead_equal_parallelism`` = ``study-N`` wall / the same renders done bare at the same
+parallelism (``loop`` for one worker, ``loop-2`` for two) - 1 is the layer's own cost (issue 13:
+<= 10 % on 2 CPU workers); ``overhead_task_seconds`` = N x wall / the sum of the tasks' own
+seconds - 1 counts everything outside the task bodies (start-up, imports, scheduling, writes).
+``overhead_vs_loop`` (``study-2`` against the serial loop) mixes in the gain or loss of two
+processes sharing the cores. Dr.Jit caches compiled kernels on disk (``~/.drjit``): after the
+first round every mode runs warm, and the minimum over rounds is kept.
 ``layer_phases_s`` times the layer's own steps inside one run (cluster start, template,
 region writes, CSV; ``_schedule`` includes the tasks): on a machine shared with other jobs the
 wall-clock comparison is noisy, these step times are not.
@@ -99,18 +106,18 @@ def bare(toml: Path) -> int:
     return len(spec.configurations())
 
 
-def loop(toml: Path) -> int:
-    """The study's task body, serially, renderer reused."""
+def loop(toml: Path, part: int = 0, parts: int = 1) -> int:
+    """The study's task body, serially, renderer reused: configurations ``k % parts == part``."""
     from lfsim import backend
-    from lfsim.study import load_study
-    from lfsim.study import close_renderers, run_task
+    from lfsim.study import close_renderers, load_study, run_task
 
     name = backend.select()
     spec = load_study(toml)
-    for k in range(len(spec.configurations())):
+    ks = range(part, len(spec.configurations()), parts)
+    for k in ks:
         run_task(spec, k, name)
     close_renderers()
-    return len(spec.configurations())
+    return len(ks)
 
 
 def phases(toml: Path) -> None:
@@ -133,7 +140,7 @@ def phases(toml: Path) -> None:
                 spent.setdefault(name, []).append(time.perf_counter() - t)
         return wrapper
 
-    for name in ("_client", "template", "write_result", "_write_csv", "_schedule"):
+    for name in ("_client", "_write_template", "write_results", "_write_csv", "_schedule"):
         setattr(runner, name, timed(name, getattr(runner, name)))
     t = time.perf_counter()
     spec = load_study(toml)
@@ -152,6 +159,16 @@ def _child(mode: str, toml: Path, out: Path) -> float:
     if mode.startswith("study-"):
         cmd = [sys.executable, "-m", "lfsim.cli", "study", str(toml), "-o", str(out / mode),
                "--workers", mode.split("-")[1], "--no-progress", "--no-report"]
+    elif mode.startswith("loop-"):      # N bare processes splitting the configurations, the
+        n = int(mode.split("-")[1])     # cores shared as the runner shares them between workers
+        env = {**os.environ, "LFSIM_STUDY_THREADS": str(max(1, (os.cpu_count() or 1) // n))}
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, __file__, "--child", "loop", "--toml",
+                                   str(toml), "--part", f"{i}/{n}"], cwd=REPO, env=env,
+                                  stdout=subprocess.DEVNULL) for i in range(n)]
+        if any(p.wait() for p in procs):
+            raise SystemExit(f"{mode} failed")
+        return time.perf_counter() - t0
     else:
         cmd = [sys.executable, __file__, "--child", mode, "--toml", str(toml)]
     t0 = time.perf_counter()
@@ -162,15 +179,19 @@ def _child(mode: str, toml: Path, out: Path) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", choices=sorted(SIZES), default="cpu")
-    ap.add_argument("--modes", default="bare,loop,study-1,study-2")
+    ap.add_argument("--modes", default="loop,study-1,loop-2,study-2")
     ap.add_argument("--repeats", type=int, default=3,
                     help="rounds over the modes (interleaved); the minimum wall time is kept")
     ap.add_argument("--out", default=None, help="JSON file (default: stdout only)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--toml", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--part", default="0/1", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child == "loop":
+        loop(Path(args.toml), *map(int, args.part.split("/")))
+        return
     if args.child:
-        {"bare": bare, "loop": loop, "phases": phases}[args.child](Path(args.toml))
+        {"bare": bare, "phases": phases}[args.child](Path(args.toml))
         return
     from lfsim.store import BuildParams, preprocess
     from lfsim.volume import open_volume
@@ -195,12 +216,13 @@ def main() -> None:
         layer = json.loads(subprocess.run(
             [sys.executable, __file__, "--child", "phases", "--toml", str(toml)], check=True,
             cwd=REPO, capture_output=True, text=True).stdout.strip().splitlines()[-1])
-        tasks_s = {}
+        tasks_s = {}                # the tasks' own seconds in the round that gave the minimum
         for m in wall:
             if m.startswith("study-"):
                 import xarray as xr
 
-                with xr.open_zarr(tmp / "r0" / m / "results.zarr") as ds:
+                best = runs[m].index(wall[m])
+                with xr.open_zarr(tmp / f"r{best}" / m / "results.zarr") as ds:
                     tasks_s[m] = float(ds["task_seconds"].sum())
     result = {
         "benchmark": "study", "size": args.size, "backend": os.environ.get("LFSIM_BACKEND", "auto"),
@@ -213,10 +235,19 @@ def main() -> None:
         "wall_s_all": {m: [round(x, 2) for x in t] for m, t in runs.items()},
         "configurations_per_s": {m: round(n / t, 4) for m, t in wall.items()},
         "configurations_per_min": {m: round(60 * n / t, 2) for m, t in wall.items()},
-        "sum_task_seconds_first_round": {m: round(t, 2) for m, t in tasks_s.items()},
+        "sum_task_seconds": {m: round(t, 2) for m, t in tasks_s.items()},
         "layer_phases_s": layer,
-        "layer_own_s": round(layer["_client"] + layer["template"] + layer["write_result"]
-                             + layer["_write_csv"], 3),
+        # the parent's own steps; the cluster starts in a thread while the template is written
+        "layer_own_s": round(max(layer["_client"], layer["_write_template"])
+                             + layer["write_results"] + layer["_write_csv"], 3),
+        # the issue's measure: the layer's wall over the bare renders it schedules, at equal
+        # parallelism (N workers vs N bare processes doing the same tasks)
+        "overhead_equal_parallelism": {
+            m: round(t / wall["loop" if m == "study-1" else "loop-" + m.split("-")[1]] - 1, 4)
+            for m, t in wall.items() if m.startswith("study-")
+            and ("loop" if m == "study-1" else "loop-" + m.split("-")[1]) in wall},
+        "overhead_task_seconds": {m: round(wall[m] * int(m.split("-")[1]) / t - 1, 4)
+                                  for m, t in tasks_s.items()},
         "overhead_vs_loop": {m: round(t / wall["loop"] - 1, 4) for m, t in wall.items()
                              if m.startswith("study-") and "loop" in wall},
         "overhead_vs_bare": {m: round(t / wall["bare"] - 1, 4) for m, t in wall.items()
