@@ -60,7 +60,7 @@ UNKNOWN_KEY = {
                                                    "screens": {}}),
                         "unknown key screens; accepted: .*screen"),
     "Placement": (lambda: Placement.from_dict({**_PLACEMENT, "scael": 1.0}, "p.json"),
-                  "p.json: unknown key scael; accepted: position, rotation_deg, scale"),
+                  "p.json: unknown key scael; accepted: orientation, position, rotation_deg, scale"),
     "TransferFunction": (lambda: TransferFunction.from_dict({**_TF, "colour": []}),
                          "transfer function 'custom': unknown key colour; accepted: .*color"),
 }
