@@ -45,13 +45,17 @@ def max_over_avg(da):
 
 
 def summary(ds) -> dict:
-    """Per strategy: mean and worst per-frame max/avg of bricks and busy time, mean frame time."""
+    """Per strategy: mean and worst per-frame max/avg of bricks, work (samples + leaf visits)
+    and busy time; mean frame and idle time."""
     out = {}
     for name in ds.strategy.values.tolist():
         d = ds.sel(strategy=name)
         b, t = max_over_avg(d.bricks), max_over_avg(d.busy_ms)
+        w = max_over_avg(d.samples + d.leaves)
         out[name] = {"bricks_max_over_avg": {"mean": round(float(b.mean()), 3),
                                              "worst": round(float(b.max()), 3)},
+                     "work_max_over_avg": {"mean": round(float(w.mean()), 3),
+                                           "worst": round(float(w.max()), 3)},
                      "time_max_over_avg": {"mean": round(float(t.mean()), 3),
                                            "worst": round(float(t.max()), 3)},
                      "frame_ms_mean": round(float(d.wall_ms.mean()), 2),

@@ -48,7 +48,8 @@ def _stats(rank: int, state: FrameState, lf, busy_ms: float) -> NodeStats:
                      leaves=int(sum(v["leaves"] for v in lf.per_view)),
                      render_ms=round(float(sum(f.timings_ms.get("render", 0.0) for f in frames)), 3),
                      busy_ms=round(busy_ms, 3), renderer_frames=len(frames),
-                     view_cost_ms=[round(float(busy_ms * s), 4) for s in share])
+                     view_cost_ms=[round(float(busy_ms * s), 4) for s in share],
+                     view_work=[int(w) for w in work])
 
 
 def _inject_fault(rank: int, frame: int) -> None:

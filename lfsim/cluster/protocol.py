@@ -62,7 +62,8 @@ class NodeStats:
     summed over its views; render_ms : the kernel's time; busy_ms : from receiving the frame state
     to sending the result (wall); idle_ms : the front's frame time minus busy_ms (waiting at the
     frame barrier; filled by the front). view_cost_ms : busy_ms split over its views by their
-    share of samples + leaf visits (the dynamic strategy's input)."""
+    share of samples + leaf visits; view_work : samples + leaf visits of each view (the dynamic
+    strategy's input: unlike time it does not jump when a node traces a kernel for new views)."""
 
     rank: int
     frame: int
@@ -75,6 +76,7 @@ class NodeStats:
     busy_ms: float
     renderer_frames: int
     view_cost_ms: list = field(default_factory=list)
+    view_work: list = field(default_factory=list)
     idle_ms: float = 0.0
 
     def to_dict(self) -> dict:

@@ -116,7 +116,7 @@ def still(comm, job: Job, args) -> int:
 def sequence(comm, job: Job, placements, strategy: str, *, max_frames: int = 1,
              warmup: int = 0, smoothing: float = 0.5) -> list[dict]:
     """Render the poses ``placements`` in order with ``strategy``; the dynamic strategy
-    re-plans each frame from the measured per-view costs (an exponential moving average over
+    re-plans each frame from the measured per-view work (samples + leaf visits; an exponential moving average over
     frames, weight ``smoothing`` on the newest, so one noisy frame does not move views; views are
     moved only for a predicted gain, :func:`.assign.rebalance`). Returns one record
     per frame (``frame``, ``wall_ms``, ``assignment``, ``nodes``: NodeStats dicts); the first
@@ -129,7 +129,7 @@ def sequence(comm, job: Job, placements, strategy: str, *, max_frames: int = 1,
         _, stats, wall = front.render(k, assignment, placement, max_frames)
         measured = np.zeros(n)
         for s in stats:
-            measured[s.views] = s.view_cost_ms
+            measured[s.views] = s.view_work             # work, not time: see NodeStats
         costs = measured if costs is None else smoothing * measured + (1 - smoothing) * costs
         if k >= warmup:
             out.append({"frame": k - warmup, "wall_ms": round(wall, 3), "assignment": assignment,
