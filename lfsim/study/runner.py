@@ -102,7 +102,16 @@ def _encoding(ds, cdims) -> dict:
 
 
 # -- the region write --------------------------------------------------------------------------
-def write_results(path: Path, spec, results) -> None:
+def result_arrays(path: Path, spec) -> dict:
+    """The store's arrays a task writes, by name, opened for writing (once per run: each open
+    reads the array's metadata, which never changes after the template)."""
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r+", zarr_format=ZARR_FORMAT)
+    return {n: group[n] for n in (*spec.outputs(), *TIMINGS, "done")}
+
+
+def write_results(path: Path, spec, results, arrays: dict | None = None) -> None:
     """Write finished tasks' values into their regions of the store, then their done flags.
 
     Written straight into the Zarr arrays the template laid out (one chunk per configuration,
@@ -112,11 +121,9 @@ def write_results(path: Path, spec, results) -> None:
     alone (its ``per``): the task's value fills everything after the configuration index, which
     is ``()`` in a study without a sweep. Several results are written in one call (what
     finished together): all values first, then all done flags, so a kill in between leaves
-    those configurations not done.
+    those configurations not done. ``arrays``: :func:`result_arrays` of ``path``, when open.
     """
-    import zarr
-
-    group = zarr.open_group(str(path), mode="r+", zarr_format=ZARR_FORMAT)
+    group = result_arrays(path, spec) if arrays is None else arrays
     shape = spec.shape
     index = {r.index: (np.unravel_index(r.index, shape) if shape else ()) for r in results}
     for r in results:
@@ -293,10 +300,11 @@ def _schedule(spec, path, pending, n_done, n_total, backend_name, client, progre
                              pure=False) for k in pending]
     bar = tqdm(total=n_total, initial=n_done, unit="config", file=sys.stderr,
                disable=not progress, desc=spec.name)
+    arrays = result_arrays(path, spec)
     try:
         for batch in as_completed(futures).batches():   # what finished together
             results = [f.result() for f in batch]   # a task's error stops the run (done stays)
-            write_results(path, spec, results)
+            write_results(path, spec, results, arrays)
             bar.update(len(results))
     finally:
         bar.close()
