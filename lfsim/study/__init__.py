@@ -162,7 +162,10 @@ configuration's display, placement and transfer function, so the working set is 
 from the root when only the display, ``h`` or the observers change (a re-targeted renderer
 converges to the images a fresh one renders: ``tests/study/test_tasks.py``).
 ``--max-tasks N`` stops after N configurations (continue with ``--resume``); ``--no-report``
-skips the report hook.
+skips the report hook. ``run_task(spec, k, backend_name)`` runs configuration ``k`` in this
+process without Dask or Zarr (a :class:`~.tasks.TaskResult`; ``spec.store`` must be built) and
+``close_renderers()`` ends the renderers it kept: the task body alone, for benchmarks and
+debugging.
 """
 
 from .metrics import MetricContext, Metric, metric_names, register_metric
