@@ -28,9 +28,10 @@ key of a study, the ``[scene]`` table of a sequence); every key is optional::
     source = "skull.stl"           # relative to the scene file
     frame = "model"                # or "display"; color, opacity, occludes, scale, translate
 
-Precedence: the code's defaults < the scene < the command line's flags and ``-D`` overrides
-(:meth:`Scene.apply_flags`; what a flag replaced is listed in :attr:`Scene.overridden` and recorded
-with the render). Unknown keys, out-of-range values and a bool where a number belongs are one-line
+Precedence: the code's defaults < the scene < the command line's flags and ``-D scene.KEY=VALUE``
+overrides (:meth:`Scene.with_overrides`, :meth:`Scene.apply_flags`: ``--tf`` replaces ``tf``,
+``--cursor`` the cursor, ``--mesh`` the meshes); what they replaced is listed in
+:attr:`Scene.overridden` and recorded with the render. Unknown keys, out-of-range values and a bool where a number belongs are one-line
 :class:`LfsimError` naming the file and the dotted key.
 
 The module sits in :mod:`lfsim.display_model`, the lowest layer that knows both the renderer's
