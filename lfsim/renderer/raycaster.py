@@ -355,7 +355,7 @@ class RayCaster:
             gc_was_on = gc.isenabled()
             gc.disable()
             try:
-                rgba, samples, leaves = self._frozen(*args)
+                rgba, samples, leaves = self._frozen(*args[:7], _Static(geometry), *args[8:])
             finally:
                 if gc_was_on:
                     gc.enable()
@@ -480,8 +480,28 @@ def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf,
 
 
 def _frozen_frame(*args):
+    args = (*args[:7], args[7].geometry, *args[8:])
     rgba, samples, leaves, _ = _frame(*args)
     return rgba, samples, leaves
+
+
+class _Static:
+    """The geometry as one opaque, value-compared argument of the frozen frame. Dr.Jit walks
+    dataclass arguments and compares their non-array leaves with a recording's: a new geometry's
+    NumPy matrix compared element-wise raised "truth value of an array is ambiguous" whenever a
+    recording with the same key was replayed. The matrices are literals of the recording anyway
+    (:func:`_recording_key` keys on them)."""
+
+    __slots__ = ("geometry", "key")
+
+    def __init__(self, geometry: VolumeGeometry):
+        self.geometry, self.key = geometry, _geometry_key(geometry)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Static) and self.key == other.key
+
+    def __hash__(self) -> int:
+        return hash(self.key)
 
 
 def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geometry, visibility,
@@ -493,7 +513,7 @@ def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geom
             index.apron, index.levels,
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
             getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())),
-            _geometry_key(geometry),
+            geometry.key if isinstance(geometry, _Static) else _geometry_key(geometry),
             _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),
             tf.value_range, tf.resolution, rays.footprint.depth,
             rays.footprint.vertical is None, voxels_per_pixel)

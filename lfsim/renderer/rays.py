@@ -98,15 +98,30 @@ class Rays:
         return dr.width(self.origin)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class VolumeGeometry:
     """Where the volume sits in the world.
 
     shape_zyx : level-0 voxels. voxel_to_world : 4×4 affine from voxel (x, y, z) to metres.
+
+    Two geometries are equal when their shapes and matrices are: ``dr.freeze`` compares the
+    non-array arguments of a recording with ``==``, and the generated dataclass equality would
+    compare the NumPy matrices element-wise ("truth value of an array is ambiguous").
     """
 
     shape_zyx: tuple[int, int, int]
     voxel_to_world: np.ndarray
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, VolumeGeometry):
+            return NotImplemented
+        return (tuple(self.shape_zyx) == tuple(other.shape_zyx)
+                and np.array_equal(np.asarray(self.voxel_to_world, np.float64),
+                                   np.asarray(other.voxel_to_world, np.float64)))
+
+    def __hash__(self) -> int:
+        return hash((tuple(int(n) for n in self.shape_zyx),
+                     np.asarray(self.voxel_to_world, np.float64).tobytes()))
 
     def __post_init__(self):
         m = np.asarray(self.voxel_to_world, float)

@@ -310,6 +310,29 @@ def test_frozen_frames_follow_every_change(m, neghip_store):
     assert frozen._frozen.n_recordings < len(steps)
 
 
+def test_an_equal_geometry_object_replays_and_a_moved_one_records(m, neghip_store):
+    """New geometry objects (a placement set again, or moved) never replay a recording made
+    with other matrices, and never fail the recording's argument comparison: frozen frames agree
+    with traced ones throughout."""
+    store = neghip_store
+    cut = load_cut(store, full_cut_keys(store.layout, 1), m)
+    tf = bind(store, "moderately_opaque")
+    frozen, traced = RayCaster(), RayCaster(freeze=False)
+    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_deg=35.0)
+    moved = VolumeGeometry.centred(store.layout.shape)
+    moved.voxel_to_world[:3, 3] += (0.08, -0.05, 0.0)
+    images = []
+    fresh = [VolumeGeometry.centred(store.layout.shape) for _ in range(6)]   # new matrices each
+    for geometry in (*fresh, moved):
+        a, b = (c.render(cam.rays(m), cut.index, cut.atlas, tf, geometry) for c in (frozen, traced))
+        np.testing.assert_array_equal(image(a.rgba), image(b.rgba))
+        images.append(image(a.rgba))
+    assert all(np.array_equal(images[0], x) for x in images[1:-1])
+    assert not np.array_equal(images[0], images[-1])
+    assert VolumeGeometry.centred(store.layout.shape) == VolumeGeometry.centred(store.layout.shape)
+    assert VolumeGeometry.centred(store.layout.shape) != moved
+
+
 def test_a_geometry_moved_in_place_records_anew(m, neghip_store):
     """The recording is keyed on the geometry's matrices, not on the object: the same object
     moved in place (or a new one that Python gives a freed object's id) must not replay the old
