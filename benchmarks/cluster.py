@@ -65,8 +65,8 @@ def worker(spec: dict) -> int:
         return serve(comm)
     from lfsim.cluster.run import Job, load_tf, sequence
     from lfsim.display_model import Display
-    from lfsim.renderer.raycaster import RenderSettings
-    from lfsim.renderer.working_set import WorkingSetSettings
+    from lfsim.renderer.kernel.raycaster import RenderSettings
+    from lfsim.renderer.octree.working_set import WorkingSetSettings
     from lfsim.store.reader import BrickStore
 
     store, display = BrickStore(spec["store"]), Display.preset(spec["display"])

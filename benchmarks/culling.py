@@ -4,7 +4,7 @@ On one store and view the renderer converges twice, culling off and on (same cam
 settings), and the bricks of each converged working set (``FrameStats.working_set_bricks``: every
 node of the cut that needs its brick) are split by what the kernel does with them, from the
 last frame's per-leaf visibility (a non-empty leaf is visible when it contributed alpha > 0 to
-some pixel, :mod:`lfsim.renderer.visibility`):
+some pixel, :mod:`lfsim.renderer.octree.visibility`):
 
 - ``visible_leaves``: leaves some ray took a non-zero contribution from;
 - ``hidden_leaves``: leaves no ray took anything from (behind an opaque surface, or terminated

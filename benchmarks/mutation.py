@@ -23,7 +23,7 @@ Prints JSON and writes it to ``--out`` (default ``benchmarks/results/mutation_cp
 
     LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named
     LFSIM_BACKEND=llvm .venv/bin/python benchmarks/mutation.py --named \
-        --tool lfsim/store/bricking.py lfsim/renderer/preintegration.py --sample 50
+        --tool lfsim/store/bricking.py lfsim/renderer/tf/preintegration.py --sample 50
 
 Not part of the default test run: a tool run over one module takes minutes to tens of minutes.
 """
@@ -51,17 +51,17 @@ PYTEST = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", 
 
 #: test files that cover each module (the tool run's test command)
 TESTS = {
-    "lfsim/renderer/preintegration.py": [
-        "tests/renderer/test_preintegration_quadrature.py",
+    "lfsim/renderer/tf/preintegration.py": [
+        "tests/renderer/tf/test_preintegration_quadrature.py",
         "tests/renderer/test_bounds.py::test_preintegration_lookup_stays_in_bounds",
-        "tests/renderer/test_preintegration.py"],
+        "tests/renderer/tf/test_preintegration.py"],
     "lfsim/store/bricking.py": ["tests/store/test_bricking.py", "tests/store/test_quantisation.py"] + [
         f"tests/store/test_build.py::test_{t}" for t in (
             "8bit_error_within_half_a_step", "uint8_bricks_reassemble_the_level_exactly",
             "apron_equals_neighbour_interior", "empty_filtering_keeps_every_brick_above_threshold",
             "summary_ranges_and_occupancy", "constant_bricks_are_not_divided_by",
             "downsample2_is_the_box_filter", "lossless_pyramid_matches_reference")],
-    "lfsim/renderer/mimda.py": ["tests/renderer/test_mimda.py"],
+    "lfsim/renderer/kernel/mimda.py": ["tests/renderer/kernel/test_mimda.py"],
     "lfsim/display_model/resolution.py": ["tests/display_model/test_resolution.py",
                                           "tests/display_model/test_resolution_mutants.py"],
     "lfsim/observer/diffuser.py": ["tests/observer/test_diffuser.py", "tests/observer/test_diffuser_mutants.py"],
@@ -80,10 +80,10 @@ class Mutation:
 
 #: issue 18's planted bugs (the survivors and the two weak kills)
 NAMED = [
-    Mutation("preintegration_epsilon_1e-3", "lfsim/renderer/preintegration.py",
+    Mutation("preintegration_epsilon_1e-3", "lfsim/renderer/tf/preintegration.py",
              "EPSILON = 1e-4 ", "EPSILON = 1e-3 ",
              "segment averages of 1e-4 < |Δu| ≤ 1e-3 become point values (τ off by 0.144)"),
-    Mutation("preintegration_lookup_past_the_end", "lfsim/renderer/preintegration.py",
+    Mutation("preintegration_lookup_past_the_end", "lfsim/renderer/tf/preintegration.py",
              "dr.minimum(dr.floor(x), float(n - 2))", "dr.minimum(dr.floor(x), float(n - 1))",
              "u = 1 reads node N, one past the table"),
     Mutation("bricking_scale_span_over_254", "lfsim/store/bricking.py",

@@ -23,7 +23,7 @@ def main() -> None:
 
     from lfsim import backend
     from lfsim.renderer import PullUp, to_device
-    from tests.renderer.test_visibility import random_tree
+    from tests.renderer.octree.test_visibility import random_tree
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--backend", default=None)

@@ -26,14 +26,14 @@ from .errors import LfsimError
 
 
 def load_tf(spec: str):
-    """Deprecated alias of :meth:`lfsim.renderer.transfer_function.TransferFunction.load` (kept
+    """Deprecated alias of :meth:`lfsim.renderer.tf.transfer_function.TransferFunction.load` (kept
     for one release)."""
     import warnings
 
-    from .renderer.transfer_function import TransferFunction
+    from .renderer.tf.transfer_function import TransferFunction
 
     warnings.warn("lfsim.cli.load_tf is deprecated; use "
-                  "lfsim.renderer.transfer_function.TransferFunction.load", DeprecationWarning,
+                  "lfsim.renderer.tf.transfer_function.TransferFunction.load", DeprecationWarning,
                   stacklevel=2)
     return TransferFunction.load(spec)
 
@@ -68,7 +68,7 @@ def _quiet_warnings() -> None:
     import logging
     import warnings
 
-    from .renderer.loader import BrickReadWarning
+    from .renderer.octree.loader import BrickReadWarning
 
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     unraisable = sys.unraisablehook

@@ -48,7 +48,7 @@ def test_the_chosen_backend_and_its_arrays_agree(backend_name):
 
 def test_the_atlas_layout_follows_the_backend(backend_name):
     """``make_atlas(kind='auto')``: hardware-filtered texture on CUDA, gathers on LLVM."""
-    from lfsim.renderer.atlas import BrickAtlas, TextureAtlas, make_atlas
+    from lfsim.renderer.octree.atlas import BrickAtlas, TextureAtlas, make_atlas
 
     m = backend.array_module()
     want = TextureAtlas if backend.current() == "cuda" else BrickAtlas

@@ -17,7 +17,7 @@ from lfsim.commands import _args
 from lfsim.commands.lightfield import projector_size
 from lfsim.display_model import Display
 from lfsim.errors import LfsimError
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 
 
 def leaf_parsers(parser=None, path=()):

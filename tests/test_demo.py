@@ -37,7 +37,7 @@ def test_writes_every_picture_and_record(demo):
 @pytest.mark.slow
 def test_light_field_is_the_default_display(demo):
     from lfsim.display_model.exr import read_lightfield, read_render_record
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
     from lfsim.store.reader import BrickStore
 
     images, display, views, headers = read_lightfield(demo / "lightfield.exr")

@@ -33,8 +33,8 @@ SDIST_MUST_HOLD = ["FORMAT.md", "README.md", "MANIFEST.in", "data/embryo/embryo.
                    "data/embryo/pyvista_vtk-data_LICENSE_Apache-2.0.txt",
                    "lfsim/display_model/presets/holovizio72.toml",
                    "lfsim/display_model/presets/small.toml",
-                   "lfsim/renderer/tf_presets/moderately_opaque.toml",
-                   "lfsim/renderer/tf_presets/mri_head.toml", "lfsim/cli.py"]
+                   "lfsim/renderer/tf/presets/moderately_opaque.toml",
+                   "lfsim/renderer/tf/presets/mri_head.toml", "lfsim/cli.py"]
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def test_sdist_holds_the_demo_data_presets_and_format(dist):
 
 def test_wheel_holds_the_presets_the_code_loads(dist):
     _, names, _ = dist
-    for folder in ("lfsim/display_model/presets", "lfsim/renderer/tf_presets"):
+    for folder in ("lfsim/display_model/presets", "lfsim/renderer/tf/presets"):
         shipped = {f"{folder}/{p.name}" for p in (ROOT / folder).glob("*.toml")}
         assert shipped and shipped <= names, shipped - names
     assert any(n.endswith("licenses/data/embryo/VTKData_Copyright.txt") for n in names)

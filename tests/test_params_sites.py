@@ -13,9 +13,9 @@ from lfsim.observer.diffuser import Diffuser
 from lfsim.renderer.enhancers import from_config
 from lfsim.renderer.enhancers.clip_plane import ClipPlane
 from lfsim.renderer.enhancers.multilevel_shading import MultilevelShading
-from lfsim.renderer.raycaster import RenderSettings
-from lfsim.renderer.transfer_function import TransferFunction
-from lfsim.renderer.working_set import WorkingSetSettings
+from lfsim.renderer.kernel.raycaster import RenderSettings
+from lfsim.renderer.tf.transfer_function import TransferFunction
+from lfsim.renderer.octree.working_set import WorkingSetSettings
 
 
 def _display(section, key, value):
@@ -97,7 +97,7 @@ def test_mitsuba_plugins_name_unknown_properties(mitsuba, plugin, props, message
 def test_more_settings_reject_a_bool_for_a_number():
     from lfsim.display_model.overlays import Sphere
     from lfsim.observer.quality import QualityThresholds
-    from lfsim.renderer.mimda import MImDA
+    from lfsim.renderer.kernel.mimda import MImDA
 
     with pytest.raises(LfsimError, match=r"MImDA: gamma=True must be a finite number in \[0, 1\)"):
         MImDA(gamma=True)

@@ -40,8 +40,8 @@ class Job:
     def from_args(cls, args, n_nodes: int) -> "Job":
         """From ``lfsim cluster lightfield``'s arguments, checked before any work."""
         from ..commands.lightfield import check_output, load_display, resolve_placement
-        from ..renderer.raycaster import RenderSettings
-        from ..renderer.working_set import WorkingSetSettings
+        from ..renderer.kernel.raycaster import RenderSettings
+        from ..renderer.octree.working_set import WorkingSetSettings
         from ..store.reader import BrickStore
 
         for flag, path, suffixes in (("-o", args.output, (".exr",)),
@@ -72,7 +72,7 @@ class Job:
 
 def load_tf(spec: str):
     """A transfer function preset or TOML file."""
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     if spec.endswith(".toml") or Path(spec).is_file():
         return TransferFunction.from_toml(spec)

@@ -170,7 +170,7 @@ def overrides(args, target: str) -> dict:
 
 def tf_from_args(args, spec: str | None = None):
     """``--tf`` (or ``spec``) with the ``-D tf.*`` overrides; None when neither names one."""
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     spec = args.tf if spec is None else spec
     extra = overrides(args, "tf")
@@ -195,7 +195,7 @@ def display_from_args(args):
 
 def tf_help(default: str | None) -> str:
     """Help of ``--tf``: what it takes and the presets shipped."""
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     return ("transfer function: a preset name or a TOML file; presets: "
             + ", ".join(TransferFunction.presets())

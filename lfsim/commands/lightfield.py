@@ -153,8 +153,8 @@ def run(args) -> None:
     from ..display_model.lightfield import LightFieldRenderer, parse_views
     from ..display_model.meshes import parse_mesh_spec
     from ..display_model.provenance import RenderRecord
-    from ..renderer.raycaster import RenderSettings
-    from ..renderer.working_set import WorkingSetSettings
+    from ..renderer.kernel.raycaster import RenderSettings
+    from ..renderer.octree.working_set import WorkingSetSettings
     from ..store.format import write_json_atomic
     from ..store.reader import BrickStore
 

@@ -377,8 +377,8 @@ def _observe(args, eyes, out: Path) -> dict:
     from ..observer import EyeCamera
     from ..observer.error_maps import write_error_maps
     from ..observer.quality import eye_metrics, eye_ppd, perceived_views
-    from ..renderer.raycaster import RenderSettings
-    from ..renderer.working_set import WorkingSetSettings
+    from ..renderer.kernel.raycaster import RenderSettings
+    from ..renderer.octree.working_set import WorkingSetSettings
     from ..store.format import write_json_atomic
 
     inp = _read_inputs(args)

@@ -52,11 +52,11 @@ def run(args) -> None:
     from .. import backend
     from ..imageio import save_image
     from ..renderer.camera import PinholeCamera, oriented, view_rotation
-    from ..renderer.cut import View
-    from ..renderer.raycaster import RenderSettings
+    from ..renderer.octree.cut import View
+    from ..renderer.kernel.raycaster import RenderSettings
     from ..renderer.rays import VolumeGeometry
     from ..renderer.renderer import VolumeRenderer
-    from ..renderer.working_set import WorkingSetSettings
+    from ..renderer.octree.working_set import WorkingSetSettings
     from ..store.reader import BrickStore
 
     if args.frames < 0 or not args.model_size > 0 or not args.cache_mb > 0:

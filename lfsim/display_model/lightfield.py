@@ -12,9 +12,9 @@ The frame as a list of stages::
 Level of detail. The display shows, at distance ``|z|`` from the screen, features no finer than
 ``s(z) = s0 + 2 |z| tan(Φ/2)`` (SPEC §1). That footprint, ``Footprint(s0, 2 tan(Φ/2), 'screen')``,
 is both the loader's accuracy criterion (a node of level ``L`` is too coarse where
-``L > λ`` at its box's smallest ``|z|``, see :mod:`lfsim.renderer.cut`) and the kernel's blend
+``L > λ`` at its box's smallest ``|z|``, see :mod:`lfsim.renderer.octree.cut`) and the kernel's blend
 between levels, with one ``λ = log2(s(z) / (voxel_size · voxels_per_pixel)) + lod_bias``
-(:mod:`lfsim.renderer.sampling`). ``lod='anisotropic'`` takes the level from the vertical
+(:mod:`lfsim.renderer.kernel.sampling`). ``lod='anisotropic'`` takes the level from the vertical
 resolution where it is finer (horizontal parallax only: :func:`display_footprint`). Neither
 depends on the projector, so every projector asks the cut for the same resolution; the views differ in what
 they *see*, which the one combined visibility array records (the union over views, as the cut of
@@ -38,12 +38,12 @@ import numpy as np
 
 from .. import backend
 from ..errors import LfsimError
-from ..renderer.cut import View
-from ..renderer.raycaster import RenderSettings
+from ..renderer.octree.cut import View
+from ..renderer.kernel.raycaster import RenderSettings
 from ..renderer.rays import Footprint, Rays, VolumeGeometry
 from ..renderer.renderer import Frame, VolumeRenderer
-from ..renderer.transfer_function import TransferFunction
-from ..renderer.working_set import WorkingSetSettings
+from ..renderer.tf.transfer_function import TransferFunction
+from ..renderer.octree.working_set import WorkingSetSettings
 from ..store.reader import BrickStore
 from .display import Display
 from .meshes import compose as compose_meshes
@@ -211,7 +211,7 @@ class LightFieldRenderer:
         ``voxels_per_pixel`` scales ``s(z)`` (1: one finest-level voxel per ``s(z)``).
     culling : refine only what the last frame saw. enhancers : the ray caster's enhancer chain.
     compositor : the ray caster's compositor (default front-to-back;
-        :class:`~lfsim.renderer.mimda.MImDA`).
+        :class:`~lfsim.renderer.kernel.mimda.MImDA`).
     overlay : an :class:`~.overlays.Overlay` drawn over every view (default none).
     overlay_depth : the overlay's depth clips the volume rays (default: it shines through).
     meshes : :class:`~.meshes.MeshOverlay` surfaces (or a :class:`~.meshes.MeshSet`), traced along

@@ -80,7 +80,7 @@ class RenderRecord:
     def from_json(cls, text: str, source: str) -> RenderRecord:
         """Parse the ``lfsim.render`` attribute; anything malformed is a one-line
         :class:`LfsimError` naming ``source``."""
-        from ..renderer.transfer_function import TransferFunction
+        from ..renderer.tf.transfer_function import TransferFunction
 
         try:
             d = json.loads(text)
@@ -108,13 +108,13 @@ class RenderRecord:
     # -- the renderer it describes ---------------------------------------------------------
     def render_settings(self):
         """The :class:`RenderSettings` of the render (defaults where the record has none)."""
-        from ..renderer.raycaster import RenderSettings
+        from ..renderer.kernel.raycaster import RenderSettings
 
         return RenderSettings.from_dict(self.renderer.get("settings", {}))
 
     def working_set(self):
         """The :class:`WorkingSetSettings` of the render (defaults where the record has none)."""
-        from ..renderer.working_set import WorkingSetSettings
+        from ..renderer.octree.working_set import WorkingSetSettings
 
         d = self.renderer.get("working_set", {})
         try:

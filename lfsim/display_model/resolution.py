@@ -85,7 +85,7 @@ def level_of_detail(s, voxel_size: float, max_level: float | None = None, *,
     level ``L`` has voxels ``2^L`` times larger; the fractional part weighs the blend between
     levels ``floor(lod)`` and ``floor(lod)+1``. ``voxels_per_pixel = 2`` is ``lod_bias = −1``:
     both ask for voxels half the size (the cut refines for them and the blend follows, see
-    :mod:`lfsim.renderer.sampling`).
+    :mod:`lfsim.renderer.kernel.sampling`).
 
     Parameters
     ----------

@@ -179,7 +179,7 @@ class Scene:
     def transfer_function(self, overrides: dict | None = None, default: str = "moderately_opaque"):
         """The :class:`TransferFunction` (``default`` preset when the scene names none), with
         ``-D tf.*`` ``overrides`` applied to it."""
-        from ..renderer.transfer_function import TransferFunction
+        from ..renderer.tf.transfer_function import TransferFunction
 
         if isinstance(self.tf, dict):
             from .._overrides import apply_overrides
@@ -191,7 +191,7 @@ class Scene:
     def render_settings(self, base=None):
         """``base`` (a :class:`RenderSettings`, default the defaults) with the scene's refraction,
         multilevel and shading keys."""
-        from ..renderer.raycaster import RenderSettings
+        from ..renderer.kernel.raycaster import RenderSettings
 
         changes = {k: v for k, v in (("refraction", self.refraction),
                                      ("multilevel", self.multilevel)) if v is not None}
@@ -204,7 +204,7 @@ class Scene:
         """None (the ray caster's front-to-back default) or :class:`MImDA` with γ."""
         if self.compositor == "dvr":
             return None
-        from ..renderer.mimda import MImDA
+        from ..renderer.kernel.mimda import MImDA
 
         return MImDA(self.gamma, early_termination)
 
@@ -269,7 +269,7 @@ def scene_from(value, source: str, base: Path | None = None) -> Scene:
 
 # -- readers of the tables ---------------------------------------------------------------------
 def _tf(p: Params, base: Path | None):
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     if "tf" not in p:
         p.raw("tf", None)

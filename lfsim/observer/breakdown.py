@@ -177,7 +177,7 @@ def geometric_views(renderer, display, cameras: Sequence[EyeCamera], *,
                     max_frames: int = 100) -> np.ndarray:
     """G, ``(K, H, W, 3)``: the perfect display's view of each eye (module docstring); eyes of
     one resolution and FOV, rendered as one batch."""
-    from ..renderer.cut import View
+    from ..renderer.octree.cut import View
 
     cams = _one_batch(cameras, display)
     (W, H) = cams[0].resolution
@@ -200,7 +200,7 @@ def spatial_views(renderer, display, cameras: Sequence[EyeCamera], resolution: t
     """S, ``(K, H, W, 3)``: the perfect display sampled at projector pixels ``resolution``
     ``(n_x, n_y)`` through ``s(z)`` (module docstring), all eyes as one batch."""
     from ..display_model.lightfield import display_footprint
-    from ..renderer.cut import View
+    from ..renderer.octree.cut import View
 
     cams = _one_batch(cameras, display)
     (W, H) = cams[0].resolution

@@ -45,7 +45,7 @@ def screen_mask(camera: EyeCamera, screen_size: tuple[float, float]) -> np.ndarr
 
 def eye_rays(cameras: Sequence[EyeCamera], screen_size: tuple[float, float], module):
     """The pixel rays of all ``cameras`` as one :class:`~lfsim.renderer.rays.Rays` batch and the
-    :class:`~lfsim.renderer.cut.View` of each eye.
+    :class:`~lfsim.renderer.octree.cut.View` of each eye.
 
     Lanes: eye, then row (top first), then column. The directions are each camera's
     (:meth:`EyeCamera.directions_numpy`, the one construction of :mod:`lfsim.camera`, its FOV
@@ -54,7 +54,7 @@ def eye_rays(cameras: Sequence[EyeCamera], screen_size: tuple[float, float], mod
     resolution and field of view.
     """
     from ..renderer._device import to_device
-    from ..renderer.cut import View
+    from ..renderer.octree.cut import View
     from ..renderer.rays import Rays
 
     cams = [c.resolved(screen_size) for c in cameras]

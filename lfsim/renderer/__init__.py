@@ -1,17 +1,20 @@
 """Volume renderer (SPEC §3, §5): the out-of-core octree ray caster.
 
-Data flow, one module per stage::
+The sub-packages are the frame's stages, in data-flow order (their imports run one way)::
 
-    transfer_function, preintegration   τ, c, i, n and their pre-integrated tables (Eq. 2)
-    loader → cache (atlas) → cut        CPU working set: asynchronous loads, LRU brick cache,
-                                        visibility-driven refinement (working_set ties them)
-    spatial_index                       the per-frame octree index of the cut (neighbour pointers)
-    traversal                           stackless octree walk (and the kd-restart baseline)
-    sampling → enhancers → shading      multilevel samples, view-dependent tools, Blinn–Phong
-    compositing                         front-to-back (MImDA replaces it)
-    raycaster                           one fused kernel over rays (camera, or display Eq. 1)
-    renderer                            the frame as a list of stages (VolumeRenderer)
-    reference                           the dense, slow, obvious oracle
+    tf/         transfer_function, preintegration,   τ, c, i, n, their pre-integrated tables
+                tf_emptiness, presets/               (Eq. 2) and TF-dependent emptiness masks
+    octree/     loader → cache → atlas → cut,        the host working set: asynchronous loads,
+                working_set, visibility,             LRU brick cache, device atlas, visibility-
+                spatial_index, keys                  driven refinement, the per-frame index
+    kernel/     traversal, sampling → enhancers →    the device kernel: stackless walk, multilevel
+                shading, compositing, mimda,         samples, Blinn–Phong, front-to-back or
+                refraction, raycaster,               MImDA (Eq. 3), refraction, one fused kernel,
+                reconstruction                       quincunx frame reconstruction (SPEC §5)
+    enhancers/  clip plane, probe, band picker,      the view-dependent tools (SPEC §4)
+                layers, multilevel shading
+    renderer    the frame as a list of stages (VolumeRenderer); camera, rays, incore, reference
+                (the dense, slow, obvious oracle) sit beside it
 
 Public names for scripts and the CLI: the camera (:class:`Camera`, the one interface of
 :mod:`lfsim.camera`; :class:`PinholeCamera`, :func:`view_rotation`,
@@ -23,13 +26,13 @@ benchmarks and references), :func:`render_reference` over a :class:`DenseVolume`
 
 from ._device import to_device
 from .camera import Camera, PinholeCamera, oriented, view_rotation
-from .compositing import Compositor, FrontToBack
-from .cut import View
+from .kernel.compositing import Compositor, FrontToBack
+from .octree.cut import View
 from .incore import full_cut
-from .keys import unpack_keys
-from .loader import BrickReadWarning
-from .mimda import MImDA
-from .preintegration import (
+from .octree.keys import unpack_keys
+from .octree.loader import BrickReadWarning
+from .kernel.mimda import MImDA
+from .tf.preintegration import (
                              DEFAULT_RESOLUTION,
                              EPSILON,
                              PreintegratedTF,
@@ -37,13 +40,13 @@ from .preintegration import (
                              preintegrate,
                              segment_reference,
 )
-from .raycaster import RayCaster, RenderOutput, RenderSettings
+from .kernel.raycaster import RayCaster, RenderOutput, RenderSettings
 from .rays import Footprint, Rays, VolumeGeometry
 from .reference import DenseVolume, render_reference
 from .renderer import Frame, VolumeRenderer
-from .transfer_function import TransferFunction
-from .visibility import PullUp
-from .working_set import WorkingSet, WorkingSetSettings
+from .tf.transfer_function import TransferFunction
+from .octree.visibility import PullUp
+from .octree.working_set import WorkingSet, WorkingSetSettings
 
 __all__ = ["BrickReadWarning", "Camera", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume",
            "EPSILON", "Footprint", "Frame", "FrontToBack", "MImDA", "PinholeCamera", "PreintegratedTF",

@@ -16,8 +16,8 @@ import numpy as np
 from ..errors import LfsimError
 from ..store.bricking import EMPTY, STORED
 from ..store.reader import BrickStore
-from .atlas import BrickAtlas
-from .spatial_index import NONE, IndexArrays, SpatialIndex, build_index, build_tree, pack_keys, unpack_keys
+from .octree.atlas import BrickAtlas
+from .octree.spatial_index import NONE, IndexArrays, SpatialIndex, build_index, build_tree, pack_keys, unpack_keys
 
 
 @dataclass

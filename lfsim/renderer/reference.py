@@ -14,11 +14,11 @@ import drjit as dr
 import numpy as np
 
 from ._device import to_device
-from .compositing import FrontToBack
-from .preintegration import PreintegratedTF
+from .kernel.compositing import FrontToBack
+from .tf.preintegration import PreintegratedTF
 from .rays import Rays, VolumeGeometry
-from .shading import Material, blinn_phong, flat_threshold
-from .traversal import affine_coefficients, apply_affine, module_of, voxel_rays
+from .kernel.shading import Material, blinn_phong, flat_threshold
+from .kernel.traversal import affine_coefficients, apply_affine, module_of, voxel_rays
 
 
 class DenseVolume:

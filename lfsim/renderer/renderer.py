@@ -22,14 +22,14 @@ import numpy as np
 from .. import backend
 from ..errors import LfsimError
 from ..store.reader import BrickStore
-from .compositing import FrontToBack
-from .cut import View, find_keys
-from .preintegration import PreintegratedTF
-from .raycaster import RayCaster, RenderOutput, RenderSettings
+from .kernel.compositing import FrontToBack
+from .octree.cut import View, find_keys
+from .tf.preintegration import PreintegratedTF
+from .kernel.raycaster import RayCaster, RenderOutput, RenderSettings
 from .rays import Rays, VolumeGeometry
-from .transfer_function import TransferFunction
-from .visibility import read_back
-from .working_set import FrameStats, WorkingSet, WorkingSetSettings
+from .tf.transfer_function import TransferFunction
+from .octree.visibility import read_back
+from .octree.working_set import FrameStats, WorkingSet, WorkingSetSettings
 
 
 @dataclass

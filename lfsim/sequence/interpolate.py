@@ -115,7 +115,7 @@ def blend_tools(a: tuple, b: tuple, w: float):
 def blend_tf(a, b, w: float):
     """Two transfer functions with the same control-point positions mixed value by value, or
     None."""
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     attrs = ("extinction", "color", "importance", "refraction")
     pa, pb = ({k: np.asarray(getattr(f, k), float) for k in attrs} for f in (a, b))

@@ -138,7 +138,7 @@ class _Desktop:
 
     def rays(self, state: FrameState):
         from ..renderer.camera import PinholeCamera
-        from ..renderer.cut import View
+        from ..renderer.octree.cut import View
         c = state.camera
         cam = PinholeCamera(c.position, c.target, c.up, c.fov_deg, *self.size)
         return cam.rays(self.m), [View.of_camera(cam)]
@@ -188,7 +188,7 @@ class SequenceRun:
     """
 
     def __init__(self, spec: SequenceSpec, module=None):
-        from ..renderer.reconstruction import Lattice, QuincunxReconstructor
+        from ..renderer.kernel.reconstruction import Lattice, QuincunxReconstructor
         from ..store.reader import BrickStore
 
         self.spec = spec

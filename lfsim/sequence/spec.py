@@ -171,9 +171,9 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
     resolve against its folder, and messages name it; default: the current folder, named
     "sequence"), ``store`` overrides its ``store`` key. Bad input: a one-line
     :class:`~lfsim.errors.LfsimError` naming the key."""
-    from ..renderer.raycaster import RenderSettings
-    from ..renderer.reconstruction import ReconstructionSettings
-    from ..renderer.working_set import WorkingSetSettings
+    from ..renderer.kernel.raycaster import RenderSettings
+    from ..renderer.kernel.reconstruction import ReconstructionSettings
+    from ..renderer.octree.working_set import WorkingSetSettings
 
     where = str(path) if path else "sequence"
     base = path.parent if path else Path(".")
@@ -247,7 +247,7 @@ def _scene(doc: dict, base: Path, where: str):
 
 def parse_tf(value, where: str):
     """A transfer function from a preset name or a table of control points."""
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     if isinstance(value, str):
         if value not in TransferFunction.presets():

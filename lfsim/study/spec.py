@@ -486,7 +486,7 @@ def _import_plugin(mod: str, where: str) -> None:
 
 
 def _load_tf(name: str, path: Path | None):
-    from ..renderer.transfer_function import TransferFunction
+    from ..renderer.tf.transfer_function import TransferFunction
 
     p = Path(name)
     if path is not None and not p.is_absolute() and (path.parent / p).is_file():

@@ -99,8 +99,8 @@ def _prepare(spec, backend_name: str) -> None:
 def _renderer(spec, config: dict, display, tf):
     """This worker's renderer of the study's volume, re-targeted to ``config``."""
     from ..display_model.lightfield import LightFieldRenderer
-    from ..renderer.raycaster import RenderSettings
-    from ..renderer.working_set import WorkingSetSettings
+    from ..renderer.kernel.raycaster import RenderSettings
+    from ..renderer.octree.working_set import WorkingSetSettings
     from ..store.reader import BrickStore
 
     r = spec.render

@@ -22,7 +22,7 @@ pytest.importorskip("mpi4py")
 from lfsim.display_model import Display                              # noqa: E402
 from lfsim.display_model.exr import read_lightfield                  # noqa: E402
 from lfsim.display_model.lightfield import render_lightfield         # noqa: E402
-from lfsim.renderer.transfer_function import TransferFunction        # noqa: E402
+from lfsim.renderer.tf.transfer_function import TransferFunction        # noqa: E402
 from lfsim.store.build import BuildParams, preprocess                # noqa: E402
 from lfsim.store.reader import BrickStore                            # noqa: E402
 from lfsim.volume.raw import NpySource                               # noqa: E402

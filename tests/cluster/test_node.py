@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from lfsim.display_model import Display
 from lfsim.display_model.lightfield import LightFieldRenderer, render_lightfield
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 
 from .._images import assert_images_close
 

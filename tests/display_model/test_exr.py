@@ -144,7 +144,7 @@ def test_read_errors(tmp_path):
 def _record():
     from lfsim.display_model import Placement
     from lfsim.display_model.provenance import RenderRecord
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
 
     return RenderRecord(Placement((0.1, 0.0, -0.02), (0.0, 30.0, 0.0), 0.43),
                         TransferFunction.preset("ct_bone"), "stores/embryo.lfs", "ab" * 32,
@@ -154,7 +154,7 @@ def _record():
 
 
 def test_render_record_round_trips_every_control_point(tmp_path, small):
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
 
     rec = _record()
     path = exr.write_lightfield(tmp_path / "lf.exr", _images(1), small, [2], render=rec)

@@ -16,8 +16,8 @@ import pytest
 from lfsim.display_model import Display, Placement
 from lfsim.display_model.display import PRESETS_DIR
 from lfsim.display_model.lightfield import LightFieldRenderer, display_footprint
-from lfsim.renderer.spatial_index import unpack_keys
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.octree.spatial_index import unpack_keys
+from lfsim.renderer.tf.transfer_function import TransferFunction
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource

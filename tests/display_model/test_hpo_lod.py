@@ -20,9 +20,9 @@ import pytest
 
 from lfsim.display_model import Display, Placement, spatial_resolution
 from lfsim.display_model.lightfield import render_lightfield
-from lfsim.renderer.raycaster import RenderSettings
-from lfsim.renderer.transfer_function import TransferFunction
-from lfsim.renderer.working_set import WorkingSetSettings
+from lfsim.renderer.kernel.raycaster import RenderSettings
+from lfsim.renderer.tf.transfer_function import TransferFunction
+from lfsim.renderer.octree.working_set import WorkingSetSettings
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource

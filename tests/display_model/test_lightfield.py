@@ -19,11 +19,11 @@ from lfsim.display_model.lightfield import (LightFieldRenderer, display_footprin
 from lfsim.display_model.overlays import Overlay, composite_overlay, cursor
 from lfsim.errors import LfsimError
 from lfsim.renderer._device import to_device
-from lfsim.renderer.cut import View
+from lfsim.renderer.octree.cut import View
 from lfsim.renderer.rays import Rays
 from lfsim.renderer.renderer import VolumeRenderer
-from lfsim.renderer.spatial_index import NONE, unpack_keys
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.octree.spatial_index import NONE, unpack_keys
+from lfsim.renderer.tf.transfer_function import TransferFunction
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource

@@ -22,10 +22,10 @@ from lfsim.display_model.meshes import (
 )
 from lfsim.errors import LfsimError
 from lfsim.renderer.camera import PinholeCamera
-from lfsim.renderer.cut import View
+from lfsim.renderer.octree.cut import View
 from lfsim.renderer.rays import VolumeGeometry
 from lfsim.renderer.renderer import VolumeRenderer
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource
@@ -159,7 +159,7 @@ def test_mesh_inside_the_volume_cuts_it_at_its_depth(slab_store, m):
     """Two occluding sheets inside the slab's constant part (|z| < 0.109 m): the mesh shows
     through the volume in front of it only, so (Beer-Lambert, unshaded emission-absorption with
     a red volume and a green mesh) the green ratio of the two is exp(-tau (z1 - z2) / |d_z|)."""
-    from lfsim.renderer.raycaster import RenderSettings
+    from lfsim.renderer.kernel.raycaster import RenderSettings
 
     tau = 10.0                                                 # 1/m (model unit = 1 m here)
     tf = TransferFunction(extinction=((0.0, 0.0), (0.4, 0.0), (0.6, tau), (1.0, tau)),

@@ -77,7 +77,7 @@ def test_model_meshes_follow_the_turn(patient):
     from lfsim.display_model import Display, LightFieldRenderer, index_to_model
     from lfsim.display_model.meshes import MeshOverlay
     from lfsim.display_model.placement import transform_points
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
     from lfsim.store.reader import BrickStore
 
     path, marker = patient
@@ -125,7 +125,7 @@ def test_every_placement_meets_the_store_turned(patient):
     recorded kernels)."""
     from lfsim.display_model import Display, LightFieldRenderer, Placement
     from lfsim.display_model.lightfield import placement_geometry
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
     from lfsim.store.reader import BrickStore
 
     path, _ = patient

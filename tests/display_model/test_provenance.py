@@ -9,7 +9,7 @@ import pytest
 from lfsim.display_model import Placement
 from lfsim.display_model.provenance import RenderRecord
 from lfsim.errors import LfsimError
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 
 
 @pytest.mark.parametrize("name", TransferFunction.presets())

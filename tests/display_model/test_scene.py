@@ -152,11 +152,11 @@ def test_clip_plane_scene_equals_the_python_api(neghip_store, tmp_path):
     from lfsim import backend
     from lfsim.renderer import VolumeRenderer
     from lfsim.renderer.camera import PinholeCamera, oriented, view_rotation
-    from lfsim.renderer.cut import View
+    from lfsim.renderer.octree.cut import View
     from lfsim.renderer.enhancers import ClipPlane
-    from lfsim.renderer.raycaster import RenderSettings
+    from lfsim.renderer.kernel.raycaster import RenderSettings
     from lfsim.renderer.rays import VolumeGeometry
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
 
     scene = _clip_scene(tmp_path)
     cli = _render(neghip_store, tmp_path / "clip.exr", "--scene", str(scene))
@@ -279,7 +279,7 @@ def test_study_takes_a_scene_and_its_tasks_render_with_it(neghip_store, tmp_path
     import tomllib
 
     from lfsim.renderer.enhancers import ClipPlane
-    from lfsim.renderer.mimda import MImDA
+    from lfsim.renderer.kernel.mimda import MImDA
     from lfsim.study import tasks
     from lfsim.study.spec import parse_study
 

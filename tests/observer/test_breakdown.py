@@ -83,7 +83,7 @@ def display_with(h=1.0, count=None):
 def breakdown(store, display, eyes, eye=EYE, fov=FOV):
     """``(breakdowns, images, light-field renderer)`` of ``eyes`` (x, y, z) on ``display``."""
     from lfsim.display_model.lightfield import LightFieldRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
 
     cams = [EyeCamera(e, resolution=eye, fov_deg=fov) for e in eyes]
     lf = LightFieldRenderer(store, display, TransferFunction.preset("moderately_opaque"),

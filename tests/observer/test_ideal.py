@@ -77,7 +77,7 @@ def test_bright_cube_lands_on_the_same_pixel(cube_store, h, aligned):
     (within a third of a pixel); at h = 0 (one perspective from V) an eye 0.4 m to the side does
     not: the check can fail."""
     from lfsim.display_model.lightfield import LightFieldRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
 
     display = dataclasses.replace(ci_display(), h=h)
     with LightFieldRenderer(cube_store, display, TransferFunction.preset("moderately_opaque"),

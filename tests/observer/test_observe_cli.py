@@ -165,9 +165,9 @@ def recorded_exr(store, small, tmp_path_factory):
     """A light field of gradient images whose header says: hydrogen store, ct_bone, x = 0.1 m."""
     from lfsim.commands.lightfield import resolve_placement
     from lfsim.display_model.provenance import RenderRecord
-    from lfsim.renderer.raycaster import RenderSettings
-    from lfsim.renderer.transfer_function import TransferFunction
-    from lfsim.renderer.working_set import WorkingSetSettings
+    from lfsim.renderer.kernel.raycaster import RenderSettings
+    from lfsim.renderer.tf.transfer_function import TransferFunction
+    from lfsim.renderer.octree.working_set import WorkingSetSettings
     from lfsim.store.reader import BrickStore
 
     s = BrickStore(store)

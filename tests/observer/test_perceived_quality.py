@@ -44,7 +44,7 @@ def ci_display() -> Display:
 def ci_case(backend_name, volumes_dir, tmp_path_factory):
     """``(display, images (N, ny, nx, 4), LightFieldRenderer)`` of neghip on the CI display."""
     from lfsim.display_model.lightfield import LightFieldRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
     from lfsim.store.build import BuildParams, preprocess
     from lfsim.volume.raw import NpySource
 

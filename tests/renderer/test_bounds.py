@@ -97,7 +97,7 @@ def test_ray_caster_reads_stay_in_bounds(m, capfd, neghip_store, level):
     gather of the octree index, the atlas or the tables leaves its array."""
     from lfsim.renderer.camera import PinholeCamera
     from lfsim.renderer.incore import full_cut_keys, load_cut
-    from lfsim.renderer.raycaster import RayCaster
+    from lfsim.renderer.kernel.raycaster import RayCaster
     from lfsim.renderer.rays import VolumeGeometry
 
     store = neghip_store

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from lfsim.renderer.camera import PinholeCamera
-from lfsim.renderer.cut import View
+from lfsim.renderer.octree.cut import View
 from lfsim.renderer.reference import render_reference
 from lfsim.renderer.renderer import VolumeRenderer
-from lfsim.renderer.transfer_function import TransferFunction
-from lfsim.renderer.working_set import WorkingSetSettings
+from lfsim.renderer.tf.transfer_function import TransferFunction
+from lfsim.renderer.octree.working_set import WorkingSetSettings
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.volume.raw import NpySource
 

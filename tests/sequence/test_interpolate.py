@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 from lfsim.sequence.interpolate import (
     blend_tf,
     blend_tools,

@@ -62,9 +62,9 @@ def render(path: Path) -> np.ndarray:
     """A 24x16 converged desktop render (LLVM), RGBA float32."""
     from lfsim import backend
     from lfsim.renderer.camera import PinholeCamera
-    from lfsim.renderer.cut import View
+    from lfsim.renderer.octree.cut import View
     from lfsim.renderer.renderer import VolumeRenderer
-    from lfsim.renderer.transfer_function import TransferFunction
+    from lfsim.renderer.tf.transfer_function import TransferFunction
 
     m = backend.array_module()
     cam = PinholeCamera(position=(0, 0, 2.2), target=(0, 0, 0), up=(0, 1, 0), fov_deg=30,

@@ -1,5 +1,5 @@
 """Band picker: one band of the scalar range in focus, the other bands as view-dependent context
-(SPEC §4), meant to be composited with MImDA (:class:`~lfsim.renderer.mimda.MImDA`).
+(SPEC §4), meant to be composited with MImDA (:class:`~lfsim.renderer.kernel.mimda.MImDA`).
 
 The band is a trapezoid ``(s0 ≤ s1 ≤ s2 ≤ s3)`` in source units, given or taken from the transfer
 function (:meth:`BandPicker.bands_of`: the runs of non-zero extinction). With ``b(s)`` the band's

@@ -38,7 +38,7 @@ import drjit as dr
 
 from ..._params import is_number
 from ...errors import LfsimError
-from ..shading import Material
+from ..kernel.shading import Material
 
 
 class Enhancer:
@@ -93,7 +93,7 @@ class SampleRecord:
     position : Array3f world metres (segment end). direction : Array3f world unit ray direction.
     t : Float metres along the ray. scalar : Float source units; gradient : Array3f ∇s per metre
     (world axes; zero in unshaded kernels). c_alpha, alpha, importance, refraction : the
-    pre-integrated segment (Eq. 2). material : :class:`~lfsim.renderer.shading.Material`.
+    pre-integrated segment (Eq. 2). material : :class:`~lfsim.renderer.kernel.shading.Material`.
     fine_gradient, coarse_gradient : Array3f ∇s per metre at the leaf's level and at its parent's
     (the leaf's where it has no parent), unblended (``gradient`` is their blend by the level of
     detail); only when an enhancer of the chain sets ``needs_level_gradients``, else None.
@@ -140,7 +140,7 @@ class EnhancerChain:
         return bound
 
     def ray_start(self, m, ray) -> tuple:
-        """``ray``: the walker's :class:`~lfsim.renderer.traversal.VoxelRay`."""
+        """``ray``: the walker's :class:`~lfsim.renderer.kernel.traversal.VoxelRay`."""
         return tuple(e.ray_start(m, ray) for e in self.enhancers)
 
     def sample(self, record: SampleRecord, states: tuple, active):

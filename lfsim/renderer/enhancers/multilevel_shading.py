@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import drjit as dr
 
 from ..._params import number
-from ..shading import Material
+from ..kernel.shading import Material
 from ._registry import register
 from .base import Enhancer, vector3
 

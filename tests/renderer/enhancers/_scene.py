@@ -9,11 +9,11 @@ import numpy as np
 
 from lfsim.renderer.camera import PinholeCamera
 from lfsim.renderer.incore import full_cut_keys, load_cut
-from lfsim.renderer.preintegration import PreintegratedTF
-from lfsim.renderer.raycaster import RayCaster, RenderSettings, SampleRecord
+from lfsim.renderer.tf.preintegration import PreintegratedTF
+from lfsim.renderer.kernel.raycaster import RayCaster, RenderSettings, SampleRecord
 from lfsim.renderer.rays import VolumeGeometry
-from lfsim.renderer.shading import Material
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.kernel.shading import Material
+from lfsim.renderer.tf.transfer_function import TransferFunction
 from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource

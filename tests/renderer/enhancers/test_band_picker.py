@@ -9,8 +9,8 @@ import pytest
 
 from lfsim.errors import LfsimError
 from lfsim.renderer.enhancers import BandPicker
-from lfsim.renderer.mimda import MImDA
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.kernel.mimda import MImDA
+from lfsim.renderer.tf.transfer_function import TransferFunction
 
 from ._scene import (Scene, apply, core_in_shell, numpy_of, orbit, random_record, smoothstep,
                      store_of)

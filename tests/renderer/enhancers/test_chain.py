@@ -14,10 +14,10 @@ from lfsim.errors import LfsimError
 from lfsim.renderer import enhancers as E
 from lfsim.renderer.camera import PinholeCamera
 from lfsim.renderer.incore import full_cut_keys, load_cut
-from lfsim.renderer.preintegration import PreintegratedTF
-from lfsim.renderer.raycaster import RayCaster, RenderSettings
+from lfsim.renderer.tf.preintegration import PreintegratedTF
+from lfsim.renderer.kernel.raycaster import RayCaster, RenderSettings
 from lfsim.renderer.rays import VolumeGeometry
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 
 
 W = H = 32

@@ -9,10 +9,10 @@ import pytest
 from lfsim.errors import LfsimError
 from lfsim.renderer.enhancers import MultilevelShading
 from lfsim.renderer.incore import full_cut_keys, load_cut
-from lfsim.renderer.preintegration import PreintegratedTF
-from lfsim.renderer.raycaster import RayCaster, RenderSettings
+from lfsim.renderer.tf.preintegration import PreintegratedTF
+from lfsim.renderer.kernel.raycaster import RayCaster, RenderSettings
 from lfsim.renderer.rays import VolumeGeometry
-from lfsim.renderer.transfer_function import TransferFunction
+from lfsim.renderer.tf.transfer_function import TransferFunction
 
 from ._scene import N, Scene, apply, numpy_of, orbit, random_record, store_of
 

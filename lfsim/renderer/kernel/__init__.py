@@ -1,0 +1,1 @@
+"""The device kernel of a frame (SPEC §3, §5): the ray caster and its stackless traversal, multilevel sampling, shading, compositing (DVR, MImDA Eq. 3), refraction and the quincunx frame reconstruction."""

@@ -1,0 +1,265 @@
+"""Device storage of bricks: a pool of slots, each one padded brick of ``P³`` 8-bit voxels.
+
+Two layouts with one interface (``upload``, ``sample``), chosen by :func:`make_atlas`:
+
+- :class:`BrickAtlas` (``'array'``, the LLVM default): one flat ``UInt8`` array, slot ``s`` at
+  ``[s P³, (s+1) P³)``, voxel ``(x, y, z)`` of the brick at ``(z P + y) P + x``. Uploading is one
+  in-place ``dr.scatter``; sampling is a trilinear filter over 8 gathers (on LLVM as fast as a
+  texture, which is software there too).
+- :class:`PagedAtlas` wraps several of either when one would exceed Dr.Jit's 2³² elements.
+- :class:`TextureAtlas` (``'texture'``, the CUDA default): slots tile a 3D 8-bit texture, so the
+  texture units filter in hardware. Uploads scatter into a linear copy that is copied into the
+  texture after each upload call (the cache makes one per frame).
+
+Slot 0 is reserved and all zeros: constant bricks point at it and decode to their offset alone.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import numpy as np
+
+from ...backend import texture_filtering
+from ...errors import LfsimError
+from .._device import to_device
+
+
+class BrickAtlas:
+    """``capacity`` brick slots of ``padded``³ voxels on the backend of ``module``.
+
+    Parameters
+    ----------
+    capacity : number of slots, including the reserved zero slot 0.
+    padded : brick edge with apron (B + 2 a).
+    module : a Dr.Jit array namespace, e.g. ``drjit.llvm`` (see :func:`lfsim.backend.array_module`).
+    """
+
+    #: the arrays a kernel reads, for Dr.Jit's traversal (a frozen frame takes them as inputs)
+    DRJIT_STRUCT = {"data": object}
+
+    def __init__(self, capacity: int, padded: int, module):
+        if capacity < 2:
+            raise LfsimError(f"brick atlas needs at least 2 slots, got {capacity}")
+        if capacity * padded ** 3 >= 2 ** 32:
+            raise LfsimError(f"{capacity} slots of {padded}³ exceed Dr.Jit's 2³² elements per "
+                             "array; lower the cache budget")
+        self.capacity, self.padded, self.m = int(capacity), int(padded), module
+        self.uploaded_bricks = 0
+        self._allocate()
+
+    def _allocate(self) -> None:
+        self.data = dr.zeros(self.m.UInt8, self.capacity * self.padded ** 3)
+
+    @property
+    def nbytes(self) -> int:
+        return self.capacity * self.padded ** 3
+
+    def __repr__(self) -> str:
+        return (f"BrickAtlas[{self.capacity} slots of {self.padded}³, "
+                f"{self.nbytes / 2**20:.1f} MiB, {self.m.__name__}]")
+
+    # -- upload -----------------------------------------------------------------------------
+    def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
+        """Write ``bricks`` (n, P, P, P) uint8, ``(z, y, x)`` order, into ``slots`` (n,)."""
+        slots = np.asarray(slots, np.int64).ravel()
+        if len(slots) == 0:
+            return
+        if slots.min() < 1 or slots.max() >= self.capacity:
+            raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
+        m, n3 = self.m, self.padded ** 3
+        voxel = dr.arange(m.UInt32, len(slots) * n3)          # indices built on the device
+        slot = dr.gather(m.UInt32, to_device(m.UInt32, slots), voxel // n3)
+        dr.scatter(self.data, to_device(m.UInt8, bricks), self._voxel_index(slot, voxel % n3))
+        self._uploaded()
+        self.uploaded_bricks += len(slots)
+
+    def bricks(self, slots) -> np.ndarray:
+        """Read back the bricks in ``slots``: (n, P, P, P) uint8, ``(z, y, x)`` (tests, tools)."""
+        slots = np.asarray(slots, np.int64).ravel()
+        m, n3 = self.m, self.padded ** 3
+        voxel = dr.arange(m.UInt32, len(slots) * n3)
+        slot = dr.gather(m.UInt32, to_device(m.UInt32, slots), voxel // n3)
+        out = dr.gather(m.UInt8, self.data, self._voxel_index(slot, voxel % n3))
+        return np.asarray(out).reshape(len(slots), *(3 * (self.padded,)))
+
+    def _voxel_index(self, slot, local):
+        """Storage index of voxel ``local`` ((z P + y) P + x) of the brick in ``slot``."""
+        return slot * (self.padded ** 3) + local
+
+    def _uploaded(self) -> None:
+        """Hook after a scatter (the texture layout refreshes its texture)."""
+
+    # -- sampling (inside kernels) ----------------------------------------------------------
+    def sample(self, slot, p):
+        """Trilinear sample of the bricks in ``slot`` (UInt32) at padded-brick voxel coordinates
+        ``p`` (Array3f, ``(x, y, z)``, voxel ``i``'s centre at ``i + 0.5``), clamped to the brick.
+
+        Returns the code as a Float in [0, 255]. ``sample_at(locate(slot), p)``: a caller that
+        samples one brick many times locates it once.
+        """
+        return self.sample_at(self.locate(slot), p)
+
+    def locate(self, slot):
+        """Where ``slot``'s brick starts in the storage (what :meth:`sample_at` needs)."""
+        return self.m.UInt32(slot) * (self.padded ** 3)
+
+    def sample_at(self, where, p):
+        m, P = self.m, self.padded
+        q = p - 0.5
+        i0 = dr.clip(m.Array3i(dr.floor(q)), 0, P - 2)
+        f = dr.clip(q - m.Array3f(i0), 0.0, 1.0)
+        base = where + m.UInt32((i0.z * P + i0.y) * P + i0.x)
+        out = m.Float(0)
+        for dz in (0, 1):
+            wz = f.z if dz else 1.0 - f.z
+            for dy in (0, 1):
+                wy = f.y if dy else 1.0 - f.y
+                row = base + (dz * P + dy) * P
+                v0 = m.Float(dr.gather(m.UInt8, self.data, row))
+                v1 = m.Float(dr.gather(m.UInt8, self.data, row + 1))
+                out += wz * wy * dr.lerp(v0, v1, f.x)
+        return out
+
+
+class TextureAtlas(BrickAtlas):
+    """Slots tiled in a 3D ``Texture3f8u`` of ``(nz P, ny P, nx P)`` voxels, hardware-filtered on
+    CUDA. Slot ``s`` sits at tile ``(s % nx, s // nx % ny, s // (nx ny))``."""
+
+    DRJIT_STRUCT = {"data": object, "texture": object}
+
+    def _allocate(self) -> None:
+        nx = max(1, int(round(self.capacity ** (1 / 3))))
+        nz = -(-self.capacity // (nx * nx))
+        self.tiles, P = (nx, nx, nz), self.padded
+        if nx * nx * nz * P ** 3 >= 2 ** 32:
+            raise LfsimError(f"{self.capacity} slots of {P}³ exceed Dr.Jit's 2³² elements per "
+                             "texture; lower the cache budget")
+        self.texture = self.m.Texture3f8u([nz * P, nx * P, nx * P], 1)
+        self.data = dr.zeros(self.m.UInt8, nx * nx * nz * P ** 3)   # linear copy, scattered into
+        self.texture.set_value(self.data)
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("BrickAtlas[", f"TextureAtlas[{self.tiles} tiles, ")
+
+    def _voxel_index(self, slot, local):
+        P, (nx, ny, _) = self.padded, self.tiles
+        z, y, x = local // (P * P), local // P % P, local % P
+        gz = slot // (nx * ny) * P + z
+        gy = slot // nx % ny * P + y
+        gx = slot % nx * P + x
+        return (gz * (ny * P) + gy) * (nx * P) + gx
+
+    def _uploaded(self) -> None:
+        self.texture.set_value(self.data)      # one copy per upload call (the cache: per frame)
+
+    def locate(self, slot):
+        """The tile's corner in texels (Array3f)."""
+        m, P, (nx, ny, _) = self.m, self.padded, self.tiles
+        s = m.UInt32(slot)
+        return m.Array3f(m.Float(s % nx), m.Float(s // nx % ny), m.Float(s // (nx * ny))) * P
+
+    def sample_at(self, where, p):
+        m, P, (nx, ny, nz) = self.m, self.padded, self.tiles
+        q = dr.clip(p, 0.5, P - 0.5)                      # never filter across into a neighbour
+        coord = (where + q) * m.Array3f(1.0 / (nx * P), 1.0 / (ny * P), 1.0 / (nz * P))
+        return self.texture.eval(coord)[0] * 255.0
+
+
+class PagedAtlas:
+    """Several atlases behind one slot space, for caches beyond Dr.Jit's 2³² elements per array.
+
+    Global slot 0 is page 0's zero slot; global slot ``s > 0`` is local slot ``(s - 1) % (n - 1) + 1``
+    of page ``(s - 1) // (n - 1)``, for pages of ``n`` slots (each page keeps its own slot 0).
+    A sample reads every page and keeps its own page's value, so paging costs lookups: it is used
+    only where one page cannot hold the cache.
+    """
+
+    DRJIT_STRUCT = {"pages": object}
+
+    def __init__(self, capacity: int, padded: int, module, page_class=BrickAtlas,
+                 page_slots: int | None = None):
+        n = page_slots or (2 ** 32 - 1) // padded ** 3
+        if n < 2:
+            raise LfsimError(f"an atlas page of {n} slots of {padded}³ cannot hold a brick")
+        n_pages = max(1, -(-(capacity - 1) // (n - 1)))
+        self.capacity, self.padded, self.m, self.page_slots = int(capacity), int(padded), module, n
+        self.pages = [page_class(min(n, capacity - k * (n - 1)), padded, module)
+                      for k in range(n_pages)]
+
+    @property
+    def nbytes(self) -> int:
+        return sum(p.nbytes for p in self.pages)
+
+    @property
+    def uploaded_bricks(self) -> int:
+        return sum(p.uploaded_bricks for p in self.pages)
+
+    def __repr__(self) -> str:
+        return f"PagedAtlas[{len(self.pages)} pages: {', '.join(map(repr, self.pages))}]"
+
+    def _split(self, slots):
+        """(page, local slot) of global slots (NumPy or Dr.Jit)."""
+        n = self.page_slots - 1
+        page = (slots - 1) // n
+        return page, slots - page * n
+
+    def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
+        slots = np.asarray(slots, np.int64).ravel()
+        if len(slots) and (slots.min() < 1 or slots.max() >= self.capacity):
+            raise ValueError(f"slots must be in 1..{self.capacity - 1} (slot 0 is reserved)")
+        page, local = self._split(slots)
+        for k in np.unique(page):
+            self.pages[k].upload(local[page == k], np.asarray(bricks)[page == k])
+
+    def bricks(self, slots) -> np.ndarray:
+        slots = np.asarray(slots, np.int64).ravel()
+        out = np.zeros((len(slots), *(3 * (self.padded,))), np.uint8)
+        page, local = self._split(np.maximum(slots, 1))
+        for k in np.unique(page):
+            out[page == k] = self.pages[k].bricks(local[page == k])
+        return out
+
+    def locate(self, slot):
+        return self.m.UInt32(slot)
+
+    def sample_at(self, where, p):
+        return self.sample(where, p)
+
+    def sample(self, slot, p):
+        m = self.m
+        s = m.UInt32(slot)
+        if len(self.pages) == 1:
+            return self.pages[0].sample(s, p)
+        page, local = self._split(dr.maximum(s, 1))
+        local = dr.select(s == 0, 0, local)
+        out = m.Float(0)
+        for k, atlas in enumerate(self.pages):
+            mine = dr.select(s == 0, k == 0, page == k)
+            out += dr.select(mine, atlas.sample(dr.select(mine, local, 0), p), 0.0)
+        return out
+
+
+def make_atlas(capacity: int, padded: int, module, kind: str = "auto", *,
+               page_slots: int | None = None):
+    """A brick atlas: ``'texture'`` where textures filter in hardware (CUDA,
+    :func:`lfsim.backend.texture_filtering`), ``'array'`` elsewhere (LLVM) by default; paged
+    (:class:`PagedAtlas`) when one array or texture cannot hold ``capacity`` slots."""
+    if kind == "auto":
+        kind = "texture" if texture_filtering(module) else "array"
+    if kind not in ("array", "texture"):
+        raise LfsimError(f"atlas kind {kind!r} must be 'auto', 'array' or 'texture'")
+    cls = TextureAtlas if kind == "texture" else BrickAtlas
+    limit = page_slots or _max_slots(cls, padded)
+    if capacity > limit:
+        return PagedAtlas(capacity, padded, module, cls, limit)
+    return cls(capacity, padded, module)
+
+
+def _max_slots(cls, padded: int) -> int:
+    """Most slots one page of ``cls`` holds under 2³² elements (the texture rounds to a cube)."""
+    n = (2 ** 32 - 1) // padded ** 3
+    if cls is TextureAtlas:                 # nx² nz tiles with nx = round(cbrt(capacity))
+        while n > 2 and (lambda nx: nx * nx * -(-n // (nx * nx)))(max(1, round(n ** (1 / 3)))) \
+                * padded ** 3 >= 2 ** 32:
+            n -= 1
+    return n
