@@ -61,7 +61,9 @@ SLOW = {
                                "--rss-frames", "0"],
 }
 GALLERY = ["--volume", "neghip", "--size", "16", "--only", "probe"]
+# cluster.py starts several MPI jobs (tests/cluster runs the same code paths at tiny sizes)
 HELP_ONLY = {"benchmarks/mutation.py", "benchmarks/preprocess.py", "benchmarks/study.py",
+             "benchmarks/cluster.py",
              "experiments/demo.py", "experiments/error_breakdown.py", "experiments/demo_broken.py"}
 
 
