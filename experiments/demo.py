@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -270,6 +271,27 @@ def draw_rig(display, store, placement, eyes, out: Path) -> None:
                 model_spacing=tuple(store.manifest["source"]["spacing_xyz"]), eyes=eyes)
 
 
+def walk_video(store_path: Path, out: Path, mode: str) -> dict:
+    """walk.mp4: an eye walking across the viewing zone while the model turns 30°, its predicted
+    view beside the ideal one (``lfsim.sequence``, quincunx frame reconstruction), H.264."""
+    from lfsim.sequence import parse_sequence, run_sequence
+
+    print("      a walking observer: walk.mp4")
+    size, fps = ([64, 48], 8.0) if mode != "full" else ([200, 150], 12.0)
+    doc = {"mode": "lightfield", "fps": fps, "duration": 2.0, "psnr_every": 0,
+           "reconstruction": "quincunx",
+           "display": {"preset": "holovizio72", "resolution": size},
+           "eye": {"width": 96, "height": 54},
+           "keyframe": [{"time": 0.0, "eye": [-0.3, 0.0, 2.2], "model": {"rotation_deg": [0, -15, 0]}},
+                        {"time": 2.0, "eye": [0.3, 0.0, 2.2], "model": {"rotation_deg": [0, 15, 0]}}]}
+    walk = out / "walk"
+    if walk.exists():
+        shutil.rmtree(walk)
+    (out / "walk.mp4").unlink(missing_ok=True)
+    stats = run_sequence(parse_sequence(doc, store=store_path), walk, video=out / "walk.mp4")
+    return {"video": "walk.mp4", "frames": stats.get("frames"), "fps": fps}
+
+
 def run(args) -> str:
     from lfsim import backend
     from lfsim.display_model import Display
@@ -298,6 +320,8 @@ def run(args) -> str:
         times["zone"] = time.perf_counter() - t0 - sum(times.values())
     finally:
         lfr.close()
+    walk = walk_video(store.path, out, mode)
+    times["video"] = time.perf_counter() - t0 - sum(times.values())
 
     print("[5/5] writing the summary")
     total = lf.summary()["total"]
@@ -309,7 +333,7 @@ def run(args) -> str:
                   ("bricks", "empty_fraction", "bytes_on_disk", "quantization_error_level0")}},
         "lightfield": {"resolution": list(lf.resolution), "frames": len(lf.frames),
                        "bricks": total.get("working_set_bricks"), "total": total},
-        "eyes": eyes, "eye_resolution": list(eye_res), "eye_fov_deg": fov, "zone": zone.to_dict(),
+        "walk": walk, "eyes": eyes, "eye_resolution": list(eye_res), "eye_fov_deg": fov, "zone": zone.to_dict(),
         "files": sorted(p.name for p in out.iterdir() if p.is_file() or p.suffix == ".lfs")}
     record["files"] = sorted(set(record["files"]) | {"summary.txt", "summary.json"})
     return write_summary(out, record)
