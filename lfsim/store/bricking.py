@@ -5,7 +5,13 @@ Per brick (interior plus apron, i.e. every voxel the renderer may read):
 - value range ``vmin, vmax`` in source units;
 - a 64-bin occupancy mask over the volume's global value range (bit ``b`` set iff a voxel falls in
   bin ``b``): with it the renderer decides whether a brick is empty under *any* transfer function
-  without reading the brick;
+  without reading the brick. On coarse levels the mask is the OR of the brick's own mask and its
+  eight children's (``children=`` of :func:`encode_unit`), so a node is non-empty under a transfer
+  function whenever any of its descendants is: a 2× box filter averages thin bright features
+  away, and a coarse mask of the brick's own voxels alone would cull them together with the whole
+  subtree;
+- the ``EMPTY`` flag is likewise set only when no child is non-empty: the renderer never refines an
+  empty node, so its children must not hold content;
 - the seed's 8-bit linear encoding ``v ≈ offset + q * scale``: ``offset = vmin`` and
   ``scale = (vmax - vmin) / 255``; integer data with a range of at most 255 steps uses ``scale = 1``
   so that it is stored losslessly. A constant brick has ``scale = 0`` and needs no voxels stored.
@@ -74,7 +80,7 @@ def _window_reduce(a: np.ndarray, ufunc, size: int, step: int) -> np.ndarray:
 
 def encode_unit(region: np.ndarray, layout: OctreeLayout, valid: tuple[int, int, int],
                 value_range: tuple[float, float], empty_below: float | None,
-                integer: bool) -> UnitBricks:
+                integer: bool, children: tuple[np.ndarray, np.ndarray] | None = None) -> UnitBricks:
     """Summarise and encode the bricks of one unit.
 
     Parameters
@@ -85,6 +91,11 @@ def encode_unit(region: np.ndarray, layout: OctreeLayout, valid: tuple[int, int,
     value_range : global (min, max) of the volume, for the occupancy bins.
     empty_below : bricks whose max is below this are empty (not stored); ``None`` keeps all.
     integer : source is of an integer dtype (enables lossless scale 1).
+    children : for a coarse level, ``(occupancy, nonempty)`` of shape ``nb``: the OR of each brick's
+        children's occupancy masks (uint64) and whether any child is not ``EMPTY`` (bool), from
+        :func:`children_summary`. The brick's occupancy becomes its own OR theirs, and it is
+        ``EMPTY`` only if its own voxels are below ``empty_below`` and no child is non-empty.
+        ``vmin, vmax, offset, scale`` stay those of the brick's own voxels (they encode it).
 
     Ranges come from separable window reductions over the whole unit; the rest runs brick by
     brick so that each brick's arithmetic stays in cache. Empty bricks are skipped, and their
@@ -101,6 +112,8 @@ def encode_unit(region: np.ndarray, layout: OctreeLayout, valid: tuple[int, int,
         scale = np.where(span <= 255, np.float32(1), scale)
     scale = np.where(span > 0, scale, 0).astype(np.float32)
     empty = np.zeros(nb, bool) if empty_below is None else vmax < empty_below
+    if children is not None:
+        empty &= ~children[1]
     flags = np.where(empty, EMPTY, np.where(span > 0, STORED, CONSTANT)).astype(np.uint8)
 
     g0, g1 = value_range
@@ -136,8 +149,25 @@ def encode_unit(region: np.ndarray, layout: OctreeLayout, valid: tuple[int, int,
         emax = max(emax, float(np.abs(err).max()))
     count = int(sum(np.prod([min(B, v - i * B) for v, i in zip(valid, idx)])
                     for idx in zip(*np.nonzero(flags != EMPTY))))
+    if children is not None:
+        occupancy |= children[0]
     return UnitBricks(offset=vmin, scale=scale, vmin=vmin, vmax=vmax, flags=flags,
                       occupancy=occupancy, q=q, err_sq_sum=sq, err_count=count, err_max=emax)
+
+
+def children_summary(occupancy: np.ndarray, flags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per parent brick, the OR of its children's ``occupancy`` and whether any child's ``flags``
+    is not ``EMPTY`` (the ``children=`` argument of :func:`encode_unit`).
+
+    ``occupancy, flags`` : the children's per-brick arrays, shape ``2 * nb`` (child ``(2i + di,
+    2j + dj, 2k + dk)`` of parent ``(i, j, k)``), absent children (past the finer grid) given as
+    occupancy 0 and flags ``EMPTY``.
+    """
+    nb = [n // 2 for n in occupancy.shape]
+    split = (nb[0], 2, nb[1], 2, nb[2], 2)
+    occ = np.bitwise_or.reduce(occupancy.reshape(split), axis=(1, 3, 5))
+    nonempty = (flags.reshape(split) != EMPTY).any(axis=(1, 3, 5))
+    return occ.astype(np.uint64), nonempty
 
 
 def _bin_table(dtype: np.dtype, g0: float, to_bin: float) -> np.ndarray | None:

@@ -38,6 +38,7 @@ import time
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
+from itertools import product
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +49,8 @@ from .._atomic import OutputLock, check_apart, disk_full_error, exchange, is_spa
 from ..errors import LfsimError
 from ..volume.source import VolumeSource, file_stats, same_identity
 from . import format as fmt, integrity
-from .bricking import CONSTANT, EMPTY, STORED, encode_unit, downsample2, read_padded
+from .bricking import CONSTANT, EMPTY, STORED, children_summary, encode_unit, downsample2, \
+    read_padded
 from .layout import OctreeLayout
 
 
@@ -348,7 +350,8 @@ class _Builder:
         size = [n * lay.brick + 2 * lay.apron for n in nb]
         region = read_padded(self._reader(level), lay.level_shape(level), start, size)
         valid = tuple(s.stop - s.start for s in vox)
-        enc = encode_unit(region, lay, valid, self.value_range, self.params.empty_below, self.integer)
+        enc = encode_unit(region, lay, valid, self.value_range, self.params.empty_below, self.integer,
+                          self._children(level, bricks) if level else None)
 
         writes = []
         P = lay.padded
@@ -371,6 +374,25 @@ class _Builder:
         if failed:
             raise failed[0]
         self._record(level, unit, enc)
+
+    def _children(self, level: int, bricks) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`children_summary` of the bricks ``bricks`` of ``level`` (>= 1), from the progress
+        files of ``level - 1``: every unit of the finer level is done before this level starts
+        (:meth:`run`), and its files stay until the store is finished, also across ``--resume``.
+        A parent's children ``2 * bricks`` lie in whole units of the finer level (``unit`` is a
+        power of two) and never past ``2 * bricks.stop``."""
+        lay, U = self.layout, self.layout.unit
+        lo = [2 * s.start for s in bricks]
+        occupancy = np.zeros([2 * (s.stop - s.start) for s in bricks], np.uint64)
+        flags = np.full(occupancy.shape, EMPTY, np.uint8)  # absent children: empty
+        ugrid = lay.unit_grid(level - 1)
+        for unit in product(*(range(a // U, min(-(-(a + n) // U), g))
+                              for a, n, g in zip(lo, occupancy.shape, ugrid))):
+            dst = tuple(slice(s.start - a, s.stop - a)
+                        for s, a in zip(lay.unit_bricks(level - 1, unit), lo))
+            with np.load(self.progress_file(level - 1, unit)) as f:
+                occupancy[dst], flags[dst] = f["occupancy"], f["flags"]
+        return children_summary(occupancy, flags)
 
     def _reader(self, level: int):
         if level == 0:

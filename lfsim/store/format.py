@@ -50,7 +50,7 @@ OLD_MANIFEST = "lfsim/COMPLETE.json"  # format <= 2 kept the manifest in a loose
 PROGRESS = "lfsim/progress"
 #: 2: sealed manifest (integrity record and digests); 3: valid OME-Zarr 0.5 (dimension names,
 #: units, per-level translations), manifest and build record as attributes of the lfsim group
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4  # 4: coarse occupancy and EMPTY flag cover the children (3 did not)
 AXES = ("z", "y", "x")
 PYRAMID_CHUNK = 64
 
@@ -233,9 +233,11 @@ def level_array_attributes(name: str, level: int, brick: int, apron: int,
                                     "<= 255 steps: lossless; 0 for a constant brick)"},
         "vmin": {**common, "what": "least value over the brick, interior plus apron"},
         "vmax": {**common, "what": "greatest value over the brick, interior plus apron"},
-        "flags": {**common, "what": "kind of brick", "values": FLAG_VALUES},
+        "flags": {**common, "what": "kind of brick; empty only if no child is non-empty",
+                  "values": FLAG_VALUES},
         "occupancy": {**common, "what": "64-bit value histogram mask: bit b set iff some voxel "
-                                        "of the brick (apron included) falls in bin b",
+                                        "of the brick (apron included) falls in bin b, OR the "
+                                        "masks of its children (level - 1)",
                       "bins": 64, "value_range": [float(v) for v in value_range],
                       "bin": "clip(floor((v - value_range[0]) * 64 / (value_range[1] - "
                              "value_range[0])), 0, 63)"},

@@ -67,7 +67,7 @@ def test_tf_mask_partial_bins():
 def test_tf_empty_vs_brick_voxels(neghip_store, ironprot_store, tf_name):
     """Brute force on every brick's decoded voxels (neghip and ironprot are lossless 8-bit): a
     brick with a voxel where τ > 0 is never TF-empty, and TF-empty is exactly "no voxel in a bin
-    where the TF is non-zero"."""
+    where the TF is non-zero" on level 0 (a superset on coarser levels)."""
     tf = TransferFunction.preset(tf_name)
     for store in (neghip_store, ironprot_store):
         lo, hi = store.value_range
@@ -81,7 +81,9 @@ def test_tf_empty_vs_brick_voxels(neghip_store, ironprot_store, tf_name):
             in_mask = np.array([any(mask >> int(b) & 1 for b in np.unique(row)) for row in bins])
             empty = tf_empty(lv.occupancy[tuple(idx.T)], lv.flags[tuple(idx.T)], mask)
             assert not (hit & empty).any(), "a brick with visible voxels was called TF-empty"
-            np.testing.assert_array_equal(empty, ~in_mask)
+            if level == 0:  # coarser masks also hold their children's bins (FORMAT.md, format 4)
+                np.testing.assert_array_equal(empty, ~in_mask)
+            assert not (empty & in_mask).any()
             assert tf_empty(lv.occupancy, lv.flags, mask)[lv.flags == EMPTY].all()
 
 
