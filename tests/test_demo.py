@@ -74,7 +74,19 @@ def test_eyes_span_the_viewing_zone_and_see_the_volume(demo):
     assert np.array(zone["ssim"]).shape == (2, 7)        # 2 distances x (2 FOV edges + 5 eyes)
     assert zone["settings"]["resolution"] == rec["eye_resolution"] == [48, 27]
     assert rec["mode"] == "quick" and set(rec["stage_seconds"]) == {"store", "light field",
-                                                                   "eyes", "zone"}
+                                                                   "eyes", "zone", "video"}
+
+
+def test_writes_the_walking_observer_video(demo):
+    """walk.mp4 decodes with the frames the sequence rendered (2 s at 8 fps)."""
+    import json
+
+    from lfsim.sequence import read_video
+
+    rec = json.loads((demo / "summary.json").read_text())
+    frames = read_video(demo / "walk.mp4")
+    assert rec["walk"]["video"] == "walk.mp4" and len(frames) == 16
+    assert frames[0].ndim == 3 and frames[0].std() > 0
 
 
 @pytest.mark.slow
