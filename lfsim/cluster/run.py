@@ -10,12 +10,12 @@ load-balance benchmark), each as a list of stages over :class:`~.front.Front`.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import LfsimError
 from . import assign
 from .front import Front, assemble
 from .protocol import Setup
@@ -38,30 +38,30 @@ class Job:
 
     @classmethod
     def from_args(cls, args, n_nodes: int) -> "Job":
-        """From ``lfsim cluster lightfield``'s arguments, checked before any work."""
-        from ..commands.lightfield import check_output, load_display, resolve_placement
+        """From ``lfsim cluster lightfield``'s arguments, checked before any work: the display
+        and transfer function with their ``-D`` overrides, the projector size (the CPU default of
+        :func:`lfsim.commands.lightfield.projector_size`)."""
+        from .. import backend
+        from ..commands._args import display_from_args, tf_from_args
+        from ..commands.cluster import check
+        from ..commands.lightfield import _with_flags, projector_size, resolve_placement
         from ..renderer.kernel.raycaster import RenderSettings
         from ..renderer.octree.working_set import WorkingSetSettings
         from ..store.reader import BrickStore
 
-        for flag, path, suffixes in (("-o", args.output, (".exr",)),
-                                     ("--stats", args.stats, (".json",))):
-            check_output(flag, path, suffixes)
-        if args.frames < 0:
-            raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
-        for flag, v in (("--cache-mb", args.cache_mb), ("--rank-timeout", args.rank_timeout),
-                        ("--voxels-per-pixel", args.voxels_per_pixel)):
-            if not v > 0:
-                raise LfsimError(f"{flag} {v:g} must be > 0")
-        display = load_display(args.display, h=args.h)
+        check(args)
+        display = _with_flags(display_from_args(args), h=args.h)
+        tf_spec = args.tf or "moderately_opaque"
+        tf = tf_from_args(args, tf_spec)
+        resolution = projector_size(args.projector_size, display, backend.current())
         store = BrickStore(args.store)
-        placement = resolve_placement(store, display, args.position, args.rotation, args.scale)
+        placement = resolve_placement(store, display, args.position, args.rotation,
+                                      args.model_size)
         ws = WorkingSetSettings(cache_bytes=int(args.cache_mb * 2**20),
                                 voxels_per_pixel=args.voxels_per_pixel)
-        renderer = dict(resolution=args.size, settings=RenderSettings(), working_set=ws,
+        renderer = dict(resolution=resolution, settings=RenderSettings(), working_set=ws,
                         culling=not args.no_culling)
-        return cls(store, display, load_tf(args.tf), renderer, placement, n_nodes, args.tf,
-                   args.rank_timeout)
+        return cls(store, display, tf, renderer, placement, n_nodes, tf_spec, args.rank_timeout)
 
     def start(self, comm) -> Front:
         front = Front(comm, timeout=self.timeout)
@@ -79,8 +79,9 @@ def load_tf(spec: str):
     return TransferFunction.preset(spec)
 
 
-def still(comm, job: Job, args) -> int:
-    """One light field (converged, or ``--frames`` renderer frames), written as the EXR."""
+def still(comm, job: Job, args) -> dict:
+    """One light field (converged, or ``--frames`` renderer frames), written as the EXR; returns
+    the summary record (``--json`` prints it, ``--stats`` adds the assignment and per-rank stats)."""
     from .. import backend
     from ..display_model.exr import write_lightfield
     from ..display_model.provenance import RenderRecord
@@ -101,16 +102,20 @@ def still(comm, job: Job, args) -> int:
                             "cluster": {"ranks": comm.Get_size(), "strategy": args.strategy}},
                      dtype="float16" if args.half else "float32")
     bricks = [s.bricks for s in stats]
-    print(f"{args.output}: {n} views from {job.n_nodes} render ranks ({args.strategy}), "
-          f"bricks per rank max/avg {assign.imbalance(bricks):.2f}, frame {wall:.0f} ms")
+    summary = {"output": str(args.output), "backend": backend.current(),
+               "ranks": comm.Get_size(), "strategy": args.strategy, "views": [int(v) for v in views],
+               "resolution": list(lf.shape[2:0:-1]), "frames": frames,
+               "frame_ms": round(wall, 3), "bricks_max_over_avg": assign.imbalance(bricks),
+               "busy_max_over_avg": assign.imbalance([s.busy_ms for s in stats])}
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(f"{args.output}: {n} views from {job.n_nodes} render ranks ({args.strategy}), "
+              f"bricks per rank max/avg {assign.imbalance(bricks):.2f}, frame {wall:.0f} ms")
     if args.stats:
-        write_json_atomic(Path(args.stats), {
-            "backend": backend.current(), "ranks": comm.Get_size(), "strategy": args.strategy,
-            "assignment": assignment, "frame_ms": round(wall, 3),
-            "bricks_max_over_avg": assign.imbalance(bricks),
-            "busy_max_over_avg": assign.imbalance([s.busy_ms for s in stats]),
-            "nodes": [s.to_dict() for s in stats]})
-    return 0
+        write_json_atomic(Path(args.stats), {**summary, "assignment": assignment,
+                                             "nodes": [s.to_dict() for s in stats]})
+    return summary
 
 
 def sequence(comm, job: Job, placements, strategy: str, *, max_frames: int = 1,

@@ -6,7 +6,7 @@ Run it under ``mpiexec``; rank 0 is the front end, every other rank a render nod
 
 (``-disable-auto-cleanup`` is MPICH Hydra's: it lets the front end name a rank that dies; without
 it Hydra kills every rank at once.) The EXR is the one ``lfsim lightfield`` writes (identical
-images); ``--stats`` adds the per-rank records (bricks, loads, samples, leaf visits, render,
+images); ``--json`` prints the run's summary on stdout, ``--stats`` writes it with the per-rank records (bricks, loads, samples, leaf visits, render,
 busy and idle time). One rank per GPU where several are present (``CUDA_VISIBLE_DEVICES`` from
 the local rank), CPU ranks otherwise.
 """
@@ -21,7 +21,8 @@ from ..errors import LfsimError
 
 
 def add_parser(sub) -> None:
-    from ._args import size, triple
+    from ._args import add_overrides, display_help, renamed, size, tf_help, triple
+    from .lightfield import CPU_PIXELS
 
     c = sub.add_parser("cluster", help="render over MPI: front end + render ranks (mpiexec)",
                        description=__doc__.splitlines()[0])
@@ -30,40 +31,62 @@ def add_parser(sub) -> None:
                         description="Rank 0 (front end) assigns projectors to the render ranks, "
                         "gathers their images and writes one multi-part EXR.")
     p.add_argument("store")
-    p.add_argument("--display", required=True, help="display preset or TOML file")
-    p.add_argument("-o", "--output", required=True, help="multi-part EXR to write (VIEWS.exr)")
-    p.add_argument("--h", type=float, default=None, dest="h", help="Eq. 1 factor h in [0, 1]")
-    p.add_argument("--size", type=size, default=None, help="WIDTHxHEIGHT per projector")
-    p.add_argument("--tf", default="moderately_opaque", help="transfer function preset or TOML")
+    p.add_argument("--display", required=True, help=display_help())
+    p.add_argument("-o", "--output", required=True,
+                   help="multi-part EXR to write (VIEWS.exr; its folder must exist)")
+    p.add_argument("--h", type=float, default=None, dest="h",
+                   help="Eq. 1 multi-view factor in [0, 1] (default: the display's)")
+    renamed(p, "--projector-size", "--size", type=size, default=None,
+            help="pixels per projector image (default: the display's projector resolution on "
+            f"CUDA; on the CPU scaled down to at most {CPU_PIXELS} pixels, e.g. 200x150 for "
+            "800x600)")
+    p.add_argument("--tf", default=None, help=tf_help("moderately_opaque"))
+    add_overrides(p, "display", "tf")
     p.add_argument("--strategy", choices=("block", "interleaved", "dynamic"), default="block",
-                   help="projector assignment (lfsim.cluster.assign; default the seed's blocks)")
+                   help="projector assignment (lfsim.cluster.assign; default: block, the seed's)")
+    p.add_argument("--json", action="store_true",
+                   help="print the run's summary (the --stats record without per-rank detail) "
+                   "as JSON on stdout")
     p.add_argument("--stats", help="write per-rank stats to this JSON file")
     p.add_argument("--half", action="store_true", help="store half floats in the EXR")
-    p.add_argument("--position", type=triple(float), default=(0.0, 0.0, 0.0))
-    p.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0))
-    p.add_argument("--scale", type=float, default=None)
-    p.add_argument("--frames", type=int, default=0, help="renderer frames (0: until converged)")
-    p.add_argument("--voxels-per-pixel", type=float, default=1.0)
-    p.add_argument("--cache-mb", type=float, default=600.0)
-    p.add_argument("--no-culling", action="store_true")
-    p.add_argument("--rank-timeout", type=float, default=600.0,
+    g = p.add_argument_group("placement (display metres: screen centred at 0, z towards viewers)")
+    g.add_argument("--position", type=triple(float), default=(0.0, 0.0, 0.0),
+                   help="X,Y,Z of the model's centre (default 0,0,0)")
+    g.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0),
+                   help="RX,RY,RZ degrees about the display's x, then y, then z axes")
+    renamed(g, "--model-size", "--scale", type=float, default=None, metavar="M",
+            help="length of the model's longest side in metres (default: fit the workspace)")
+    g = p.add_argument_group("renderer")
+    g.add_argument("--frames", type=int, default=0, help="renderer frames (0: until converged)")
+    g.add_argument("--voxels-per-pixel", type=float, default=1.0,
+                   help="finest-level voxels per s(z) (level-of-detail target)")
+    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget per rank, MiB")
+    g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
+    g = p.add_argument_group("cluster")
+    g.add_argument("--rank-timeout", type=float, default=600.0,
                    help="seconds a frame may take before silent ranks count as hung")
-    p.add_argument("--ranks", type=int, default=None,
+    g.add_argument("--ranks", type=int, default=None,
                    help="start the job itself with this many render ranks (mpiexec -n RANKS+1) "
                    "and supervise it: a dead rank is always named (lfsim.cluster.launch)")
     p.set_defaults(run=run)
 
 
+# old spelling -> new, so the supervised ranks warn nowhere (the supervisor already did)
+_RENAMED = {"--size": "--projector-size", "--scale": "--model-size"}
+
+
 def _without_ranks(argv: list[str]) -> list[str]:
-    """The command line again, minus ``--ranks N`` / ``--ranks=N`` (the ranks run the job)."""
+    """The command line again, minus ``--ranks N`` / ``--ranks=N`` (the ranks run the job), with
+    deprecated spellings replaced by the new ones (same values)."""
     out, skip = [], False
     for a in argv:
+        name, eq, value = a.partition("=")
         if skip:
             skip = False
         elif a == "--ranks":
             skip = True
-        elif not a.startswith("--ranks="):
-            out.append(a)
+        elif name != "--ranks":
+            out.append(_RENAMED.get(name, name) + eq + value)
     return out
 
 
@@ -97,8 +120,30 @@ def pin_gpu(comm) -> None:
         os.environ["CUDA_VISIBLE_DEVICES"] = str(render.index(comm.Get_rank()) % int(n))
 
 
+def check(args) -> None:
+    """The command line's checks that need no file read: output paths and numbers. Run before
+    any MPI work (by the supervisor of ``--ranks``, else by rank 0 before the ranks start)."""
+    from ._args import check_output, spelled
+
+    for flag, path, suffixes in (("-o", args.output, (".exr",)),
+                                 ("--stats", args.stats, (".json",))):
+        check_output(flag, path, suffixes)
+    if args.frames < 0:
+        raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
+    if args.projector_size is not None and min(args.projector_size) < 1:
+        raise LfsimError(f"{spelled(args, '--projector-size')} {args.projector_size[0]}x"
+                         f"{args.projector_size[1]} must be at least 1x1 pixels")
+    if args.model_size is not None and not args.model_size > 0:
+        raise LfsimError(f"{spelled(args, '--model-size')} {args.model_size:g} must be > 0 m")
+    for flag, v in (("--cache-mb", args.cache_mb), ("--rank-timeout", args.rank_timeout),
+                    ("--voxels-per-pixel", args.voxels_per_pixel)):
+        if not v > 0:
+            raise LfsimError(f"{flag} {v:g} must be > 0")
+
+
 def run(args) -> int:
     if args.ranks is not None:                              # launch and supervise the job
+        check(args)                                          # before mpiexec starts
         from ..cluster.launch import supervise
 
         return supervise(_without_ranks(sys.argv[1:]), args.ranks)
@@ -108,8 +153,14 @@ def run(args) -> int:
     MPI = _mpi()
     comm = MPI.COMM_WORLD
     if comm.Get_size() < 2:
+        check(args)                                          # a bad path is named first
         raise LfsimError("lfsim cluster needs a front end and at least one render rank: run it "
                          "as 'mpiexec -n 3 lfsim cluster lightfield ...'")
+    if comm.Get_rank() == 0:
+        try:
+            check(args)                                      # before the ranks do any work
+        except LfsimError as e:
+            _abort(comm, e)
     pin_gpu(comm)
     if comm.Get_rank() != 0:
         from ..cluster.node import serve
@@ -119,16 +170,22 @@ def run(args) -> int:
     try:
         return _front(comm, args)
     except LfsimError as e:                                  # a refusal or a failed rank
-        from ..cluster.front import note_status
-
-        note_status(error=str(e))
-        print(f"lfsim: error: {e}", file=sys.stderr, flush=True)
-        comm.Abort(getattr(e, "status", 2))                  # ends every rank: nobody waits
+        _abort(comm, e)
     return 2
+
+
+def _abort(comm, e: LfsimError) -> None:
+    """Rank 0's error: one line on stderr (and in the supervisor's status), then every rank ends."""
+    from ..cluster.front import note_status
+
+    note_status(error=str(e))
+    print(f"lfsim: error: {e}", file=sys.stderr, flush=True)
+    comm.Abort(getattr(e, "status", 2))                      # ends every rank: nobody waits
 
 
 def _front(comm, args) -> int:
     from ..cluster.run import Job, still
 
     job = Job.from_args(args, n_nodes=comm.Get_size() - 1)
-    return still(comm, job, args)
+    still(comm, job, args)                                   # prints the summary (--json: JSON)
+    return 0
