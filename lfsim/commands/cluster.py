@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 from ..errors import LfsimError
 
@@ -180,6 +181,9 @@ def _abort(comm, e: LfsimError) -> None:
 
     note_status(error=str(e))
     print(f"lfsim: error: {e}", file=sys.stderr, flush=True)
+    # Abort tears the job down at once; Hydra's proxy may not yet have forwarded the line above
+    # (seen under load: an empty stderr). Half a second lets it through; nothing waits on us.
+    time.sleep(0.5)
     comm.Abort(getattr(e, "status", 2))                      # ends every rank: nobody waits
 
 
