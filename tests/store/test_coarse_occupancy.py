@@ -119,9 +119,11 @@ def test_stent_root_is_not_tf_empty_under_ct_bone(stent_store):
         assert not tf_empty(a["occupancy"], a["flags"], mask).all(), f"level {level} all TF-empty"
 
 
-@pytest.mark.xfail(strict=True, reason="renderer: the cut refines only leaves whose own (averaged) "
-                   "data contributed alpha > 0 (octree/cut.py + kernel visibility feedback), so a "
-                   "TF-non-empty root whose own voxels are transparent is never split")
+@pytest.mark.xfail(strict=True, reason="renderer: a leaf is marked visible only where its own "
+                   "(averaged) data drew (kernel visibility feedback), and the cut's coarseness "
+                   "rates the level-2 bricks accurate at 64x48 although their averaged voxels are "
+                   "transparent under ct_bone (octree/cut.py); marking reached TF-non-empty leaves "
+                   "splits the root but costs culling (patch and numbers in the session note)")
 def test_stent_ct_bone_is_not_blank(stent_store, tmp_path):
     """End to end: stent_ct under ct_bone shows the stent (format 3 rendered nothing: the root
     was TF-empty and never refined)."""
