@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every benchmark on a GPU machine in one call (the device tool's machine starts bare and is given
 # back 30 s after a call, so the 4K³ store is built here, from the bundled 256³ base, each time).
-#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative profile tests
+#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative profile fidelity tests
 # Results: JSON files in $OUT (or gpu_out/). Each stage has its own time limit.
 #
 # Set-up here, once (all git-ignored; carry .device .whl .gpu):
@@ -54,6 +54,15 @@ for s in $stages; do
       stage observer 200 $py benchmarks/observer.py --repeats 10 --batch 16 ;;
     illustrative)
       stage illustrative 300 $py benchmarks/illustrative.py --store $zoom ;;
+    fidelity) # issue 10 on CUDA: Mitsuba vs analytic through the mirrors, FOV, coverage, rays;
+              # then the cost of per-pixel mirror splitting at the display's full size
+      LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
+        stage pytest_cuda_fidelity 300 $py -m pytest -q -p no:cacheprovider -o addopts="" \
+          tests/observer/test_scene.py tests/observer/test_analytic.py tests/observer/test_fov.py \
+          tests/observer/test_diffuser.py tests/display_model/test_coverage.py \
+          tests/display_model/test_rays.py tests/display_model/test_projectors.py tests/test_backend.py
+      stage mirror_split 200 $py benchmarks/mirror_split.py --backend cuda --size 800x600 \
+        --image 800x600 --eye 1920x1080 --mitsuba-eye 1920x1080 --repeats 10 ;;
     tests)    # the CUDA run of the kernel tests (pytest wheels in .whl, small volumes in .gpu)
       LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
         stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer ;;
