@@ -143,6 +143,18 @@ def renamed(group, name: str, *old: str, **kwargs) -> argparse.Action:
 
 
 # -- loaders with -D overrides -------------------------------------------------------------------
+def add_placement_options(parser) -> None:
+    """``--position``, ``--rotation``, ``--model-size`` (old ``--scale``): where the model sits in
+    the display (metres, degrees), shared by ``lightfield`` and ``cluster lightfield``."""
+    g = parser.add_argument_group("placement (display metres: screen centred at 0, z towards viewers)")
+    g.add_argument("--position", type=triple(float), default=(0.0, 0.0, 0.0),
+                   help="X,Y,Z of the model's centre (default 0,0,0)")
+    g.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0),
+                   help="RX,RY,RZ degrees about the display's x, then y, then z axes")
+    renamed(g, "--model-size", "--scale", type=float, default=None, metavar="M",
+            help="length of the model's longest side in metres (default: fit the workspace)")
+
+
 def add_overrides(parser, *targets: str) -> None:
     """``-D KEY=VALUE`` / ``--set KEY=VALUE`` (repeatable) for the TOML tables ``targets``."""
     examples = {"display": "display.projectors.count=48", "tf": "tf.extinction=[[0,0],[1,20]]",

@@ -22,7 +22,8 @@ from ..errors import LfsimError
 
 
 def add_parser(sub) -> None:
-    from ._args import add_overrides, display_help, renamed, size, tf_help, triple
+    from ._args import (add_overrides, add_placement_options, display_help, renamed, size,
+                        tf_help)
     from .lightfield import CPU_PIXELS
 
     c = sub.add_parser("cluster", help="render over MPI: front end + render ranks (mpiexec)",
@@ -50,13 +51,7 @@ def add_parser(sub) -> None:
                    "as JSON on stdout")
     p.add_argument("--stats", help="write per-rank stats to this JSON file")
     p.add_argument("--half", action="store_true", help="store half floats in the EXR")
-    g = p.add_argument_group("placement (display metres: screen centred at 0, z towards viewers)")
-    g.add_argument("--position", type=triple(float), default=(0.0, 0.0, 0.0),
-                   help="X,Y,Z of the model's centre (default 0,0,0)")
-    g.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0),
-                   help="RX,RY,RZ degrees about the display's x, then y, then z axes")
-    renamed(g, "--model-size", "--scale", type=float, default=None, metavar="M",
-            help="length of the model's longest side in metres (default: fit the workspace)")
+    add_placement_options(p)
     g = p.add_argument_group("renderer")
     g.add_argument("--frames", type=int, default=0, help="renderer frames (0: until converged)")
     g.add_argument("--voxels-per-pixel", type=float, default=1.0,

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from ..errors import LfsimError
-from ._args import (add_mesh_option, add_overrides, add_renderer_options, add_scene_option,
+from ._args import (add_mesh_option, add_overrides, add_placement_options, add_renderer_options, add_scene_option,
                     check_output, display_from_args, display_help, overrides, progress, renamed,
                     scene_from_args, size, spelled, tf_help, triple)
 
@@ -51,13 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--sheet-downsample", type=int, default=1, help="average NxN pixels on the sheet")
     p.add_argument("--stats", help="write per-view and total stats to this JSON file")
     p.add_argument("--half", action="store_true", help="store half floats in the EXR")
-    g = p.add_argument_group("placement (display metres: screen centred at 0, z towards viewers)")
-    g.add_argument("--position", type=triple(float), default=(0.0, 0.0, 0.0),
-                   help="X,Y,Z of the model's centre (default 0,0,0)")
-    g.add_argument("--rotation", type=triple(float), default=(0.0, 0.0, 0.0),
-                   help="RX,RY,RZ degrees about the display's x, then y, then z axes")
-    renamed(g, "--model-size", "--scale", type=float, default=None, metavar="M",
-            help="length of the model's longest side in metres (default: fit the workspace)")
+    add_placement_options(p)
     g = p.add_argument_group("overlay")
     g.add_argument("--cursor", type=triple(float), default=None,
                    help="draw a 3D cursor at X,Y,Z (display metres)")
