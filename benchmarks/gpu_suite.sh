@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Every benchmark on a GPU machine in one call (the device tool's machine starts bare and is given
 # back 30 s after a call, so the 4K³ store is built here, from the bundled 256³ base, each time).
-#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative profile fidelity tests
+#   bash benchmarks/gpu_suite.sh [stage ...]   stages: stores render_small render kernel lightfield observer illustrative profile fidelity study sequence tests
 # Results: JSON files in $OUT (or gpu_out/). Each stage has its own time limit.
 #
 # Set-up here, once (all git-ignored; carry .device .whl .gpu):
 #   ../shared/tools/device-bundle --deps mitsuba==3.9.1 drjit==1.5.0 tensorstore zarr crc32c tqdm \
 #     OpenEXR  -> .device/bundle.tar.xz; to stay under the carry limit, unpack it, drop Mitsuba's
 #     unused variants (*_mono*, *_spectral*, *polarized*) and repack with xz -9;
-#   pytest, pluggy, iniconfig and flip-evaluator wheels (cp312) in .whl/ (pip download -d .whl);
+#   flip-evaluator and the Dask wheels the image lacks (dask distributed partd locket tblib tornado
+#   zict; cp312) in .whl/ (pip download -d .whl); the image has pytest, hypothesis, xarray;
 #   small volumes (npy + info.json) in .gpu/volumes for the CUDA test run.
 # On the device:
 #   mkdir -p /tmp/site && tar -xJf .device/bundle.tar.xz -C /tmp/site &&
@@ -63,6 +64,11 @@ for s in $stages; do
           tests/display_model/test_rays.py tests/display_model/test_projectors.py tests/test_backend.py
       stage mirror_split 200 $py benchmarks/mirror_split.py --backend cuda --size 800x600 \
         --image 800x600 --eye 1920x1080 --mitsuba-eye 1920x1080 --repeats 10 ;;
+    study)    # issue 13: configurations per minute at the display's full size (target >= 20/min)
+      stage study_full ${STUDY_LIMIT:-400} $py benchmarks/study.py --size full --modes loop,study-1 --repeats 1 ;;
+    sequence) # issue 15: inspection sequence on the 4K³ store, desktop 1024x576 and the full light field
+      stage sequence ${SEQUENCE_LIMIT:-400} $py benchmarks/sequence.py --store $zoom --size 1024x576 \
+        --lf-size 800x600 --lf-views all --frames 120 --rss-frames 0 ;;
     tests)    # the CUDA run of the kernel tests (pytest wheels in .whl, small volumes in .gpu)
       LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
         stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer ;;

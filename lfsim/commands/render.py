@@ -39,8 +39,9 @@ def add_parser(sub) -> None:
     g.add_argument("--benchmark", type=int, default=0, metavar="N",
                    help="after the frames, render N more of the unchanged view and report the "
                    "median frame time (a steady frame, not a convergence frame)")
-    g.add_argument("--atlas", choices=("auto", "array", "texture"), default="auto",
-                   help="brick atlas layout (auto: hardware texture on CUDA, gathers on LLVM)")
+    g.add_argument("--atlas", choices=("auto", "array", "gradient", "texture"), default="auto",
+                   help="brick atlas layout (auto: hardware texture on CUDA; on LLVM 'gradient', "
+                   "gathers with stored central differences, 5 bytes per voxel)")
     g.add_argument("--on-missing-brick", choices=("error", "parent"), default="error",
                    help="a missing or corrupt brick stops the render (error, default) or is "
                    "warned about, counted in the stats and drawn from its parent's data")

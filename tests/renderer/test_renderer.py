@@ -83,7 +83,7 @@ def test_converged_octree_matches_the_dense_reference(backend_name, neghip_store
 
 def test_tiny_cache_still_renders_coarser(backend_name, neghip_store):
     tf = TransferFunction.preset("moderately_opaque")
-    tiny = WorkingSetSettings(voxels_per_pixel=4.0, cache_bytes=12 * 12 ** 3)
+    tiny = WorkingSetSettings(voxels_per_pixel=4.0, cache_bytes=12 * 12 ** 3, atlas="array")
     frames, img, _ = converged(neghip_store, tf, ws=tiny)
     _, full, _ = converged(neghip_store, tf)
     assert frames[-1].stats.resident <= 11 and np.isfinite(img).all() and img[..., 3].max() > 0

@@ -32,7 +32,7 @@ from typing import Any
 
 import drjit as dr
 
-from ..octree.atlas import BrickAtlas
+from ..octree.atlas import BrickAtlas, GradientAtlas
 from ..octree.keys import unpack_keys
 from ..octree.spatial_index import NONE, SpatialIndex
 from .traversal import VoxelRay, module_of
@@ -115,8 +115,12 @@ class BrickSampler:
 
     def gradient(self, b: Brick, p):
         """∇s (source units per level-0 voxel), central differences with h = 1 voxel of the
-        brick's level: :meth:`gradient_shared` on a flat array atlas, else
-        :meth:`gradient_reference`."""
+        brick's level: the atlas's stored differences on a :class:`~.atlas.GradientAtlas` (8
+        reads), :meth:`gradient_shared` on a flat array atlas (32), else
+        :meth:`gradient_reference` (48)."""
+        if type(self.atlas) is GradientAtlas:
+            d = self.atlas.gradient_at(b.where, dr.fma(p, b.inv_size, -b.origin))
+            return d * (b.scale * b.inv_size)
         if type(self.atlas) is BrickAtlas:
             return self.gradient_shared(b, p)
         return self.gradient_reference(b, p)

@@ -1,11 +1,14 @@
 """Device storage of bricks: a pool of slots, each one padded brick of ``P³`` 8-bit voxels.
 
-Two layouts with one interface (``upload``, ``sample``), chosen by :func:`make_atlas`:
+Three layouts with one interface (``upload``, ``sample``), chosen by :func:`make_atlas`:
 
-- :class:`BrickAtlas` (``'array'``, the LLVM default): one flat ``UInt8`` array, slot ``s`` at
+- :class:`BrickAtlas` (``'array'``): one flat ``UInt8`` array, slot ``s`` at
   ``[s P³, (s+1) P³)``, voxel ``(x, y, z)`` of the brick at ``(z P + y) P + x``. Uploading is one
   in-place ``dr.scatter``; sampling is a trilinear filter over 8 gathers (on LLVM as fast as a
   texture, which is software there too).
+- :class:`GradientAtlas` (``'gradient'``, the LLVM default): the same, plus each voxel's central
+  differences packed in one ``UInt32`` (computed at upload), so a shaded sample's gradient is 8
+  gathers instead of 32 (5 bytes per voxel instead of 1: the cache holds a fifth of the bricks).
 - :class:`PagedAtlas` wraps several of either when one would exceed Dr.Jit's 2³² elements.
 - :class:`TextureAtlas` (``'texture'``, the CUDA default): slots tile a 3D 8-bit texture, so the
   texture units filter in hardware. Uploads scatter into a linear copy that is copied into the
@@ -36,6 +39,7 @@ class BrickAtlas:
 
     #: the arrays a kernel reads, for Dr.Jit's traversal (a frozen frame takes them as inputs)
     DRJIT_STRUCT = {"data": object}
+    BYTES_PER_VOXEL = 1          # device bytes per padded voxel (the cache budget divides by it)
 
     def __init__(self, capacity: int, padded: int, module):
         if capacity < 2:
@@ -121,6 +125,90 @@ class BrickAtlas:
         return out
 
 
+class GradientAtlas(BrickAtlas):
+    """:class:`BrickAtlas` plus per-voxel central differences, for shading on the CPU.
+
+    Voxel ``v`` of a padded brick stores ``d_a = v[i + e_a] − v[i − e_a]`` (integers in
+    [−255, 255]) for the three axes as ``(d_x + 255) | (d_y + 255) << 9 | (d_z + 255) << 18`` in
+    ``grad`` (``UInt32``, the same layout as ``data``); the brick's outermost voxels, which have
+    no neighbour on one side, store 0. Trilinear filtering is linear and shift-invariant, so the
+    trilinear blend of ``d_a / 2`` at ``q`` *is* the central difference of the trilinear filter,
+    ``(T(q + e_a) − T(q − e_a)) / 2``: :meth:`gradient_at` equals
+    :meth:`~lfsim.renderer.kernel.sampling.BrickSampler.gradient_shared` exactly (9 bits hold
+    every difference; only float rounding differs), from 8 ``UInt32`` gathers instead of 32
+    ``UInt8`` ones. The same cell clamp applies: the 2×2×2 cell is kept one voxel inside the
+    brick, so the zero edge entries are never read.
+    """
+
+    DRJIT_STRUCT = {"data": object, "grad": object}
+    BYTES_PER_VOXEL = 5
+    _BITS, _BIAS = 9, 255
+
+    def _allocate(self) -> None:
+        super()._allocate()
+        self.grad = dr.zeros(self.m.UInt32, self.capacity * self.padded ** 3)
+
+    @property
+    def nbytes(self) -> int:
+        return self.capacity * self.padded ** 3 * self.BYTES_PER_VOXEL
+
+    def __repr__(self) -> str:
+        return super().__repr__().replace("BrickAtlas[", "GradientAtlas[")
+
+    @classmethod
+    def pack_differences(cls, bricks: np.ndarray) -> np.ndarray:
+        """(n, P, P, P) uint8 ``(z, y, x)`` → (n, P, P, P) uint32 packed central differences
+        (NumPy; also the slow oracle of what :meth:`gradient_at` filters)."""
+        v = np.asarray(bricks, np.int32)
+        packed = np.zeros(v.shape, np.uint32)
+        for shift, axis in ((0, 3), (cls._BITS, 2), (2 * cls._BITS, 1)):     # x, y, z
+            d = np.zeros(v.shape, np.int32)
+            d[_along(axis, 1, -1)] = v[_along(axis, 2, None)] - v[_along(axis, None, -2)]
+            packed |= (d + cls._BIAS).astype(np.uint32) << np.uint32(shift)
+        return packed
+
+    def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
+        super().upload(slots, bricks)
+        slots = np.asarray(slots, np.int64).ravel()
+        if len(slots) == 0:
+            return
+        m, n3 = self.m, self.padded ** 3
+        voxel = dr.arange(m.UInt32, len(slots) * n3)
+        slot = dr.gather(m.UInt32, to_device(m.UInt32, slots), voxel // n3)
+        dr.scatter(self.grad, to_device(m.UInt32, self.pack_differences(bricks)),
+                   self._voxel_index(slot, voxel % n3))
+
+    def gradient_at(self, where, q):
+        """``(T(q + e_a) − T(q − e_a)) / 2`` per axis (Array3f, codes per padded-brick voxel) at
+        padded-brick coordinates ``q`` of the brick at ``where``."""
+        m, P, mask = self.m, self.padded, (1 << self._BITS) - 1
+        c = q - 0.5
+        i = dr.clip(m.Array3i(dr.floor(c)), 1, P - 3)
+        f = dr.clip(c - m.Array3f(i), 0.0, 1.0)
+        base = where + m.UInt32((i.z * P + i.y) * P + i.x)
+        out = m.Array3f(0.0)
+        for dz in (0, 1):
+            wz = f.z if dz else 1.0 - f.z
+            for dy in (0, 1):
+                wy = f.y if dy else 1.0 - f.y
+                row = base + (dz * P + dy) * P
+                w0 = dr.gather(m.UInt32, self.grad, row)
+                w1 = dr.gather(m.UInt32, self.grad, row + 1)
+                d0 = m.Array3f(m.Float(w0 & mask), m.Float((w0 >> self._BITS) & mask),
+                               m.Float(w0 >> (2 * self._BITS)))
+                d1 = m.Array3f(m.Float(w1 & mask), m.Float((w1 >> self._BITS) & mask),
+                               m.Float(w1 >> (2 * self._BITS)))
+                out += (wz * wy) * dr.lerp(d0, d1, f.x)
+        return (out - float(self._BIAS)) * 0.5
+
+
+def _along(axis: int, start, stop) -> tuple:
+    """The index ``[..., start:stop, ...]`` on ``axis`` of a 4-D array."""
+    index = [slice(None)] * 4
+    index[axis] = slice(start, stop)
+    return tuple(index)
+
+
 class TextureAtlas(BrickAtlas):
     """Slots tiled in a 3D ``Texture3f8u`` of ``(nz P, ny P, nx P)`` voxels, hardware-filtered on
     CUDA. Slot ``s`` sits at tile ``(s % nx, s // nx % ny, s // (nx ny))``."""
@@ -183,6 +271,7 @@ class PagedAtlas:
             raise LfsimError(f"an atlas page of {n} slots of {padded}³ cannot hold a brick")
         n_pages = max(1, -(-(capacity - 1) // (n - 1)))
         self.capacity, self.padded, self.m, self.page_slots = int(capacity), int(padded), module, n
+        self.BYTES_PER_VOXEL = page_class.BYTES_PER_VOXEL
         self.pages = [page_class(min(n, capacity - k * (n - 1)), padded, module)
                       for k in range(n_pages)]
 
@@ -239,16 +328,24 @@ class PagedAtlas:
         return out
 
 
+ATLAS_KINDS = {"array": BrickAtlas, "gradient": GradientAtlas, "texture": TextureAtlas}
+
+
+def atlas_class(kind: str, module) -> type:
+    """The atlas class of ``kind``: ``'auto'`` is ``'texture'`` where textures filter in hardware
+    (CUDA, :func:`lfsim.backend.texture_filtering`), ``'gradient'`` elsewhere (LLVM)."""
+    if kind == "auto":
+        kind = "texture" if texture_filtering(module) else "gradient"
+    if kind not in ATLAS_KINDS:
+        raise LfsimError(f"atlas kind {kind!r} must be 'auto' or one of {', '.join(ATLAS_KINDS)}")
+    return ATLAS_KINDS[kind]
+
+
 def make_atlas(capacity: int, padded: int, module, kind: str = "auto", *,
                page_slots: int | None = None):
-    """A brick atlas: ``'texture'`` where textures filter in hardware (CUDA,
-    :func:`lfsim.backend.texture_filtering`), ``'array'`` elsewhere (LLVM) by default; paged
-    (:class:`PagedAtlas`) when one array or texture cannot hold ``capacity`` slots."""
-    if kind == "auto":
-        kind = "texture" if texture_filtering(module) else "array"
-    if kind not in ("array", "texture"):
-        raise LfsimError(f"atlas kind {kind!r} must be 'auto', 'array' or 'texture'")
-    cls = TextureAtlas if kind == "texture" else BrickAtlas
+    """A brick atlas of :func:`atlas_class` ``(kind, module)``; paged (:class:`PagedAtlas`) when
+    one array or texture cannot hold ``capacity`` slots."""
+    cls = atlas_class(kind, module)
     limit = page_slots or _max_slots(cls, padded)
     if capacity > limit:
         return PagedAtlas(capacity, padded, module, cls, limit)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...errors import LfsimError
-from .atlas import BrickAtlas, make_atlas
+from .atlas import BrickAtlas, atlas_class, make_atlas
 from .spatial_index import NONE
 
 DEFAULT_BUDGET_BYTES = 600 * 2 ** 20       # the seed's cache per graphics board
@@ -37,7 +37,7 @@ class CacheStats:
     dropped: int = 0            # offered bricks not stored (already resident, over budget, no room)
     uploaded_total: int = 0
     evicted_total: int = 0
-    bytes: int = 0              # resident bricks × P³
+    bytes: int = 0              # device bytes of the resident bricks (× P³ × bytes per voxel)
 
 
 class BrickCache:
@@ -65,12 +65,13 @@ class BrickCache:
     @staticmethod
     def create(padded: int, module, *, budget_bytes: int = DEFAULT_BUDGET_BYTES,
                upload_budget: int = DEFAULT_UPLOAD_BUDGET, atlas: str = "auto") -> "BrickCache":
-        """A cache with a new atlas of ``budget_bytes // padded³`` slots (slot 0 included);
-        ``atlas`` picks its layout (see :func:`.atlas.make_atlas`)."""
-        capacity = int(budget_bytes) // padded ** 3
+        """A cache with a new atlas of ``budget_bytes // (padded³ · bytes per voxel)`` slots
+        (slot 0 included); ``atlas`` picks its layout (see :func:`.atlas.make_atlas`)."""
+        per_brick = padded ** 3 * atlas_class(atlas, module).BYTES_PER_VOXEL
+        capacity = int(budget_bytes) // per_brick
         if capacity < 2:
-            raise LfsimError(f"cache budget {budget_bytes} B holds {capacity} bricks of {padded}³; "
-                             f"give at least {2 * padded ** 3} B")
+            raise LfsimError(f"cache budget {budget_bytes} B holds {capacity} bricks of {padded}³ "
+                             f"({per_brick} B each); give at least {2 * per_brick} B")
         return BrickCache(make_atlas(capacity, padded, module, atlas), upload_budget=upload_budget)
 
     @property
@@ -180,5 +181,5 @@ class BrickCache:
         s.uploaded_total += len(new)
         s.evicted_total += len(evicted)
         s.resident = self.resident_count
-        s.bytes = s.resident * self.atlas.padded ** 3
+        s.bytes = s.resident * self.atlas.padded ** 3 * self.atlas.BYTES_PER_VOXEL
         return keys[new]

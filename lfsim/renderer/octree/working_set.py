@@ -46,7 +46,8 @@ class WorkingSetSettings:
     voxels_per_pixel : level-of-detail target (desktop: 1 voxel per pixel).
     invisible_frames : coarsen a node after this many frames without a visible child.
     loader_batch : bricks per store read. loader_max_ready : bricks the loader may hold ready.
-    atlas : brick atlas layout, 'auto' (texture on CUDA, array on LLVM), 'array' or 'texture'.
+    atlas : brick atlas layout, 'auto' (texture on CUDA, gradient on LLVM), 'array', 'gradient'
+        or 'texture' (:func:`.atlas.atlas_class`).
     on_missing_brick : a missing or corrupt brick is an ``'error'`` (default), or is warned about,
         counted and rendered from its ``'parent'``'s data (:class:`.loader.BrickLoader`).
     """

@@ -69,3 +69,22 @@ def test_frame_with_shared_gradient_matches_the_six_lookup_gradient(m, neghip_st
             ref.converge(rays, views)
             six = ref.frame(rays, views).output.image(camera.width, camera.height)
     assert_images_close(shared, six, psnr_min=50)
+
+
+@pytest.mark.slow                       # two renderers, two kernels compiled
+def test_frame_with_stored_differences_matches_the_shared_gradient(m, neghip_store):
+    """The gradient atlas (LLVM default) filters stored differences: the same shaded frame as the
+    32-read gradient of the plain array atlas, up to float rounding."""
+    camera = PinholeCamera(position=(0.35, 0.3, 1.5), fov_y_deg=35, width=96, height=64)
+    rays, views = camera.rays(m), [View.of_camera(camera)]
+    images = {}
+    for kind in ("array", "gradient"):
+        with VolumeRenderer(neghip_store, TransferFunction.preset("moderately_opaque"), module=m,
+                            working_set=WorkingSetSettings(voxels_per_pixel=4.0,
+                                                           atlas=kind)) as r:
+            r.converge(rays, views)
+            assert type(r.ws.cache.atlas).__name__ == {"array": "BrickAtlas",
+                                                       "gradient": "GradientAtlas"}[kind]
+            images[kind] = r.frame(rays, views).output.image(camera.width, camera.height)
+    assert images["array"][..., 3].max() > 0.5                  # something is drawn and shaded
+    assert_images_close(images["gradient"], images["array"], psnr_min=60)

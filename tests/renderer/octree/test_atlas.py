@@ -1,11 +1,11 @@
-"""The two brick-atlas layouts against a slow trilinear reference."""
+"""The brick-atlas layouts against a slow trilinear reference."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from lfsim.renderer.octree.atlas import BrickAtlas, TextureAtlas, make_atlas
+from lfsim.renderer.octree.atlas import BrickAtlas, GradientAtlas, TextureAtlas, make_atlas
 
 
 def trilinear_reference(brick: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -26,7 +26,7 @@ def trilinear_reference(brick: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-@pytest.mark.parametrize("cls", [BrickAtlas, TextureAtlas])
+@pytest.mark.parametrize("cls", [BrickAtlas, GradientAtlas, TextureAtlas])
 def test_atlas_samples_its_bricks(backend_name, real_volume, cls, jit_debug):
     from lfsim import backend
 
@@ -58,11 +58,14 @@ def test_make_atlas_picks_a_layout(backend_name):
     m = backend.array_module()
     assert type(make_atlas(4, 6, m, "texture")) is TextureAtlas
     assert type(make_atlas(4, 6, m, "array")) is BrickAtlas
+    assert type(make_atlas(4, 6, m, "gradient")) is GradientAtlas
+    want = TextureAtlas if backend_name == "cuda" else GradientAtlas    # hardware filtering or not
+    assert type(make_atlas(4, 6, m)) is want
     with pytest.raises(Exception, match="atlas kind"):
         make_atlas(4, 6, m, "holographic")
 
 
-@pytest.mark.parametrize("kind", ["array", "texture"])
+@pytest.mark.parametrize("kind", ["array", "gradient", "texture"])
 def test_paged_atlas_equals_one_atlas(backend_name, real_volume, kind):
     """Caches beyond 2³² voxels are split into pages; a paged atlas samples like a single one."""
     from lfsim import backend
@@ -86,3 +89,48 @@ def test_paged_atlas_equals_one_atlas(backend_name, real_volume, kind):
     np.testing.assert_allclose(np.asarray(paged.sample(s, p)), np.asarray(single.sample(s, p)),
                                atol=tol)
     np.testing.assert_array_equal(paged.bricks(slots[::-1]), bricks[::-1])
+
+
+def test_gradient_atlas_packs_every_central_difference(backend_name):
+    """The packed differences are ``v[i+1] − v[i−1]`` per axis, exactly (9 bits hold ±255),
+    checked against differences taken directly on the brick; the brick's outer faces hold 0
+    along the axis they face."""
+    rng = np.random.default_rng(4)
+    bricks = rng.integers(0, 256, (2, 6, 7, 8)).astype(np.uint8)
+    bricks[0, :, :, :4], bricks[0, :, :, 4:] = 0, 255                 # the extreme differences
+    packed = GradientAtlas.pack_differences(bricks).astype(np.int64)
+    fields = [(packed >> (9 * k)) & 511 for k in range(3)]            # x, y, z
+    v = bricks.astype(np.int64)
+    for k, axis in enumerate((3, 2, 1)):
+        d = fields[k] - 255
+        inner = np.moveaxis(d, axis, 0)[1:-1]
+        want = np.moveaxis(v, axis, 0)[2:] - np.moveaxis(v, axis, 0)[:-2]
+        np.testing.assert_array_equal(inner, want)
+        assert (np.moveaxis(d, axis, 0)[[0, -1]] == 0).all()
+    assert fields[0].max() == 510 and (fields[0] - 255).min() >= -255
+
+
+def test_gradient_atlas_gradient_is_the_central_difference_of_the_trilinear_filter(
+        backend_name, real_volume):
+    """Filtering the stored differences (8 reads) gives the central difference of the trilinear
+    filter at ±1 voxel (NumPy, on the brick), wherever the 2×2×2 cell lies one voxel inside."""
+    from lfsim import backend
+    m = backend.array_module()
+    P = 12
+    vol = np.asarray(real_volume("neghip"))
+    bricks = np.stack([vol[10:10 + P, 20:20 + P, 30:30 + P], vol[30:30 + P, 30:30 + P, 30:30 + P]])
+    atlas = GradientAtlas(9, P, m)
+    atlas.upload([7, 3], bricks)
+    np.testing.assert_array_equal(atlas.bricks([3, 7]), bricks[::-1])
+    rng = np.random.default_rng(6)
+    p = rng.uniform(1.5, P - 1.5, (400, 3))
+    slot = np.repeat([7, 3], 200)
+    got = atlas.gradient_at(atlas.locate(m.UInt32(slot)), m.Array3f(*p.T))
+    got = np.stack([np.asarray(c) for c in got], 1)
+    for k, b in ((7, 0), (3, 1)):
+        sel = slot == k
+        for axis in range(3):
+            e = np.eye(3)[axis]
+            want = 0.5 * (trilinear_reference(bricks[b], p[sel] + e)
+                          - trilinear_reference(bricks[b], p[sel] - e))
+            np.testing.assert_allclose(got[sel, axis], want, atol=2e-3)

@@ -37,12 +37,15 @@ def check_consistent(cache: BrickCache, store) -> None:
         np.testing.assert_array_equal(atlas_brick(cache, slot), store.read_bricks(level, [[z, y, x]])[0])
 
 
-def test_capacity_from_budget(m, neghip_store):
+@pytest.mark.parametrize("kind, per_voxel", [("array", 1), ("gradient", 5)])
+def test_capacity_from_budget(m, neghip_store, kind, per_voxel):
+    """The budget counts device bytes: a gradient atlas stores 5 per voxel (value + differences)."""
     P = neghip_store.layout.padded
-    cache = BrickCache.create(P, m, budget_bytes=10 * P ** 3 + 5)
+    cache = BrickCache.create(P, m, budget_bytes=10 * per_voxel * P ** 3 + 5, atlas=kind)
     assert cache.atlas.capacity == 10 and cache.capacity == 9
+    assert cache.atlas.nbytes == 10 * per_voxel * P ** 3
     with pytest.raises(LfsimError, match="cache budget"):
-        BrickCache.create(P, m, budget_bytes=P ** 3)
+        BrickCache.create(P, m, budget_bytes=per_voxel * P ** 3, atlas=kind)
 
 
 def test_lru_order_and_pinning(m, neghip_store, stored):

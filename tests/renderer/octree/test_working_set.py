@@ -127,7 +127,7 @@ def test_tiny_cache_gives_a_coarser_valid_cut(m, ironprot_store):
     tf = TransferFunction.preset("moderately_opaque")
     geo = VolumeGeometry.centred(ironprot_store.layout.shape)
     P3 = ironprot_store.layout.padded ** 3
-    with WorkingSet(ironprot_store, geo, m, WorkingSetSettings(cache_bytes=14 * P3)) as tiny, \
+    with WorkingSet(ironprot_store, geo, m, WorkingSetSettings(cache_bytes=14 * P3, atlas="array")) as tiny, \
             WorkingSet(ironprot_store, geo, m, SMALL) as big:
         small_hist = converge(tiny, [EYE], tf, kernel_stand_in(tiny, m))
         big_hist = converge(big, [EYE], tf, kernel_stand_in(big, m))
