@@ -345,7 +345,7 @@ class RayCaster:
         visibility = dr.zeros(m.UInt8, dr.width(index.key))
         dr.make_opaque(visibility)                        # the kernel's scatter target
         args = (self.settings, self.compositor, self.chain.enhancers, rays, index, atlas, tf,
-                geometry, visibility, t_max, self.voxels_per_pixel)
+                PlacedVolume.of(geometry, m), visibility, t_max, self.voxels_per_pixel)
         if trace is not None or not self.freeze:
             rgba, samples, leaves, walker_trace = _frame(*args, trace=trace)
         else:
@@ -355,7 +355,7 @@ class RayCaster:
             gc_was_on = gc.isenabled()
             gc.disable()
             try:
-                rgba, samples, leaves = self._frozen(*args[:7], _Static(geometry), *args[8:])
+                rgba, samples, leaves = self._frozen(*args)
             finally:
                 if gc_was_on:
                     gc.enable()
@@ -378,7 +378,7 @@ class RayCaster:
 # The traced frame (dr.freeze replays it)
 # =============================================================================================
 def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: SpatialIndex,
-           atlas: BrickAtlas, tf: PreintegratedTF, geometry: VolumeGeometry, visibility, t_max,
+           atlas: BrickAtlas, tf: PreintegratedTF, placed: "PlacedVolume", visibility, t_max,
            voxels_per_pixel: float = 1.0, *, trace=None):
     """One frame's kernel from its arguments alone (nothing else may enter a frozen recording):
     ``(rgba, samples, leaves, walker trace)``, evaluated."""
@@ -393,9 +393,8 @@ def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: S
             t_max = dr.gather(m.Float, t_max, pixel)
     n = dr.width(rays.direction)
     chain = EnhancerChain(enhancers)
-    k = _constants(settings, m, rays, geometry, tf, voxels_per_pixel)
-    to_voxel = affine_coefficients(m, geometry.world_to_voxel)
-    shape = tuple(dr.opaque(m.Float, float(v)) for v in geometry.shape_xyz)
+    k = _constants(settings, m, rays, placed, tf, voxels_per_pixel)
+    to_voxel, shape = placed.world_to_voxel, placed.shape_xyz
     ray = voxel_rays(rays, to_voxel, shape, t_max)
     if in_image is not None:                              # lanes of the last tiles' padding
         ray.t_far = dr.select(in_image, ray.t_far, ray.t_near - 1.0)
@@ -460,71 +459,73 @@ def _unpermute(m, value, pixel, inside, n: int):
     return out
 
 
-def _constants(s: RenderSettings, m, rays: Rays, geometry: VolumeGeometry, tf,
+def _constants(s: RenderSettings, m, rays: Rays, placed: "PlacedVolume", tf,
                voxels_per_pixel: float = 1.0) -> _FrameConstants:
     op = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
-    a = np.asarray(geometry.world_to_voxel, np.float64)[:3, :3]
-    edges = np.linalg.norm(geometry.voxel_to_world[:3, :3], axis=0) * np.array(geometry.shape_xyz)
     light = None
     if s.light is not None:
         light = m.Array3f(*(op(c) for c in np.asarray(s.light) / np.linalg.norm(s.light)))
     return _FrameConstants(
         m=m, step=op(s.step),
-        lod=LevelOfDetail(m, rays.footprint, geometry.voxel_size, s.lod_bias, voxels_per_pixel),
-        model_per_metre=op(1.0 / edges.max()),
-        gradient_to_world=tuple(op(v) for v in np.concatenate(
-            [a.T, np.zeros((3, 1))], axis=1).ravel()),
+        lod=LevelOfDetail(m, rays.footprint, placed.voxel_size, s.lod_bias, voxels_per_pixel),
+        model_per_metre=placed.model_per_metre, gradient_to_world=placed.gradient_to_world,
         material=Material(op(s.ambient), op(s.diffuse), op(s.specular), op(s.shininess)),
-        light=light, flat=flat_threshold(tf.scale, op(geometry.voxel_size)), shaded=s.shaded,
+        light=light, flat=flat_threshold(tf.scale, placed.voxel_size), shaded=s.shaded,
         refraction=s.refraction, background=m.Array3f(*(op(c) for c in s.background)))
 
 
 def _frozen_frame(*args):
-    args = (*args[:7], args[7].geometry, *args[8:])
     rgba, samples, leaves, _ = _frame(*args)
     return rgba, samples, leaves
 
 
-class _Static:
-    """The geometry as one opaque, value-compared argument of the frozen frame. Dr.Jit walks
-    dataclass arguments and compares their non-array leaves with a recording's: a new geometry's
-    NumPy matrix compared element-wise raised "truth value of an array is ambiguous" whenever a
-    recording with the same key was replayed. The matrices are literals of the recording anyway
-    (:func:`_recording_key` keys on them)."""
+@dataclass
+class PlacedVolume:
+    """Where the volume sits, as the kernel reads it: every number an opaque Dr.Jit scalar made
+    outside the recording, so a frozen frame takes them as inputs and moving the model (a new
+    placement every frame of a sequence, a rotation on the display) replays the recording
+    instead of tracing and compiling a new kernel. (They were once literals of the recording,
+    which was then keyed on the matrices by value: a rotating model compiled every frame.)
 
-    __slots__ = ("geometry", "key")
+    world_to_voxel : the top 3 × 4 of the inverse placement, 12 Floats row major
+    (:func:`~.traversal.affine_coefficients`). gradient_to_world : ``Aᵀ`` of its linear part
+    ``A`` in the same 12-coefficient form (``∇_world s = Aᵀ ∇_voxel s``, no translation).
+    shape_xyz : three Floats, level-0 voxels. voxel_size : Float, metres (the largest edge).
+    model_per_metre : Float, TF length units per metre (1 / the longest model edge).
+    """
 
-    def __init__(self, geometry: VolumeGeometry):
-        self.geometry, self.key = geometry, _geometry_key(geometry)
+    world_to_voxel: tuple
+    gradient_to_world: tuple
+    shape_xyz: tuple
+    voxel_size: Any
+    model_per_metre: Any
 
-    def __eq__(self, other) -> bool:
-        return isinstance(other, _Static) and self.key == other.key
+    @staticmethod
+    def of(geometry: VolumeGeometry, m) -> "PlacedVolume":
+        op = lambda v: dr.opaque(m.Float, float(v))  # noqa: E731
+        a = np.asarray(geometry.world_to_voxel, np.float64)[:3, :3]
+        edges = np.linalg.norm(geometry.voxel_to_world[:3, :3], axis=0) * np.array(geometry.shape_xyz)
+        return PlacedVolume(
+            world_to_voxel=affine_coefficients(m, geometry.world_to_voxel),
+            gradient_to_world=tuple(op(v) for v in np.concatenate([a.T, np.zeros((3, 1))],
+                                                                   axis=1).ravel()),
+            shape_xyz=tuple(op(v) for v in geometry.shape_xyz),
+            voxel_size=op(geometry.voxel_size), model_per_metre=op(1.0 / edges.max()))
 
-    def __hash__(self) -> int:
-        return hash(self.key)
 
-
-def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, geometry, visibility,
+def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, placed, visibility,
                    t_max, voxels_per_pixel=1.0):
     """What a recording depends on beyond its arrays' contents: lane and node counts (sizes are
-    literals in a recording), the index's and atlas's layout, the geometry (its matrices become
-    constants) and the objects whose Python attributes shape the kernel."""
+    literals in a recording), the index's and atlas's layout (the volume's shape with it; the
+    placement is array input, :class:`PlacedVolume`) and the objects whose Python attributes
+    shape the kernel."""
     return (dr.width(rays.direction), int(rays.width), dr.width(index.key), index.brick,
             index.apron, index.levels,
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
             getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())),
-            geometry.key if isinstance(geometry, _Static) else _geometry_key(geometry),
             _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),
             tf.value_range, tf.resolution, rays.footprint.depth,
             rays.footprint.vertical is None, voxels_per_pixel)
-
-
-def _geometry_key(geometry: VolumeGeometry) -> tuple:
-    """The geometry by value: its matrices are literals in a recording, so two geometries with
-    the same matrices share one, and a new matrix records anew. (Keying on ``id()`` replayed a
-    stale recording when Python reused the id of a freed geometry for a moved one.)"""
-    return (tuple(int(n) for n in geometry.shape_zyx),
-            np.asarray(geometry.voxel_to_world, np.float64).tobytes())
 
 
 def _python_state(obj) -> tuple:

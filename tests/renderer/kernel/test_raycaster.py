@@ -310,44 +310,63 @@ def test_frozen_frames_follow_every_change(m, neghip_store):
     assert frozen._frozen.n_recordings < len(steps)
 
 
-def test_an_equal_geometry_object_replays_and_a_moved_one_records(m, neghip_store):
-    """New geometry objects (a placement set again, or moved) never replay a recording made
-    with other matrices, and never fail the recording's argument comparison: frozen frames agree
-    with traced ones throughout."""
+def _rotated(shape, degrees: float, shift=(0.0, 0.0, 0.0)) -> VolumeGeometry:
+    """The centred geometry turned about y by ``degrees`` and moved by ``shift`` (metres)."""
+    g = VolumeGeometry.centred(shape)
+    c, s_ = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    turn = np.array([[c, 0, s_, 0], [0, 1, 0, 0], [-s_, 0, c, 0], [0, 0, 0, 1.0]])
+    g.voxel_to_world[:] = turn @ g.voxel_to_world
+    g.voxel_to_world[:3, 3] += shift
+    return g
+
+
+def test_a_moving_model_replays_one_recording_with_its_new_placement(m, neghip_store):
+    """The placement is array input of the frozen frame (PlacedVolume): a model turned and moved
+    every frame (a sequence, a rotation on the display) replays the first recording, compiles no
+    new kernel, and draws what a freshly traced kernel draws for that placement."""
     store = neghip_store
     cut = load_cut(store, full_cut_keys(store.layout, 1), m)
     tf = bind(store, "moderately_opaque")
     frozen, traced = RayCaster(), RayCaster(freeze=False)
-    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_deg=35.0)
-    moved = VolumeGeometry.centred(store.layout.shape)
-    moved.voxel_to_world[:3, 3] += (0.08, -0.05, 0.0)
+    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_y_deg=35.0)
+    poses = [(0.0, (0, 0, 0)), (0.0, (0, 0, 0)), (25.0, (0, 0, 0)), (70.0, (0.08, -0.05, 0.0)),
+             (160.0, (0.0, 0.02, -0.1))]
     images = []
-    fresh = [VolumeGeometry.centred(store.layout.shape) for _ in range(6)]   # new matrices each
-    for geometry in (*fresh, moved):
-        a, b = (c.render(cam.rays(m), cut.index, cut.atlas, tf, geometry) for c in (frozen, traced))
-        np.testing.assert_array_equal(image(a.rgba), image(b.rgba))
+    for k, (degrees, shift) in enumerate(poses):
+        geometry = _rotated(store.layout.shape, degrees, shift)     # a new object every frame
+        if k == 2:
+            dr.kernel_history_clear()
+        a = frozen.render(cam.rays(m), cut.index, cut.atlas, tf, geometry)
+        if k >= 2:                      # the replay compiled nothing (the traced one below does)
+            compiled = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT
+                        and h.get("cache_hit") is False and h.get("operation_count", 0) > 200]
+            assert compiled == [], f"pose {k} compiled a kernel"
+        b = traced.render(cam.rays(m), cut.index, cut.atlas, tf, geometry)
+        np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=f"pose {k}")
+        np.testing.assert_array_equal(np.asarray(a.visibility), np.asarray(b.visibility))
         images.append(image(a.rgba))
-    assert all(np.array_equal(images[0], x) for x in images[1:-1])
-    assert not np.array_equal(images[0], images[-1])
+    assert frozen._frozen.n_recordings == 1
+    assert np.array_equal(images[0], images[1])
+    assert all(not np.array_equal(x, y) for x, y in zip(images[1:], images[2:]))
     assert VolumeGeometry.centred(store.layout.shape) == VolumeGeometry.centred(store.layout.shape)
-    assert VolumeGeometry.centred(store.layout.shape) != moved
+    assert VolumeGeometry.centred(store.layout.shape) != _rotated(store.layout.shape, 25.0)
 
 
-def test_a_geometry_moved_in_place_records_anew(m, neghip_store):
-    """The recording is keyed on the geometry's matrices, not on the object: the same object
-    moved in place (or a new one that Python gives a freed object's id) must not replay the old
-    recording, whose matrices are baked in."""
+def test_a_geometry_moved_in_place_is_seen_by_the_replay(m, neghip_store):
+    """The same geometry object moved in place (or a new one that Python gives a freed object's
+    id) is read anew by the replay: nothing of the old placement is baked in."""
     store = neghip_store
     geometry = VolumeGeometry.centred(store.layout.shape)
     cut = load_cut(store, full_cut_keys(store.layout, 1), m)
     tf = bind(store, "moderately_opaque")
     frozen, traced = RayCaster(), RayCaster(freeze=False)
-    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_deg=35.0)
+    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_y_deg=35.0)
     before = image(frozen.render(cam.rays(m), cut.index, cut.atlas, tf, geometry).rgba)
     geometry.voxel_to_world[:3, 3] += (0.08, -0.05, 0.0)          # same object, moved
     a, b = (c.render(cam.rays(m), cut.index, cut.atlas, tf, geometry) for c in (frozen, traced))
     np.testing.assert_array_equal(image(a.rgba), image(b.rgba))
     assert not np.array_equal(image(a.rgba), before)
+    assert frozen._frozen.n_recordings == 1
 
 
 # =============================================================================================

@@ -18,7 +18,7 @@ from lfsim.store.bricking import CONSTANT, EMPTY, STORED
 
 from .test_cut import mask_reference
 
-SMALL = WorkingSetSettings(cache_bytes=4 * 2 ** 20)    # room for every brick of the test stores
+SMALL = WorkingSetSettings(cache_bytes=20 * 2 ** 20)   # room for every brick of the test stores (5 B/voxel)
 EYE = View(Footprint(0.0, 2 * np.tan(np.radians(15)) / 128), (0.2, 0.1, 1.3))
 
 
@@ -32,8 +32,41 @@ def kernel_stand_in(ws, m):
     return render
 
 
+def own_bins_reference(store, level: int, at) -> set[int]:
+    """The occupancy bins between a brick's own vmin and vmax (FORMAT.md's bin formula)."""
+    r0, r1 = store.value_range
+    li = store.index[level]
+    lo, hi = (min(63, max(0, int(np.floor((float(v[at]) - r0) * 64 / (r1 - r0)))))
+              for v in (li.vmin, li.vmax))
+    return set(range(lo, hi + 1))
+
+
+def visible_mass_reference(store, mask: int, level: int, at) -> float:
+    """Level-0 volume of a brick's own interior voxels (inside the volume) whose decoded value
+    falls in a bin of ``mask``: 0 if empty, TF-empty or hollow; from the decoded brick."""
+    grid = store.layout.grid(level)
+    if not all(c < g for c, g in zip(at, grid)):
+        return 0.0
+    li = store.index[level]
+    if li.flags[at] == EMPTY or int(li.occupancy[at]) & mask == 0 or \
+            not any(mask >> b & 1 for b in own_bins_reference(store, level, at)):
+        return 0.0
+    B, a = store.layout.brick, store.layout.apron
+    n = [min(B, s - c * B) for s, c in zip(store.layout.level_shape(level), at)]
+    if li.flags[at] == CONSTANT:
+        values = np.full(n, li.offset[at])
+    else:
+        brick = store.decode(level, [at], store.read_bricks(level, [list(at)]))[0]
+        values = brick[a:a + n[0], a:a + n[1], a:a + n[2]]
+    r0, r1 = store.value_range
+    bins = np.clip(np.floor((values.astype(np.float64) - r0) * 64 / (r1 - r0)), 0, 63).astype(int)
+    return float(sum(mask >> int(b) & 1 for b in bins.ravel())) * 8.0 ** level
+
+
 def check_index(ws, store, tf, tf_range=None):
-    """Every node's slot, offset and scale against the store; bricks in the atlas are the store's."""
+    """Every node's slot, offset and scale against the store; bricks in the atlas are the store's.
+    Hollow nodes (own range TF-transparent) and lossy inner nodes (own visible mass < half their
+    children's) are drawn as nothing / not blended: slot NONE."""
     a = ws.arrays
     # which bins the TF needs, by dense sampling (test_cut.py's reference), not by tf_mask; the
     # 0.25-bin margin is the renderer's setting (tf_emptiness.DEFAULT_MARGIN), a parameter
@@ -49,6 +82,12 @@ def check_index(ws, store, tf, tf_range=None):
         li, at = store.index[lv], (z[n], y[n], x[n])
         if li.flags[at] == EMPTY or int(li.occupancy[at]) & mask == 0:
             assert a.slot[n] == NONE
+        elif not any(mask >> b & 1 for b in own_bins_reference(store, lv, at)):
+            assert a.slot[n] == NONE, "hollow"
+        elif a.child[n] != 0 and visible_mass_reference(store, mask, lv, at) < 0.5 * sum(
+                visible_mass_reference(store, mask, lv - 1, (2 * z[n] + (o >> 2), 2 * y[n] + (o >> 1 & 1),
+                                                             2 * x[n] + (o & 1))) for o in range(8)):
+            assert a.slot[n] == NONE, "lossy, not blended"
         elif li.flags[at] == CONSTANT:
             assert a.slot[n] == 0 and a.offset[n] == li.offset[at] and a.scale[n] == 0
         else:
@@ -106,14 +145,15 @@ def check_tree(a, inner, levels: int, grids) -> None:
 def test_converges_to_a_correct_index(m, neghip_store):
     tf = TransferFunction.preset("mri_head")
     geo = VolumeGeometry.centred(neghip_store.layout.shape)
-    settings = WorkingSetSettings(cache_bytes=4 * 2 ** 20, upload_budget=40, loader_batch=8)
+    settings = WorkingSetSettings(cache_bytes=20 * 2 ** 20, upload_budget=40, loader_batch=8)
     with WorkingSet(neghip_store, geo, m, settings) as ws:
         history = converge(ws, [EYE], tf, kernel_stand_in(ws, m))
         last = history[-1]
         assert not last.changed and last.pending == 0 and len(history) > 3
         assert all(h.uploaded <= 40 for h in history)
         assert sum(h.uploaded for h in history) == last.resident - 1    # the root came first
-        assert last.cache_bytes == last.resident * neghip_store.layout.padded ** 3
+        per_voxel = ws.cache.atlas.BYTES_PER_VOXEL                  # 5 on LLVM's gradient atlas
+        assert last.cache_bytes == last.resident * neghip_store.layout.padded ** 3 * per_voxel
         assert last.working_set_bricks <= last.resident and last.bits_per_node == 384
         assert set(last.timings_ms) == {"visibility", "upload", "cut", "pin", "request", "index"}
         assert last.visible_bricks > 0 and last.nodes == ws.arrays.size > 100
