@@ -4,7 +4,7 @@ On one store and view the renderer converges twice, culling off and on (same cam
 settings), and the bricks of each converged working set (``FrameStats.working_set_bricks``: every
 node of the cut that needs its brick) are split by what the kernel does with them, from the
 last frame's per-leaf visibility (a non-empty leaf is visible when it contributed alpha > 0 to
-some pixel, :mod:`lfsim.renderer.octree.visibility`):
+some pixel, a hollow one when a ray reached it, :mod:`lfsim.renderer.octree.visibility`):
 
 - ``visible_leaves``: leaves some ray took a non-zero contribution from;
 - ``hidden_leaves``: leaves no ray took anything from (behind an opaque surface, or terminated
@@ -16,6 +16,10 @@ some pixel, :mod:`lfsim.renderer.octree.visibility`):
   culling could coarsen);
 - ``ancestors``: the other inner nodes, seen below but with no visible leaf child, which the
   kernel never samples (the index needs the nodes, the cache keeps their bricks pinned).
+
+Besides: ``hollow_nodes`` (nodes of the cut whose own data is TF-transparent although their subtree
+is not, and which need no brick) and ``unblended_inner`` (inner nodes that are hollow or lossy, so
+not blended into their children's samples; :mod:`lfsim.renderer.octree.cut`).
 
 It also reports the converged images' PSNR (culling on against off): culling must not change
 what is seen.
@@ -50,12 +54,14 @@ def breakdown(renderer, frame) -> dict:
     import drjit as dr
 
     from lfsim.renderer import PullUp
+    from lfsim.renderer.octree.visibility import CONTRIBUTED
 
     cut = renderer.ws.cut
     needs, child = cut.needs, cut.child
     dr.eval(frame.output.visibility)
-    raw = np.asarray(frame.output.visibility) != 0       # per node, as the kernel wrote it
-    seen = PullUp(renderer.ws.arrays)(raw.astype(np.uint8))   # something below was seen
+    codes = np.asarray(frame.output.visibility)          # per node, as the kernel wrote it
+    raw = codes == CONTRIBUTED
+    seen = PullUp(renderer.ws.arrays)(codes, reached=cut.hollow)   # something below was seen
     leaf = child == 0
     inner = np.flatnonzero(~leaf)
     kids = child[inner].astype(np.int64)[:, None] + np.arange(8)
@@ -71,7 +77,8 @@ def breakdown(renderer, frame) -> dict:
     return {"working_set_bricks": int(needs.sum()), "nodes": len(needs),
             "visible_leaves": count(leaf & raw), "hidden_leaves": count(leaf & ~raw),
             "hidden_leaves_beside_seen": count(beside), "blend_parents": count(blend),
-            "hidden_inner": count(hidden_inner), "ancestors": count(ancestor)}
+            "hidden_inner": count(hidden_inner), "ancestors": count(ancestor),
+            "hollow_nodes": int(cut.hollow.sum()), "unblended_inner": int(cut.unblended().sum())}
 
 
 def converged(store, tf, camera, m, culling: bool, invisible_frames: int,

@@ -119,15 +119,38 @@ def test_stent_root_is_not_tf_empty_under_ct_bone(stent_store):
         assert not tf_empty(a["occupancy"], a["flags"], mask).all(), f"level {level} all TF-empty"
 
 
-@pytest.mark.xfail(strict=True, reason="renderer: a leaf is marked visible only where its own "
-                   "(averaged) data drew (kernel visibility feedback), and the cut's coarseness "
-                   "rates the level-2 bricks accurate at 64x48 although their averaged voxels are "
-                   "transparent under ct_bone (octree/cut.py); marking reached TF-non-empty leaves "
-                   "splits the root but costs culling (patch and numbers in the session note)")
+def stent_reference_alpha(store_path, src, width: int, height: int) -> np.ndarray:
+    """Alpha of the dense reference ray caster (no octree, no level of detail: every sample from
+    the lossless level-0 voxels) for ``lfsim render``'s default camera and placement, ct_bone."""
+    from lfsim import backend
+    from lfsim.renderer.camera import PinholeCamera, oriented, view_rotation
+    from lfsim.renderer.kernel.raycaster import RenderSettings
+    from lfsim.renderer.rays import VolumeGeometry
+    from lfsim.renderer.reference import render_reference
+    from lfsim.renderer.tf.preintegration import PreintegratedTF
+    from lfsim.renderer.tf.transfer_function import TransferFunction
+    from lfsim.store.reader import BrickStore
+
+    store = BrickStore(store_path)
+    source = store.manifest["source"]
+    geometry = oriented(VolumeGeometry.centred(store.layout.shape, source["spacing_xyz"], 1.0),
+                        view_rotation(source.get("orientation"), source.get("space")))
+    m = backend.array_module()
+    camera = PinholeCamera(position=(0.0, 0.0, 2.2), fov_y_deg=30.0, width=width, height=height)
+    tf = PreintegratedTF.bind(TransferFunction.preset("ct_bone"), value_range=store.value_range)
+    rgba, _ = render_reference(camera.rays(m), np.load(src.path).astype(np.float32), tf, geometry,
+                               RenderSettings())
+    return np.asarray(rgba.w, np.float32).reshape(height, width)
+
+
 def test_stent_ct_bone_is_not_blank(stent_store, tmp_path):
-    """End to end: stent_ct under ct_bone shows the stent (format 3 rendered nothing: the root
-    was TF-empty and never refined)."""
-    out, _ = stent_store
+    """End to end: stent_ct under ct_bone shows the stent where the dense level-0 reference does.
+
+    Format 3 rendered nothing (the root was TF-empty). With format 4 the root is TF-non-empty, but
+    its own averaged voxels are transparent (hollow) and the level-2 ones keep 0.44 of the wire's
+    visible mass (lossy): the cut must refine past the level of detail (octree/cut.py) and the
+    kernel must report the hollow root as reached (visibility.py), or the image stays blank."""
+    out, src = stent_store
     exr = tmp_path / "stent.exr"
     run = subprocess.run([str(Path(sys.executable).with_name("lfsim")), "render", str(out), "-o",
                           str(exr), "--size", "64x48", "--tf", "ct_bone", "-q"],
@@ -136,7 +159,14 @@ def test_stent_ct_bone_is_not_blank(stent_store, tmp_path):
     import OpenEXR
 
     with OpenEXR.File(str(exr)) as f:
-        channels = f.channels()
-        rgba = channels["RGBA"].pixels if "RGBA" in channels else channels["A"].pixels
-    alpha = np.asarray(rgba)[..., 3] if np.asarray(rgba).ndim == 3 else np.asarray(rgba)
-    assert (alpha > 0.5).sum() > 0, "blank image"
+        alpha = np.asarray(f.channels()["RGBA"].pixels)[..., 3]
+    ref = stent_reference_alpha(out, src, 64, 48)
+    stent = ref > 0.5
+    # measured LLVM: the reference has 39 such pixels, the converged cut 22 of them (the wire is
+    # drawn from level-1 data: the kernel's level of detail blends level-0 leaves to their
+    # parents at 64x48) and 35 at alpha > 0.05; the blank image of format 3 and of the renderer
+    # before the hollow/lossy rules has none
+    assert stent.sum() > 20, "the reference shows no stent: the test shows nothing"
+    assert (alpha[stent] > 0.5).mean() > 0.4, "the stent's pixels are missing"
+    assert (alpha[stent] > 0.05).mean() > 0.75
+    assert ((alpha > 0.5) & (ref < 0.05)).sum() <= 2, "opaque pixels where the reference has none"

@@ -7,7 +7,8 @@ Per frame::
                              ──► pre-integrated segment (preintegration.py, Eq. 2)
                              ──► SampleRecord ──► enhancer chain (empty by default)
                              ──► Blinn–Phong (shading.py) ──► compositor (compositing.py)
-                             ──► visibility feedback (one scatter per contributing leaf)
+                             ──► visibility feedback (one scatter per contributing or
+                                 reached empty coarse leaf, octree/visibility.py)
 
 Sampling. In a leaf of level ``L`` the step is ``dt = step · 2^L`` level-0 voxels; samples sit on
 the ray's grid ``t_near + k dt`` (level grids nest, so a full-resolution cut samples exactly where
@@ -56,6 +57,7 @@ from ..rays import Rays, VolumeGeometry
 from .sampling import LevelOfDetail, MultilevelSampler
 from .shading import Material, blinn_phong, flat_threshold
 from ..octree.spatial_index import SpatialIndex
+from ..octree.visibility import CONTRIBUTED, REACHED
 from .traversal import (MODES, LeafTrace, OctreeWalker, VoxelRay, affine_coefficients,
                         apply_affine, module_of, voxel_rays)
 
@@ -134,9 +136,11 @@ class RenderOutput:
     """What one frame returns.
 
     rgba : Array4f per lane (premultiplied volume colour over the background, and the volume's
-        accumulated opacity). visibility : UInt8 per index node, 1 where a non-empty leaf
-        contributed (alpha > 0). samples : UInt32 per lane, scalar samples taken. leaves : UInt32
-        per lane, leaves visited. trace : :class:`~.traversal.LeafTrace` when asked for.
+        accumulated opacity). visibility : UInt8 per index node, ``CONTRIBUTED`` (1) where a
+        non-empty leaf contributed (alpha > 0), ``REACHED`` (2) where a ray entered an empty leaf
+        of level >= 1 before terminating (:mod:`~lfsim.renderer.octree.visibility`). samples :
+        UInt32 per lane, scalar samples taken. leaves : UInt32 per lane, leaves visited.
+        trace : :class:`~.traversal.LeafTrace` when asked for.
     """
 
     rgba: Any
@@ -238,9 +242,14 @@ class _Integrator:
                                          record.importance, segment)
 
         # ---- visibility feedback: one scatter when a contributing leaf is left ---------------
+        # and when an empty coarse leaf is (the cut refines the hollow ones among them: their own
+        # averaged data is transparent, what is below them is not). An empty leaf is left in the
+        # step that enters it, while ``active``: unoccluded. One code per node: no write races.
         contributed = state.contributed | (segment & (record.alpha > 0.0))
         leaving = active & ((t_next >= leaf.t_out) | self.compositor.done(composite))
-        dr.scatter(self.visibility, m.UInt8(1), leaf.node, leaving & contributed)
+        code = dr.select(leaf.empty, m.UInt8(REACHED), m.UInt8(CONTRIBUTED))
+        dr.scatter(self.visibility, code, leaf.node,
+                   leaving & (contributed | (leaf.empty & (leaf.level > 0))))
 
         # ---- refraction: bend the direction the walker follows next (Snell, refraction.py) ---
         direction, n_prev = state.direction, state.n_prev

@@ -11,8 +11,8 @@ partition the volume. Each frame (:meth:`Cut.step`):
    bricks stay cached, unpinned;
 3. **refine** leaves that were visible in the last frame, are too coarse for some view and are
    non-empty under the transfer function: split a leaf only once every child that needs data is
-   resident (``EMPTY``, ``CONSTANT``, TF-empty and outside-the-volume children need none), so while
-   a brick is missing its parent is drawn instead: never a hole, never a stall;
+   resident (``EMPTY``, ``CONSTANT``, TF-empty, hollow and outside-the-volume children need none),
+   so while a brick is missing its parent is drawn instead: never a hole, never a stall;
 4. **request** the missing children of the leaves that could not split yet, most urgent first,
    as many as fit beside the cut in the cache.
 
@@ -25,6 +25,39 @@ distance from the eye for ``depth='ray'``, ``|z|`` from the screen plane ``z = 0
 detail (:class:`~.sampling.LevelOfDetail`, same formula), so the blend between a leaf and its
 parent always has the leaf it needs. The finest any view needs wins. Node boxes are the world-space bounding boxes of their voxel boxes (clipped to the
 volume), so for rotated volumes the distance is a lower bound and the test errs on the fine side.
+
+*Hollow* nodes. A node's occupancy covers its subtree (FORMAT.md, format 4), its ``vmin, vmax``
+only its own, averaged voxels. A node that is not TF-empty but whose own range lies wholly in bins
+where the transfer function is zero (:meth:`NodeTable.own_bins`) draws nothing, although something
+below it would: a thin bright feature (a stent's wire, a vessel) that the 2× box filter averaged
+into transparency. Such a node cannot stand in for its subtree at any distance, so
+
+- the index skips it like an empty node and it needs no brick; it is not blended as a parent
+  either (its slot is ``NONE``: the sampler then uses the child alone);
+- it is visible when a ray reaches it before terminating (the kernel's ``REACHED`` code on empty
+  coarse leaves, :mod:`.visibility`), since its own data cannot contribute;
+- it counts as at least one level too coarse (``c = max(c, 1)``): refined when visible, never
+  coarsened for being too fine (only when hidden under cache pressure, like any node).
+
+The own range is a superset of the own voxels' bins, so a node called hollow surely draws nothing.
+
+*Lossy* nodes generalise this once bricks are read: a node whose own voxels keep less than half
+of the visible mass of its children's (:mod:`.own_data`: level-0 volume of the voxels in bins the
+transfer function shows; hollow: none) lost a feature thinner than its voxels to averaging — a
+thick object keeps its mass (median ratio 0.9–1.1 per level on the embryo, MRI head and the
+stent's soft tissue; the stent's wire under ``ct_bone`` keeps 0.44 at level 2, 0 at the root).
+Such a node's children are the representation, and averaging one level finer is expected to lose
+the feature again, so
+
+- a node counts as at least one level too coarse if it or its parent is lossy (or it is hollow):
+  below a lossy node the cut refines one level beyond the level of detail and stays there;
+- a lossy or hollow inner node is not blended into its children's samples (its index slot is
+  ``NONE``, :meth:`Cut.unblended`), so that they are drawn from their own data. Its brick stays
+  pinned (it may become a leaf again when hidden).
+
+Masses are known for bricks that were read (the histograms are taken where the working set takes
+the loader's bricks): a node's ratio once it and its children were read, which a split guarantees.
+Without them (:meth:`Cut.record_bricks` never called) only the hollow rule acts.
 """
 
 from __future__ import annotations
@@ -37,6 +70,7 @@ from ...errors import LfsimError
 from ...store.bricking import CONSTANT, STORED
 from ...store.reader import BrickStore
 from .keys import COORD_MASK, LEVEL_SHIFT, pack_keys, unpack_keys
+from .own_data import OwnHistograms, brick_histograms, range_bins, voxels_inside
 from ..rays import Footprint, VolumeGeometry
 from .spatial_index import NONE
 from ..tf.tf_emptiness import tf_empty
@@ -78,7 +112,8 @@ class NodeTable:
     """
 
     def __init__(self, store: BrickStore):
-        lay = store.layout
+        lay = self.layout = store.layout
+        self.value_range = store.value_range
         self.levels, self.brick, self.shape_zyx = lay.levels, lay.brick, np.array(lay.shape)
         self.grids = [lay.grid(level) for level in range(lay.levels)]
         sizes = [int(np.prod(g)) for g in self.grids]
@@ -89,6 +124,9 @@ class NodeTable:
         self.occupancy = np.concatenate([idx[lv].occupancy.ravel() for lv in range(self.levels)])
         self.offset = np.concatenate([idx[lv].offset.ravel() for lv in range(self.levels)])
         self.scale = np.concatenate([idx[lv].scale.ravel() for lv in range(self.levels)])
+        self.own_bins = range_bins(
+            np.concatenate([idx[lv].vmin.ravel() for lv in range(self.levels)]),
+            np.concatenate([idx[lv].vmax.ravel() for lv in range(self.levels)]), store.value_range)
 
     @property
     def root(self) -> int:
@@ -206,6 +244,7 @@ def coarseness(keys, table: NodeTable, geometry: VolumeGeometry, views, *,
 
 # -- the cut ----------------------------------------------------------------------------------------
 PRESSURE = 0.75   # fraction of the cache the cut may fill before hidden subtrees are coarsened
+LOSSY = 0.5       # a node keeping less than this of its children's visible mass is lossy
 
 
 @dataclass
@@ -256,7 +295,9 @@ class Cut:
         self.lod_bias = float(lod_bias)
         self.inner = np.zeros(0, np.uint32)            # sorted keys of the inner nodes
         self.frame = 0
-        self.needs = self.empty = None                 # per node of the tree, after a step
+        self.needs = self.empty = self.hollow = None   # per node of the tree, after a step
+        self.mask = None                               # the TF mask of the last step
+        self.histograms = OwnHistograms()              # of the bricks read (record_bricks)
         self._build()
         self._seen = np.zeros(1, np.int64)             # per node: last frame it was visible
 
@@ -272,7 +313,7 @@ class Cut:
         self.keys, self.child, self.parent = layout_tree(self.inner, self.table)
         # A converged cut keeps its tree for many frames: what only depends on the tree (and the
         # mask, the views and the geometry) is computed once per tree, see _shape/_of_mask/_lod.
-        self._memo_shape = self._memo_mask = self._memo_lod = None
+        self._memo_shape = self._memo_mask = self._memo_lod = self._memo_lossy = None
 
     def _shape(self):
         """Node indices of the tree: ``(leafy, their (n, 8) children, leaves of level >= 1)``;
@@ -286,13 +327,13 @@ class Cut:
         return self._memo_shape
 
     def _of_mask(self, mask: int, known=None):
-        """``(needs, empty, nodes that need a brick, leafy nodes with a non-empty child,
+        """``(needs, empty, hollow, nodes that need a brick, leafy nodes with a non-empty child,
         non-empty leaves of level >= 1)`` of the tree under the TF mask ``mask``; ``known``:
-        its ``(needs, empty)`` if at hand."""
+        its ``(needs, empty, hollow)`` if at hand."""
         if self._memo_mask is None or self._memo_mask[0] != mask:
-            needs, empty = self.needs_data(self.keys, mask) if known is None else known
+            needs, empty, hollow = self.classify(self.keys, mask) if known is None else known
             _, leafy_kids, leaves = self._shape()
-            self._memo_mask = (mask, needs, empty, np.flatnonzero(needs),
+            self._memo_mask = (mask, needs, empty, hollow, np.flatnonzero(needs),
                                (~empty[leafy_kids]).any(axis=1), leaves[~empty[leaves]])
         return self._memo_mask[1:]
 
@@ -317,12 +358,78 @@ class Cut:
                       for v in views),
                 geometry, self.voxels_per_pixel, self.lod_bias)
 
-    def needs_data(self, keys, mask: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(needs a brick, empty)`` per node: a stored, TF-non-empty node inside the volume needs
-        its brick; ``empty`` nodes (outside, ``EMPTY`` or TF-empty) are skipped by the ray."""
+    def classify(self, keys, mask: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(needs a brick, empty, hollow)`` per node under the TF mask: ``empty`` nodes
+        (outside, ``EMPTY`` or TF-empty by their subtree's occupancy) are skipped by the ray and
+        never refined; ``hollow`` ones (not empty, own range TF-transparent: see the module
+        docstring) are skipped by the ray but refined; a stored node that is neither needs its
+        brick."""
         flat, inside = self.table.flat(keys)
         empty = ~inside | tf_empty(self.table.occupancy[flat], self.table.flags[flat], mask)
-        return inside & ~empty & (self.table.flags[flat] == STORED), empty
+        hollow = ~empty & ((self.table.own_bins[flat] & np.uint64(mask)) == 0)
+        return ~empty & ~hollow & (self.table.flags[flat] == STORED), empty, hollow
+
+    def needs_data(self, keys, mask: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(needs a brick, empty)`` of :meth:`classify`."""
+        return self.classify(keys, mask)[:2]
+
+    # -- own data: hollow and lossy nodes (module docstring) ------------------------------------
+    def record_bricks(self, keys, bricks) -> None:
+        """Take note of what the bricks read for ``keys`` (uint8 (n, P, P, P) codes) hold
+        (:func:`.own_data.brick_histograms`)."""
+        keys = np.asarray(keys, np.uint32)
+        if len(keys):
+            flat, _ = self.table.flat(keys)
+            self.histograms.add(keys, brick_histograms(
+                self.table.layout, self.table.value_range, keys, bricks, self.table.offset[flat],
+                self.table.scale[flat]))
+
+    def visible_mass(self, keys, mask: int) -> np.ndarray:
+        """float64 (n,): the level-0 volume (voxels) the nodes' own voxels in bins the TF mask
+        shows stand for: 0 for empty and hollow nodes, every voxel inside the volume for a
+        constant one, from the histogram for a stored one (NaN where its brick was not read)."""
+        keys = np.asarray(keys, np.uint32)
+        needs, empty, hollow = self.classify(keys, mask)
+        flat, _ = self.table.flat(keys)
+        out = np.zeros(len(keys))
+        const = ~empty & ~hollow & (self.table.flags[flat] == CONSTANT)
+        out[const] = voxels_inside(self.table.layout, keys[const])
+        out[needs] = self.histograms.visible(keys[needs], mask)
+        return out * np.exp2(3.0 * unpack_keys(keys)[0])
+
+    def lossy(self, keys, mask: int) -> np.ndarray:
+        """bool (n,): nodes of level >= 1 whose own visible mass is less than half of their
+        children's together (:meth:`visible_mass`); False where a mass is not known."""
+        keys = np.asarray(keys, np.uint32)
+        out = np.zeros(len(keys), bool)
+        coarse = np.flatnonzero(unpack_keys(keys)[0] > 0)
+        if len(coarse):
+            own = self.visible_mass(keys[coarse], mask)
+            kids = children_of(keys[coarse])
+            below = self.visible_mass(kids.ravel(), mask).reshape(kids.shape).sum(axis=1)
+            with np.errstate(invalid="ignore"):
+                out[coarse] = own < LOSSY * below
+        return out
+
+    def _lossy_tree(self, mask: int) -> np.ndarray:
+        """:meth:`lossy` per node of the tree, once per tree, mask and histograms."""
+        key = (mask, self.histograms.version)
+        if self._memo_lossy is None or self._memo_lossy[0] != key:
+            self._memo_lossy = (key, self.lossy(self.keys, mask))
+        return self._memo_lossy[1]
+
+    def _firm(self, hollow: np.ndarray, mask: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(firm, inherit)``, bool per node of the tree: *firm* nodes are at least one level
+        too coarse whatever the distance (hollow, lossy, or the child of a lossy node); the
+        children of a lossy node *inherit* its visibility (module docstring)."""
+        lossy = self._lossy_tree(mask)
+        inherit = lossy[np.where(self.parent == NONE, 0, self.parent)] & (self.parent != NONE)
+        return hollow | lossy | inherit, inherit
+
+    def unblended(self) -> np.ndarray:
+        """bool per node of the tree after the last step: inner nodes whose data must not be
+        blended into their children's samples (hollow or lossy); their index slot is ``NONE``."""
+        return (self.child != 0) & (self.hollow | self._lossy_tree(self.mask))
 
     def brick_of(self, slot_of, mask: int):
         """A ``brick_of(level, z, y, x)`` for :func:`.spatial_index.build_index`: atlas slot
@@ -330,13 +437,14 @@ class Cut:
         def brick_of(level, z, y, x):
             keys = pack_keys(level, z, y, x)
             flat, inside = self.table.flat(keys)
-            needs, empty = self.needs_data(keys, mask)
-            slot = np.where(needs, slot_of(keys), np.where(empty, NONE, 0)).astype(np.uint32)
+            needs, empty, hollow = self.classify(keys, mask)
+            skip = empty | hollow                    # drawn as nothing, blended as no parent
+            slot = np.where(needs, slot_of(keys), np.where(skip, NONE, 0)).astype(np.uint32)
             if (slot[needs] == NONE).any():
                 raise RuntimeError("cut holds a node whose brick is not resident (a bug)")
-            const = ~empty & (self.table.flags[flat] == CONSTANT)
-            offset = np.where(empty, 0.0, self.table.offset[flat]).astype(np.float32)
-            scale = np.where(empty | const, 0.0, self.table.scale[flat]).astype(np.float32)
+            const = ~skip & (self.table.flags[flat] == CONSTANT)
+            offset = np.where(skip, 0.0, self.table.offset[flat]).astype(np.float32)
+            scale = np.where(skip | const, 0.0, self.table.scale[flat]).astype(np.float32)
             return slot, offset, scale
         return brick_of
 
@@ -349,7 +457,8 @@ class Cut:
         views : list of :class:`View`; the finest need of any of them wins.
         mask : transfer-function bin mask (:func:`.tf_emptiness.tf_mask`).
         visible : bool per node of the current tree (``self.keys``, the index the last frame was
-            rendered with), pulled up; ``None``: unknown, every node counts as visible.
+            rendered with), pulled up; a hollow leaf counts as visible where a ray reached it
+            (:func:`.visibility.marked`); ``None``: unknown, every node counts as visible.
         resident : ``resident(keys) -> bool array``: which bricks are in the cache now.
         capacity : bricks the cache holds; requests are limited to what fits beside the cut.
         """
@@ -363,7 +472,7 @@ class Cut:
         last_seen = self._seen.copy()
         last_seen[visible] = self.frame
         inner_before = len(self.inner)
-        needs, empty, need_idx, kids_nonempty, nonempty_leaves = self._of_mask(mask)
+        needs, empty, hollow, need_idx, kids_nonempty, nonempty_leaves = self._of_mask(mask)
 
         # -- holes: needed bricks that are not resident (e.g. after a TF change) ------------------
         missing = need_idx[~resident(keys[need_idx])]
@@ -390,15 +499,19 @@ class Cut:
         pressure = len(need_idx) > PRESSURE * capacity
         hidden = kids_nonempty & pressure & \
             (self.frame - last_seen[leafy] >= self.invisible_frames)
-        c_leafy, _ = self._lod(leafy, views, lod)
-        drop = leafy[(c_leafy <= 0) | hidden]
+        # firm nodes are not coarsened: their children are needed at any distance, and a
+        # hidden one would split again next frame (inheriting its lossy parent's visibility)
+        firm, inherit = self._firm(hollow, mask)
+        c_leafy = _at_least_one(self._lod(leafy, views, lod)[0], firm[leafy])
+        drop = leafy[(c_leafy <= 0) | (hidden & ~firm[leafy])]
         inner[drop] = False
 
         # -- refine: visible, too coarse, TF-non-empty leaves whose children are resident --------
-        cand = nonempty_leaves[visible[nonempty_leaves]]
+        cand = nonempty_leaves[visible[nonempty_leaves] | inherit[nonempty_leaves]]
         if len(drop) or len(missing):                        # leaves whose parent is gone
             cand = cand[(cand == 0) | inner[np.where(cand == 0, 0, self.parent[cand])]]
         c, dist = self._lod(cand, views, lod)
+        c = _at_least_one(c, firm[cand])
         cand, c, dist = cand[c > 0], c[c > 0], dist[c > 0]
         kids = children_of(keys[cand])                                     # (n, 8)
         kid_needs = self.needs_data(kids.ravel(), mask)[0].reshape(kids.shape)
@@ -414,14 +527,14 @@ class Cut:
             old, kept = find_keys(keys, self.keys)                         # node in the old tree
             self._seen = np.where(kept, last_seen[old], self.frame + 1)    # new: seen "now"
             visible = kept & visible[old]
-            needs, empty = needs[old], empty[old]                          # per key: carried,
+            needs, empty, hollow = needs[old], empty[old], hollow[old]     # per key: carried,
             new = np.flatnonzero(~kept)                                    # but for new nodes
-            needs[new], empty[new] = self.needs_data(self.keys[new], mask)
-            self._of_mask(mask, (needs, empty))
+            needs[new], empty[new], hollow[new] = self.classify(self.keys[new], mask)
+            self._of_mask(mask, (needs, empty, hollow))
         else:
             self._seen = last_seen
         self.frame += 1
-        self.needs, self.empty = needs, empty
+        self.needs, self.empty, self.hollow, self.mask = needs, empty, hollow, mask
         room = capacity - 1 - int(needs.sum())                                  # 1: the root's
 
         # -- requests: missing children of the waiting leaves, most urgent first, as fit ---------
@@ -451,6 +564,11 @@ class Cut:
             anc = parent_of(anc)
             drop |= _member(tops, anc)
         self.inner = inner[~drop]
+
+
+def _at_least_one(c: np.ndarray, firm: np.ndarray) -> np.ndarray:
+    """Coarseness ``c`` with the ``firm`` nodes at least one level too coarse."""
+    return np.where(firm, np.maximum(c, 1.0), c)
 
 
 def find_keys(keys: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@ caster a fresh :class:`~.spatial_index.SpatialIndex` every frame (SPEC §5 "Work
 
 One frame of :meth:`WorkingSet.update` is the list of stages::
 
-    visibility   read back the last frame's per-node array, pull it up to inner nodes
+    visibility   read back the last frame's per-node codes, pull them up to inner nodes
     upload       take what the loader has ready (≤ upload budget), one atlas upload
     cut          holes → coarsen → refine (:class:`~.cut.Cut`)
     pin          pin the cut's bricks, touch the ones waiting for their siblings
@@ -31,7 +31,7 @@ from .cache import DEFAULT_BUDGET_BYTES, DEFAULT_UPLOAD_BUDGET, BrickCache
 from .cut import Cut
 from .loader import BrickLoader
 from ..rays import VolumeGeometry
-from .spatial_index import IndexArrays, SpatialIndex, face_neighbours, unpack_keys
+from .spatial_index import NONE, IndexArrays, SpatialIndex, face_neighbours, unpack_keys
 from ..tf.tf_emptiness import tf_mask
 from ..tf.transfer_function import TransferFunction
 from .visibility import PullUp
@@ -117,7 +117,9 @@ class WorkingSet:
         root = self.cut.table.root
         self._root = np.array([root] if self.cut.table.flags[-1] == STORED else [], np.uint32)
         if len(self._root):                               # the one synchronous read
-            self.cache.insert(self._root, store.read_bricks(lay.levels - 1, [[0, 0, 0]]))
+            root_brick = store.read_bricks(lay.levels - 1, [[0, 0, 0]])
+            self.cache.insert(self._root, root_brick)
+            self.cut.record_bricks(self._root, root_brick)
             self.cache.pin(self._root)
         # after the root: a root that cannot be read must not leave a loader thread behind
         self.loader = BrickLoader(store, batch=settings.loader_batch,
@@ -183,10 +185,14 @@ class WorkingSet:
             now = time.perf_counter()
             ms[name], t = (now - t) * 1e3, now
 
-        vis = None if visibility is None or self._pull is None else self._pull(visibility)
+        # the codes of the tree the last frame was rendered with, which is the cut's current
+        # tree: a hollow node counts as visible where reached (visibility.py)
+        vis = None if visibility is None or self._pull is None else \
+            self._pull(visibility, reached=self.cut.hollow)
         lap("visibility")
         keys, bricks = self.loader.take(self.settings.upload_budget)
         self.cache.insert(keys, bricks)
+        self.cut.record_bricks(keys, bricks)               # what their own voxels show (cut.py)
         lap("upload")
         mask = self._mask(tf, tf_range)
         step = self.cut.step(views, mask, vis, self.cache.contains, capacity=self.cache.capacity)
@@ -226,6 +232,7 @@ class WorkingSet:
         laid out (no second layout)."""
         cut = self.cut
         slot, offset, scale = cut.brick_of(self.cache.lookup, mask)(*unpack_keys(cut.keys))
+        slot = np.where(cut.unblended(), NONE, slot).astype(np.uint32)   # drawn from children only
         return IndexArrays(child=cut.child, parent=cut.parent, key=cut.keys,
                            neighbour=face_neighbours(cut.keys, cut.table.grids, cut.child),
                            slot=slot, offset=offset, scale=scale)

@@ -1,0 +1,123 @@
+"""What a node's own, averaged voxels show, beside what its subtree holds (:mod:`.cut`: *hollow*
+and *lossy* nodes; FORMAT.md "Occupancy").
+
+A store's ``occupancy`` of a coarse brick covers its whole subtree (format 4), while its voxels
+are 2× box-filtered averages of its children's. Under a thresholding transfer function averaging
+moves thin bright features (a stent's wire, a vessel) below the threshold: the subtree is
+non-empty, the node's own data draws little or nothing. Two summaries of the own data, neither
+stored as such (no store format change):
+
+- :func:`range_bins`: the bins between the brick's own ``vmin`` and ``vmax`` (in the store's
+  index, so known before any brick is read): a node whose range misses every bin the transfer
+  function shows is *hollow* — it surely draws nothing;
+- :func:`brick_histograms`: per brick read, how many of its interior voxels (inside the volume)
+  fall in each occupancy bin. With it, the *visible mass* of a node under a transfer function is
+  the level-0 volume its visible voxels stand for, ``Σ_{b ∈ mask} count_b · 8^L``; a 2× average
+  of a thick object keeps it (a boundary moves by at most a voxel), of a thin one loses it.
+  Computed where the working set takes the loader's bricks, which it reads anyway.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...store.bricking import OCCUPANCY_BINS
+from ...store.layout import OctreeLayout
+from .keys import unpack_keys
+
+
+def _bins(values, value_range) -> np.ndarray:
+    """Occupancy bin of source values, FORMAT.md: ``clip(floor((v − r0) · 64 / (r1 − r0)), 0, 63)``."""
+    r0, r1 = (float(v) for v in value_range)
+    to_bin = OCCUPANCY_BINS / max(r1 - r0, 1e-30)
+    v = np.nan_to_num(np.asarray(values, np.float64))
+    return np.clip(np.floor((v - r0) * to_bin), 0, OCCUPANCY_BINS - 1).astype(np.int64)
+
+
+def range_bins(vmin, vmax, value_range) -> np.ndarray:
+    """uint64 occupancy-style masks of every bin between ``vmin`` and ``vmax`` (the bricks' own
+    value ranges, source units): a superset of the bins of every decoded code and every trilinear
+    sample of the brick."""
+    lo, hi = _bins(vmin, value_range), _bins(vmax, value_range)
+    hi = np.maximum(hi, lo)
+    ones = np.uint64(0xFFFFFFFFFFFFFFFF)
+    return (ones >> (np.uint64(OCCUPANCY_BINS - 1) - (hi - lo).astype(np.uint64))) \
+        << lo.astype(np.uint64)
+
+
+def brick_histograms(layout: OctreeLayout, value_range, keys, bricks, offset, scale) -> np.ndarray:
+    """``(n, 64)`` int64: per brick, its interior voxels that lie inside the volume, by occupancy
+    bin of their decoded value ``offset + code · scale``.
+
+    keys : uint32 (n,) packed node keys. bricks : uint8 (n, P, P, P) codes, apron included.
+    offset, scale : float (n,) the bricks' dequantisation (store index).
+    """
+    keys = np.asarray(keys, np.uint32)
+    out = np.zeros((len(keys), OCCUPANCY_BINS), np.int64)
+    if not len(keys):
+        return out
+    B, a = layout.brick, layout.apron
+    codes = np.arange(256, dtype=np.float64)
+    level, z, y, x = (v.astype(np.int64) for v in unpack_keys(keys))
+    for i in range(len(keys)):
+        extent = np.array(layout.level_shape(int(level[i]))) - np.array([z[i], y[i], x[i]]) * B
+        nz, ny, nx = np.clip(extent, 0, B)
+        inner = bricks[i, a:a + nz, a:a + ny, a:a + nx]
+        per_code = np.bincount(inner.ravel(), minlength=256)
+        lut = _bins(float(offset[i]) + codes * float(scale[i]), value_range)
+        out[i] = np.bincount(lut, weights=per_code, minlength=OCCUPANCY_BINS).astype(np.int64)
+    return out
+
+
+def voxels_inside(layout: OctreeLayout, keys) -> np.ndarray:
+    """int64 (n,): interior voxels of each node's brick that lie inside its level's extent."""
+    level, z, y, x = (v.astype(np.int64) for v in unpack_keys(np.asarray(keys, np.uint32)))
+    shapes = np.array([layout.level_shape(lv) for lv in range(layout.levels)], np.int64)
+    extent = shapes[np.minimum(level, layout.levels - 1)] - np.stack([z, y, x], 1) * layout.brick
+    return np.prod(np.clip(extent, 0, layout.brick), axis=1)
+
+
+def mask_bits(mask: int) -> np.ndarray:
+    """bool (64,): the bins a transfer-function mask shows."""
+    return ((np.uint64(mask) >> np.arange(OCCUPANCY_BINS, dtype=np.uint64)) & np.uint64(1)) != 0
+
+
+class OwnHistograms:
+    """The :func:`brick_histograms` of every brick read so far, by node key, and their visible
+    counts under a transfer-function mask (kept per mask until bricks are added).
+
+    ``version`` counts additions, so that what is derived from them can be memoised.
+    """
+
+    def __init__(self):
+        self.keys = np.zeros(0, np.uint32)                    # sorted
+        self.rows = np.zeros((0, OCCUPANCY_BINS), np.int64)
+        self.version = 0
+        self._visible = None                                  # (mask, counts per key)
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def add(self, keys, histograms) -> None:
+        keys = np.asarray(keys, np.uint32)
+        if not len(keys):
+            return
+        keys, last = np.unique(keys[::-1], return_index=True)   # the last of repeated keys
+        rows = np.asarray(histograms, np.int64)[::-1][last]
+        old = ~np.isin(self.keys, keys)
+        all_keys = np.concatenate([self.keys[old], keys])
+        order = np.argsort(all_keys, kind="stable")
+        self.keys, self.rows = all_keys[order], np.concatenate([self.rows[old], rows])[order]
+        self.version += 1
+        self._visible = None
+
+    def visible(self, keys, mask: int) -> np.ndarray:
+        """float64 (n,): own interior voxels of each node in bins ``mask`` shows; NaN where the
+        node's brick has not been read."""
+        keys = np.asarray(keys, np.uint32)
+        if not len(self.keys):
+            return np.full(len(keys), np.nan)
+        if self._visible is None or self._visible[0] != mask:
+            self._visible = (mask, self.rows[:, mask_bits(mask)].sum(axis=1).astype(np.float64))
+        at = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return np.where(self.keys[at] == keys, self._visible[1][at], np.nan)
