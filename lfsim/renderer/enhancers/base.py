@@ -12,9 +12,11 @@ kernel:
 A tool writes the three *bound* forms instead, :meth:`Enhancer.start`, :meth:`~Enhancer.step` and
 :meth:`~Enhancer.end`, which receive ``k``: the parameters as opaque Dr.Jit values
 (:meth:`Enhancer.bind`: a float becomes an opaque ``Float``, a 3-tuple an ``Array3f``, a tuple of
-floats a tuple of ``Float``; bools and strings stay Python values and select the kernel). So a new
-pose or threshold reuses the compiled kernel; a different chain (types, order, structural
-parameters, lengths of tuples) compiles a new one.
+floats a tuple of ``Float``; bools and strings stay Python values and select the kernel). The ray
+caster binds them *outside* its frozen recording (:meth:`EnhancerChain.bind`), so a new pose or
+threshold is array input of the replay: nothing is traced or compiled; a different chain
+(:meth:`Enhancer.structure`: types, order, structural parameters, lengths of tuples) records a
+new kernel.
 
 The :class:`SampleRecord` an enhancer sees and may rewrite: ``position``
 (world m), ``direction`` (unit, world; followed by refracted rays), ``t`` (m), ``scalar``,
@@ -52,10 +54,20 @@ class Enhancer:
     needs_level_gradients: ClassVar[bool] = False
 
     # -- the seam the ray caster calls -------------------------------------------------------
-    def ray_start(self, m, ray):
-        k = self.bind(m)
+    def ray_start(self, m, ray, params: dict | None = None):
+        """``params``: this enhancer's :meth:`bind` as a dict, made outside a frozen recording
+        (then a new pose or threshold is array input of the replay); bound here when None."""
+        k = self.bind(m) if params is None else SimpleNamespace(**params)
         object.__setattr__(self, "_k", k)          # the frame's opaque parameters (not a field)
         return self.start(k, m, ray)
+
+    def structure(self) -> tuple:
+        """What of this enhancer shapes the kernel (its type, bool / string / None fields, the
+        lengths of tuple fields): two enhancers of equal structure share a recording, whatever
+        their numbers. A tool whose Python code branches on a number adds that test here."""
+        names = [f.name for f in fields(self)] if is_dataclass(self) else []
+        return (type(self).__qualname__,
+                tuple((name, _shape(getattr(self, name))) for name in names))
 
     def sample(self, record, state, active):
         return self.step(self._k, record, state, active)
@@ -139,9 +151,25 @@ class EnhancerChain:
             bound = e.max_importance(bound) if hasattr(e, "max_importance") else bound
         return bound
 
-    def ray_start(self, m, ray) -> tuple:
-        """``ray``: the walker's :class:`~lfsim.renderer.kernel.traversal.VoxelRay`."""
-        return tuple(e.ray_start(m, ray) for e in self.enhancers)
+    def bind(self, m) -> tuple:
+        """Every enhancer's opaque parameters, one dict each (a PyTree: a frozen frame takes
+        them as input arrays)."""
+        return tuple(vars(e.bind(m)) if isinstance(e, Enhancer) else None
+                     for e in self.enhancers)
+
+    def structure(self) -> tuple:
+        """The chain's :meth:`Enhancer.structure`, in order. A duck-typed enhancer (not an
+        :class:`Enhancer`) binds its own parameters inside the recording, so it is keyed on its
+        identity and every plain attribute: any change records anew."""
+        return tuple(e.structure() if isinstance(e, Enhancer) else plain_state(e)
+                     for e in self.enhancers)
+
+    def ray_start(self, m, ray, params: tuple | None = None) -> tuple:
+        """``ray``: the walker's :class:`~lfsim.renderer.kernel.traversal.VoxelRay`;
+        ``params``: :meth:`bind`'s output, or None to bind here."""
+        params = params if params is not None else (None,) * len(self.enhancers)
+        return tuple(e.ray_start(m, ray) if p is None else e.ray_start(m, ray, p)
+                     for e, p in zip(self.enhancers, params))
 
     def sample(self, record: SampleRecord, states: tuple, active):
         out = []
@@ -208,6 +236,24 @@ def band4(tool: str, key: str, v) -> tuple[float, float, float, float]:
           and all(a <= b for a, b in zip(v, v[1:])) and v[0] < v[3])
     check(ok, tool, key, v, "four ordered numbers s0 <= s1 <= s2 <= s3 with s0 < s3 (source units)")
     return tuple(float(c) for c in v)
+
+
+def plain_state(obj) -> tuple:
+    """An object's type, identity and public plain-value attributes (what a recording of an
+    object that binds its numbers itself depends on)."""
+    items = [(k, v) for k, v in sorted(vars(obj).items()) if not k.startswith("_")
+             and isinstance(v, (bool, int, float, str, tuple, type(None)))]
+    return (type(obj).__qualname__, id(obj), tuple(items))
+
+
+def _shape(v):
+    """A field's structural part: bools, strings and None as they are, a number as ``float``,
+    a tuple by the shapes of its items."""
+    if isinstance(v, (bool, str)) or v is None:
+        return v
+    if isinstance(v, (tuple, list)):
+        return tuple(_shape(c) for c in v)
+    return type(v).__name__
 
 
 def _opaque(m, v):

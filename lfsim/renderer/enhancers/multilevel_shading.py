@@ -56,6 +56,9 @@ class MultilevelShading(Enhancer):
         if self.light is not None:
             object.__setattr__(self, "light", vector3(_TOOL, "light", self.light, unit=True))
 
+    def structure(self) -> tuple:
+        return (*super().structure(), self.exaggeration == 0.0)     # see step()
+
     def step(self, k, record, state, active):
         fine, coarse = record.fine_gradient, record.coarse_gradient
         record.gradient = dr.fma(fine - coarse, k.unsharp, record.gradient)

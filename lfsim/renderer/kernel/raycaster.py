@@ -50,7 +50,7 @@ from ..._params import boolean, choice, number, reject_unknown, vector
 from ...errors import LfsimError
 from ..octree.atlas import BrickAtlas
 from .compositing import FrontToBack
-from ..enhancers.base import EnhancerChain, SampleRecord
+from ..enhancers.base import EnhancerChain, SampleRecord, plain_state
 from .refraction import RefractingWalker, refract
 from ..tf.preintegration import PreintegratedTF
 from ..rays import Rays, VolumeGeometry
@@ -353,8 +353,11 @@ class RayCaster:
         m = module_of(rays.direction.x)
         visibility = dr.zeros(m.UInt8, dr.width(index.key))
         dr.make_opaque(visibility)                        # the kernel's scatter target
-        args = (self.settings, self.compositor, self.chain.enhancers, rays, index, atlas, tf,
-                PlacedVolume.of(geometry, m), visibility, t_max, self.voxels_per_pixel)
+        # the placement and the tools' numbers are bound here, outside the recording: a frozen
+        # replay takes them as input arrays (a moving model or tool records nothing new)
+        args = (self.settings, self.compositor, self.chain.enhancers, self.chain.bind(m), rays,
+                index, atlas, tf, PlacedVolume.of(geometry, m), visibility, t_max,
+                self.voxels_per_pixel)
         if trace is not None or not self.freeze:
             rgba, samples, leaves, walker_trace = _frame(*args, trace=trace)
         else:
@@ -364,7 +367,8 @@ class RayCaster:
             gc_was_on = gc.isenabled()
             gc.disable()
             try:
-                rgba, samples, leaves = self._frozen(*args)
+                rgba, samples, leaves = self._frozen(args[0], args[1], _Structure(args[2]),
+                                                     *args[3:])
             finally:
                 if gc_was_on:
                     gc.enable()
@@ -386,7 +390,8 @@ class RayCaster:
 # =============================================================================================
 # The traced frame (dr.freeze replays it)
 # =============================================================================================
-def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: SpatialIndex,
+def _frame(settings: RenderSettings, compositor, enhancers, tool_params, rays: Rays,
+           index: SpatialIndex,
            atlas: BrickAtlas, tf: PreintegratedTF, placed: "PlacedVolume", visibility, t_max,
            voxels_per_pixel: float = 1.0, *, trace=None):
     """One frame's kernel from its arguments alone (nothing else may enter a frozen recording):
@@ -419,7 +424,7 @@ def _frame(settings: RenderSettings, compositor, enhancers, rays: Rays, index: S
     state = RayState(t=m.Float(ray.t_near), s_prev=dr.zeros(m.Float, n),
                      composite=compositor.init(
                          m, n, max_importance=chain.max_importance(tf.max_importance)),
-                     enhancers=chain.ray_start(m, ray),
+                     enhancers=chain.ray_start(m, ray, tool_params),
                      contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n),
                      codes=sampler.leaf_codes(dr.zeros(m.UInt32, n), m.Bool(False)),
                      direction=m.Array3f(ray.world_direction) if k.refraction else None,
@@ -483,9 +488,27 @@ def _constants(s: RenderSettings, m, rays: Rays, placed: "PlacedVolume", tf,
         refraction=s.refraction, background=m.Array3f(*(op(c) for c in s.background)))
 
 
-def _frozen_frame(*args):
-    rgba, samples, leaves, _ = _frame(*args)
+def _frozen_frame(settings, compositor, structure, *args):
+    rgba, samples, leaves, _ = _frame(settings, compositor, structure.enhancers, *args)
     return rgba, samples, leaves
+
+
+class _Structure:
+    """The enhancers as one value-compared argument of the frozen frame, equal when their
+    :meth:`~lfsim.renderer.enhancers.base.EnhancerChain.structure` is: Dr.Jit would otherwise
+    walk the dataclasses and compare their numbers, recording anew for every moved tool,
+    although the numbers enter as ``tool_params`` arrays."""
+
+    __slots__ = ("enhancers", "key")
+
+    def __init__(self, enhancers):
+        self.enhancers, self.key = enhancers, EnhancerChain(enhancers).structure()
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Structure) and self.key == other.key
+
+    def __hash__(self) -> int:
+        return hash(self.key)
 
 
 @dataclass
@@ -522,8 +545,8 @@ class PlacedVolume:
             voxel_size=op(geometry.voxel_size), model_per_metre=op(1.0 / edges.max()))
 
 
-def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, placed, visibility,
-                   t_max, voxels_per_pixel=1.0):
+def _recording_key(settings, compositor, enhancers, tool_params, rays, index, atlas, tf, placed,
+                   visibility, t_max, voxels_per_pixel=1.0):
     """What a recording depends on beyond its arrays' contents: lane and node counts (sizes are
     literals in a recording), the index's and atlas's layout (the volume's shape with it; the
     placement is array input, :class:`PlacedVolume`) and the objects whose Python attributes
@@ -532,14 +555,7 @@ def _recording_key(settings, compositor, enhancers, rays, index, atlas, tf, plac
             index.apron, index.levels,
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
             getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())),
-            _python_state(compositor), tuple(_python_state(e) for e in enhancers), id(tf.tf),
+            plain_state(compositor), enhancers.key if isinstance(enhancers, _Structure)
+            else EnhancerChain(enhancers).structure(), id(tf.tf),
             tf.value_range, tf.resolution, rays.footprint.depth,
             rays.footprint.vertical is None, voxels_per_pixel)
-
-
-def _python_state(obj) -> tuple:
-    """An object's type and public plain-value attributes: a compositor or enhancer changed in
-    place (not only replaced) must still trace anew."""
-    items = [(k, v) for k, v in sorted(vars(obj).items()) if not k.startswith("_")
-             and isinstance(v, (bool, int, float, str, tuple, type(None)))]
-    return (type(obj).__qualname__, id(obj), tuple(items))

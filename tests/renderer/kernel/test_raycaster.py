@@ -352,6 +352,42 @@ def test_a_moving_model_replays_one_recording_with_its_new_placement(m, neghip_s
     assert VolumeGeometry.centred(store.layout.shape) != _rotated(store.layout.shape, 25.0)
 
 
+def test_a_moving_tool_replays_one_recording_with_its_new_pose(m, neghip_store):
+    """A tool's numbers are bound outside the recording (``tool_params``): a probe moved and
+    resized every frame, a new object each time, replays the first recording and compiles
+    nothing, and draws what a traced kernel draws; a structural change (another tool) records."""
+    from lfsim.renderer.enhancers import ClipPlane, Probe
+
+    store = neghip_store
+    cut = load_cut(store, full_cut_keys(store.layout, 1), m)
+    tf = bind(store, "moderately_opaque")
+    frozen, traced = RayCaster(), RayCaster(freeze=False)
+    cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_y_deg=35.0)
+    poses = [((0.0, 0.0, 0.0), 0.2), ((0.1, 0.0, 0.05), 0.2), ((-0.1, 0.05, 0.1), 0.3),
+             ((0.05, -0.1, 0.2), 0.15)]
+    images = []
+    for k, (centre, radius) in enumerate(poses):
+        for c in (frozen, traced):
+            c.set_enhancers([Probe(centre=centre, radius=radius, gradient_max=50.0)])
+        if k == 1:
+            dr.kernel_history_clear()
+        a = frozen.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(
+            store.layout.shape))
+        if k >= 1:
+            compiled = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT
+                        and h.get("cache_hit") is False and h.get("operation_count", 0) > 200]
+            assert compiled == [], f"pose {k} compiled a kernel"
+        b = traced.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(
+            store.layout.shape))
+        np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=f"pose {k}")
+        images.append(image(a.rgba))
+    assert frozen._frozen.n_recordings == 1
+    assert all(not np.array_equal(x, y) for x, y in zip(images, images[1:]))
+    frozen.set_enhancers([ClipPlane(point=(0, 0, 0.05))])
+    frozen.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(store.layout.shape))
+    assert frozen._frozen.n_recordings == 2
+
+
 def test_a_geometry_moved_in_place_is_seen_by_the_replay(m, neghip_store):
     """The same geometry object moved in place (or a new one that Python gives a freed object's
     id) is read anew by the replay: nothing of the old placement is baked in."""
