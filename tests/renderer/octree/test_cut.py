@@ -178,19 +178,39 @@ def leaf_visibility(cut, rule) -> np.ndarray:
     return PullUp(arrays)(marks.astype(np.uint8))
 
 
-def child_needs_data(table, key: int, mask: int) -> bool:
-    """A node needs its brick iff it lies inside its level's grid, is STORED, and some occupancy
-    bin of it is one the transfer function needs (``mask``), from the store's own index."""
+def own_bins_reference(store, level: int, at) -> set[int]:
+    """The occupancy bins between a brick's own vmin and vmax (FORMAT.md's bin formula)."""
+    r0, r1 = store.value_range
+    li = store.index[level]
+    lo, hi = (min(63, max(0, int(np.floor((float(v[at]) - r0) * 64 / (r1 - r0)))))
+              for v in (li.vmin, li.vmax))
+    return set(range(lo, hi + 1))
+
+
+def hollow_reference(store, key: int, mask: int) -> bool:
+    """Not TF-empty by its (subtree) occupancy, but no bin of its own range is in ``mask``."""
+    lv, z, y, x = (int(v) for v in unpack_keys(np.uint32(key)))
+    li = store.index[lv]
+    return li.flags[z, y, x] != EMPTY and int(li.occupancy[z, y, x]) & mask != 0 and \
+        not any(mask >> b & 1 for b in own_bins_reference(store, lv, (z, y, x)))
+
+
+def child_needs_data(table, key: int, mask: int, store=None) -> bool:
+    """A node needs its brick iff it lies inside its level's grid, is STORED, some occupancy
+    bin of it is one the transfer function needs (``mask``), from the store's own index, and
+    it is not hollow (``store`` given)."""
     lv, z, y, x = (int(v) for v in unpack_keys(np.uint32(key)))
     g = table.grids[lv]
     if not (z < g[0] and y < g[1] and x < g[2]):
         return False
     flat = table.base[lv] + (z * g[1] + y) * g[2] + x
-    return table.flags[flat] == STORED and int(table.occupancy[flat]) & mask != 0
+    return table.flags[flat] == STORED and int(table.occupancy[flat]) & mask != 0 and \
+        (store is None or not hollow_reference(store, key, mask))
 
 
-def expected_splits(cut, views, mask, visible, resident):
-    """Per-node reference of the refinement rule on the current tree."""
+def expected_splits(cut, views, mask, visible, resident, store):
+    """Per-node reference of the refinement rule on the current tree (no brick histograms:
+    the lossy rule does not act; a hollow leaf is at least one level too coarse)."""
     out = set()
     inner = set(cut.inner.tolist())
     for n, k in enumerate(cut.keys.tolist()):
@@ -205,10 +225,10 @@ def expected_splits(cut, views, mask, visible, resident):
             continue
         c, _ = coarseness_reference(k, lvl.shape_zyx, lvl.brick, cut.geometry, views,
                                     cut.voxels_per_pixel)
-        if c <= 0:
+        if c <= 0 and not hollow_reference(store, k, mask):
             continue
         kids = children_of(np.array([k], np.uint32))[0]
-        needs = np.array([child_needs_data(lvl, int(kk), mask) for kk in kids])
+        needs = np.array([child_needs_data(lvl, int(kk), mask, store) for kk in kids])
         if resident(kids)[needs].all():
             out.add(k)
     return out
@@ -224,7 +244,7 @@ def test_refines_only_visible_too_coarse_non_empty(neghip_store):
     splits = 0
     for _frame in range(6):
         vis = leaf_visibility(cut, visible_half)
-        want = expected_splits(cut, views, mask, vis, everything)
+        want = expected_splits(cut, views, mask, vis, everything, neghip_store)
         before = set(cut.inner.tolist())
         res = cut.step(views, mask, vis, everything, capacity=10 ** 6)
         assert set(cut.inner.tolist()) - before == want

@@ -60,3 +60,23 @@ def test_read_back_and_pull_up_from_the_device(backend_name):
     dr.eval(dev)
     np.testing.assert_array_equal(PullUp(arrays)(dev), pull_up_reference(arrays, marks))
     assert read_back(dev).dtype == np.uint8
+
+
+def test_reached_counts_only_where_asked():
+    """Codes: CONTRIBUTED marks a node, REACHED only where ``reached`` says so (the cut's hollow
+    nodes), anything else never; against marks worked out by hand per node."""
+    from lfsim.renderer.octree.visibility import CONTRIBUTED, REACHED, marked
+
+    arrays = random_tree(4, 0.5, 3)
+    leaf = arrays.is_leaf()
+    rng = np.random.default_rng(4)
+    codes = np.where(leaf, rng.choice([0, CONTRIBUTED, REACHED], arrays.size), 0).astype(np.uint8)
+    hollow = rng.random(arrays.size) < 0.5
+    want = np.array([c == 1 or (c == 2 and h) for c, h in zip(codes, hollow)])
+    np.testing.assert_array_equal(marked(codes, hollow), want)
+    np.testing.assert_array_equal(marked(codes), codes == 1)
+    np.testing.assert_array_equal(PullUp(arrays)(codes, reached=hollow),
+                                  pull_up_reference(arrays, want.astype(np.uint8)))
+    assert (PullUp(arrays)(codes, reached=hollow) >= PullUp(arrays)(codes)).all()
+    with pytest.raises(LfsimError, match="reached"):
+        PullUp(arrays)(codes, reached=hollow[:-1])

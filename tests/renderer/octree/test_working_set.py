@@ -16,7 +16,7 @@ from lfsim.renderer.tf.transfer_function import TransferFunction
 from lfsim.renderer.octree.working_set import WorkingSet, WorkingSetSettings, converge
 from lfsim.store.bricking import CONSTANT, EMPTY, STORED
 
-from .test_cut import mask_reference
+from .test_cut import mask_reference, own_bins_reference
 
 SMALL = WorkingSetSettings(cache_bytes=20 * 2 ** 20)   # room for every brick of the test stores (5 B/voxel)
 EYE = View(Footprint(0.0, 2 * np.tan(np.radians(15)) / 128), (0.2, 0.1, 1.3))
@@ -30,15 +30,6 @@ def kernel_stand_in(ws, m):
         a = ws.arrays
         return to_device(m.UInt8, ((a.slot != NONE) & a.is_leaf()).astype(np.uint8))
     return render
-
-
-def own_bins_reference(store, level: int, at) -> set[int]:
-    """The occupancy bins between a brick's own vmin and vmax (FORMAT.md's bin formula)."""
-    r0, r1 = store.value_range
-    li = store.index[level]
-    lo, hi = (min(63, max(0, int(np.floor((float(v[at]) - r0) * 64 / (r1 - r0)))))
-              for v in (li.vmin, li.vmax))
-    return set(range(lo, hi + 1))
 
 
 def visible_mass_reference(store, mask: int, level: int, at) -> float:
