@@ -22,6 +22,12 @@ Bound (used by the tests). With total cost ``T`` over ``k`` nodes and largest si
 as a run reaches ``T/k`` gives at most ``k`` runs each below ``T/k + c_max``. Hence
 ``max/avg ≤ 1 + k c_max / T``; 72 views of similar cost over 18 nodes (``k c_max / T ≈ 1/4``)
 can stay up to 1.25 above the mean, the price of contiguity; the DP finds the best cut.
+With node speeds ``s_j`` (time per unit cost, :func:`dynamic`'s ``speeds``) the same greedy
+argument, cutting node ``j``'s run once its time reaches ``τ = T / Σ_j (1/s_j)`` (the time at
+which all nodes would finish together), gives ``max ≤ τ + s_max c_max``.
+
+The re-planning loop over frames (costs and speeds measured by the nodes, smoothed, with a
+gain threshold against noise) is :class:`.planner.Planner`.
 """
 
 from __future__ import annotations
@@ -56,24 +62,44 @@ def interleaved(n_views: int, n_nodes: int) -> Assignment:
     return [list(range(i, n_views, n_nodes)) for i in range(n_nodes)]
 
 
-def dynamic(costs, n_nodes: int) -> Assignment:
-    """The contiguous partition of ``costs`` (one per view, any unit, ≥ 0) into ``n_nodes``
-    non-empty runs whose largest sum is smallest (exact: ``O(k N²)`` dynamic programming over
-    prefix sums; N = 72, k = 18 is 10⁵ steps)."""
+def _costs(costs) -> np.ndarray:
     c = np.asarray(costs, dtype=np.float64)
     if c.ndim != 1 or not np.isfinite(c).all() or (c < 0).any():
         raise LfsimError("per-view costs must be a 1-D array of finite values >= 0")
+    return c
+
+
+def _speeds(speeds, k: int) -> np.ndarray:
+    if speeds is None:
+        return np.ones(k)
+    s = np.asarray(speeds, dtype=np.float64)
+    if s.shape != (k,) or not np.isfinite(s).all() or (s <= 0).any():
+        raise LfsimError(f"node speeds must be {k} finite values > 0 (time per unit of cost)")
+    return s
+
+
+def dynamic(costs, n_nodes: int, speeds=None) -> Assignment:
+    """The contiguous partition of ``costs`` (one per view, any unit, ≥ 0) into ``n_nodes``
+    non-empty runs, run ``j`` on node ``j``, whose largest node time is smallest (exact:
+    ``O(k N²)`` dynamic programming over prefix sums; N = 72, k = 18 is 10⁵ steps).
+
+    speeds : time per unit of cost of each node, shape ``(n_nodes,)`` (default all 1: node time
+    is the sum of its views' costs). Node ``j``'s time is ``speeds[j] × Σ costs`` of its run, so a
+    node that measured slow (busier cores, a colder cache) is given a shorter run."""
+    c = _costs(costs)
     n, k = len(c), int(n_nodes)
     _check(n, k)
+    speed = _speeds(speeds, k)
     prefix = np.concatenate([[0.0], np.cumsum(c)])
-    # best[j][i]: smallest max-run of views [0, i) in j runs; cut[j][i]: where its last run starts
+    # best[j][i]: smallest max node time of views [0, i) on nodes 0..j-1; cut[j][i]: where the
+    # last run starts
     best = np.full((k + 1, n + 1), np.inf)
     cut = np.zeros((k + 1, n + 1), dtype=np.int64)
     best[0, 0] = 0.0
     for j in range(1, k + 1):
         for i in range(j, n - (k - j) + 1):
             s = np.arange(j - 1, i)                            # last run is views [s, i)
-            cand = np.maximum(best[j - 1, s], prefix[i] - prefix[s])
+            cand = np.maximum(best[j - 1, s], speed[j - 1] * (prefix[i] - prefix[s]))
             m = int(np.argmin(cand))
             best[j, i], cut[j, i] = cand[m], s[m]
     runs, i = [], n
@@ -84,10 +110,11 @@ def dynamic(costs, n_nodes: int) -> Assignment:
     return runs[::-1]
 
 
-def node_loads(assignment: Assignment, costs) -> np.ndarray:
-    """Sum of ``costs`` over each node's views, shape ``(n_nodes,)``."""
+def node_loads(assignment: Assignment, costs, speeds=None) -> np.ndarray:
+    """Each node's time: ``speeds[j] ×`` the sum of ``costs`` over its views (speeds default
+    to 1), shape ``(n_nodes,)``."""
     c = np.asarray(costs, dtype=np.float64)
-    return np.array([c[views].sum() for views in assignment])
+    return _speeds(speeds, len(assignment)) * np.array([c[views].sum() for views in assignment])
 
 
 def imbalance(loads) -> float:
@@ -105,27 +132,37 @@ def check_assignment(assignment: Assignment, n_views: int) -> None:
                          "exactly one node (and every node at least one)")
 
 
-def rebalance(current: Assignment, costs, *, gain: float = 0.05) -> Assignment:
-    """The dynamic strategy's step: the min-max contiguous partition of the measured ``costs``,
-    adopted only if its predicted ``max/avg`` is below ``current``'s by more than ``gain``
-    (hysteresis). Moving views costs the nodes new rays (and a kernel trace) and a colder cache,
-    so measurement noise must not move them every frame."""
-    proposal = dynamic(costs, len(current))
-    now = imbalance(node_loads(current, costs))
-    new = imbalance(node_loads(proposal, costs))
+def rebalance(current: Assignment, costs, speeds=None, *, gain: float = 0.05) -> Assignment:
+    """The dynamic strategy's step: the min-max contiguous partition of the measured ``costs``
+    on nodes of the measured ``speeds`` (:func:`dynamic`), adopted only if its predicted
+    ``max/avg`` node time is below ``current``'s by more than ``gain`` (hysteresis). Moving views
+    costs the nodes new rays, a cut refined for other views and, on LLVM, a kernel compiled for a
+    ray count not seen before (:mod:`.planner`), so measurement noise must not move them every
+    frame."""
+    proposal = dynamic(costs, len(current), speeds)
+    now = imbalance(node_loads(current, costs, speeds))
+    new = imbalance(node_loads(proposal, costs, speeds))
     return proposal if new < now - gain else current
+
+
+def moved(before: Assignment, after: Assignment) -> int:
+    """How many views changed node between two assignments of the same views."""
+    owner = {v: j for j, views in enumerate(before) for v in views}
+    return sum(owner.get(v) != j for j, views in enumerate(after) for v in views)
 
 
 STRATEGIES: dict[str, Callable] = {"block": block, "interleaved": interleaved, "dynamic": dynamic}
 
 
-def plan(strategy: str, n_views: int, n_nodes: int, costs=None, current=None) -> Assignment:
+def plan(strategy: str, n_views: int, n_nodes: int, costs=None, current=None,
+         speeds=None) -> Assignment:
     """The assignment for this frame: ``dynamic`` starts as ``block`` and then
-    re-plans ``current`` (:func:`rebalance`) from the measured per-view ``costs``."""
+    re-plans ``current`` (:func:`rebalance`) from the measured per-view ``costs`` and per-node
+    ``speeds``."""
     if strategy not in STRATEGIES:
         raise LfsimError(f"strategy {strategy!r} is not one of {', '.join(STRATEGIES)}")
     if strategy == "dynamic":
         if costs is None:
             return block(n_views, n_nodes)
-        return rebalance(current or block(n_views, n_nodes), costs)
+        return rebalance(current or block(n_views, n_nodes), costs, speeds)
     return STRATEGIES[strategy](n_views, n_nodes)

@@ -36,10 +36,23 @@ def _open(setup, rank: int):
         return None, Hello(rank, socket.gethostname(), os.getpid(), path, None, one_line(e))
 
 
-def _stats(rank: int, state: FrameState, lf, busy_ms: float) -> NodeStats:
+def view_work(lf) -> np.ndarray:
+    """Samples + leaf visits of each of ``lf.views`` summed over every renderer frame of this
+    displayed frame (a converging node renders several: each traces all its views), shape
+    ``(n_views,)``. The dynamic strategy's per-view cost: it depends on the view and the pose
+    only, not on which node renders it or how busy that node's cores are (see NodeStats)."""
+    n = len(lf.views)
+    total = np.zeros(n, dtype=np.float64)
+    for f in lf.frames:
+        total += (np.asarray(f.output.samples, np.int64).reshape(n, -1).sum(1)
+                  + np.asarray(f.output.leaves, np.int64).reshape(n, -1).sum(1))
+    return total
+
+
+def _stats(rank: int, state: FrameState, lf, busy_ms: float, cpu_ms: float) -> NodeStats:
     frames = lf.frames
     last = frames[-1].stats
-    work = np.array([v["samples"] + v["leaves"] for v in lf.per_view], dtype=np.float64)
+    work = view_work(lf)
     share = work / work.sum() if work.sum() > 0 else np.full(len(work), 1.0 / len(work))
     return NodeStats(rank=rank, frame=state.frame, views=list(lf.views),
                      bricks=int(last.working_set_bricks),
@@ -47,9 +60,10 @@ def _stats(rank: int, state: FrameState, lf, busy_ms: float) -> NodeStats:
                      samples=int(sum(v["samples"] for v in lf.per_view)),
                      leaves=int(sum(v["leaves"] for v in lf.per_view)),
                      render_ms=round(float(sum(f.timings_ms.get("render", 0.0) for f in frames)), 3),
-                     busy_ms=round(busy_ms, 3), renderer_frames=len(frames),
+                     busy_ms=round(busy_ms, 3), cpu_ms=round(cpu_ms, 3),
+                     renderer_frames=len(frames),
                      view_cost_ms=[round(float(busy_ms * s), 4) for s in share],
-                     view_work=[int(w) for w in work])
+                     view_work=[int(w) for w in work], work=float(work.sum()))
 
 
 def _inject_fault(rank: int, frame: int) -> None:
@@ -63,6 +77,18 @@ def _inject_fault(rank: int, frame: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
     if kind == "raise":
         raise RuntimeError(f"injected fault (LFSIM_CLUSTER_FAULT={spec})")
+
+
+def _slowdown(rank: int) -> float:
+    """Benchmark hook: ``LFSIM_CLUSTER_SLOW=RANK:FACTOR[,RANK:FACTOR…]`` makes those nodes
+    ``FACTOR`` times slower in wall time (each frame sleeps ``FACTOR − 1`` times its work): a
+    heterogeneous cluster (an older GPU, a busier host) on one machine. CPU time is unchanged,
+    so only busy-time balancing sees it."""
+    for item in filter(None, os.environ.get("LFSIM_CLUSTER_SLOW", "").split(",")):
+        r, _, factor = item.partition(":")
+        if r.strip() == str(rank):
+            return max(float(factor), 1.0)
+    return 1.0
 
 
 def _render(renderer, state: FrameState):
@@ -90,21 +116,26 @@ def serve(comm) -> int:
     store, hello = _open(setup, rank)
     comm.send(hello, dest=0, tag=TO_FRONT)
     renderer, frame, status = None, -1, 0
+    slow = _slowdown(rank)
     while True:
         state = comm.recv(source=0, tag=TO_NODE)
         if state.stop:
             break
         if status:                                          # failed already: wait to be stopped
             continue
-        t0, frame = time.perf_counter(), state.frame
+        t0, c0, frame = time.perf_counter(), time.process_time(), state.frame
         try:
             if renderer is None:
                 renderer = LightFieldRenderer(store, setup.display, setup.tf, views=state.views,
                                               placement=state.placement, **setup.renderer)
             _inject_fault(rank, frame)
             lf = _render(renderer, state)
+            if slow > 1:
+                time.sleep((slow - 1) * (time.perf_counter() - t0))
             busy = (time.perf_counter() - t0) * 1e3
-            comm.send(Result(_stats(rank, state, lf, busy), lf.images), dest=0, tag=TO_FRONT)
+            cpu = (time.process_time() - c0) * 1e3        # all threads of this process
+            comm.send(Result(_stats(rank, state, lf, busy, cpu), lf.images), dest=0,
+                      tag=TO_FRONT)
         except Exception as e:
             comm.send(Failure(rank, frame, one_line(e)), dest=0, tag=TO_FRONT)
             status = 1

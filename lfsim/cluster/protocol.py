@@ -59,11 +59,16 @@ class NodeStats:
     """One node's frame, as gathered into the stats JSON and the load-balance Dataset.
 
     bricks : working-set bricks of its cut; loaded : bricks loaded this frame; samples, leaves :
-    summed over its views; render_ms : the kernel's time; busy_ms : from receiving the frame state
-    to sending the result (wall); idle_ms : the front's frame time minus busy_ms (waiting at the
-    frame barrier; filled by the front). view_cost_ms : busy_ms split over its views by their
-    share of samples + leaf visits; view_work : samples + leaf visits of each view (the dynamic
-    strategy's input: unlike time it does not jump when a node traces a kernel for new views)."""
+    summed over its views (the last renderer frame's); render_ms : the kernel's time; busy_ms :
+    from receiving the frame state to sending the result (wall); cpu_ms : CPU time of the node's
+    process (all its threads) over the same span (``time.process_time``): what the node computed,
+    whoever else shared its cores, so the node's load where ranks oversubscribe the cores and wall
+    time is the scheduler's; idle_ms : the front's frame time minus busy_ms (waiting at the frame
+    barrier; filled by the front). view_work : samples + leaf visits of each view over all
+    renderer frames of this frame (:func:`.node.view_work`), work their sum; view_cost_ms :
+    busy_ms split over the views by their share of it. The dynamic strategy's inputs are
+    view_work (per view, independent of the node) and busy_ms or cpu_ms (per node: its speed,
+    :func:`lfsim.cluster.run.sequence`)."""
 
     rank: int
     frame: int
@@ -75,6 +80,8 @@ class NodeStats:
     render_ms: float
     busy_ms: float
     renderer_frames: int
+    cpu_ms: float = 0.0
+    work: float = 0.0
     view_cost_ms: list = field(default_factory=list)
     view_work: list = field(default_factory=list)
     idle_ms: float = 0.0

@@ -3,8 +3,9 @@ load-balance benchmark), each as a list of stages over :class:`~.front.Front`.
 
     Job (store, display, TF, renderer settings) ──► Front.start: every node opens the store,
         digests compared (refused before the first frame)
-    per frame: assignment (block | interleaved | dynamic from last frame's per-view costs)
-        ──► Front.render ──► images by view + NodeStats per rank
+    per frame: Planner.next: assignment (block | interleaved | dynamic, re-planned from the
+        measured per-view costs and node speeds) ──► Front.render ──► images by view +
+        NodeStats per rank ──► Planner.observe
     still: one frame ──► the multi-part EXR (atomic) + stats JSON
 """
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from . import assign
 from .front import Front, assemble
+from .planner import Planner
 from .protocol import Setup
 
 
@@ -119,25 +121,25 @@ def still(comm, job: Job, args) -> dict:
 
 
 def sequence(comm, job: Job, placements, strategy: str, *, max_frames: int = 1,
-             warmup: int = 0, smoothing: float = 0.5) -> list[dict]:
-    """Render the poses ``placements`` in order with ``strategy``; the dynamic strategy
-    re-plans each frame from the measured per-view work (samples + leaf visits; an exponential moving average over
-    frames, weight ``smoothing`` on the newest, so one noisy frame does not move views; views are
-    moved only for a predicted gain, :func:`.assign.rebalance`). Returns one record
-    per frame (``frame``, ``wall_ms``, ``assignment``, ``nodes``: NodeStats dicts); the first
-    ``warmup`` frames are rendered but not returned. The nodes are stopped at the end."""
-    front = job.start(comm)
+             warmup: int = 0, time: str = "busy", smoothing: float = 0.5,
+             gain: float = 0.05, payback: float | None = 24) -> list[dict]:
+    """Render the poses ``placements`` in order with ``strategy``, re-planned each frame from
+    the last frames' per-node reports (:class:`.planner.Planner`: ``time``, ``smoothing``,
+    ``gain``, ``payback``). Returns one record per frame (``frame``, ``wall_ms``, ``assignment``, ``moved``:
+    views that changed node since the last frame, ``nodes``: NodeStats dicts); the first
+    ``warmup`` frames are rendered (and observed) but not returned. The nodes are stopped at the
+    end."""
     n = job.display.projector_count
-    costs, assignment, out = None, None, []
+    planner = Planner(strategy, n, job.n_nodes, pixels=int(np.prod(job.renderer["resolution"])),
+                      time=time, smoothing=smoothing, gain=gain, payback=payback)
+    front = job.start(comm)
+    out = []
     for k, placement in enumerate(placements):
-        assignment = assign.plan(strategy, n, job.n_nodes, costs, assignment)
+        assignment = planner.next()
         _, stats, wall = front.render(k, assignment, placement, max_frames)
-        measured = np.zeros(n)
-        for s in stats:
-            measured[s.views] = s.view_work             # work, not time: see NodeStats
-        costs = measured if costs is None else smoothing * measured + (1 - smoothing) * costs
+        planner.observe(stats)
         if k >= warmup:
             out.append({"frame": k - warmup, "wall_ms": round(wall, 3), "assignment": assignment,
-                        "nodes": [s.to_dict() for s in stats]})
+                        "moved": planner.moved, "nodes": [s.to_dict() for s in stats]})
     front.stop()
     return out
