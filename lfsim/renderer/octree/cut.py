@@ -374,15 +374,21 @@ class Cut:
         return self.classify(keys, mask)[:2]
 
     # -- own data: hollow and lossy nodes (module docstring) ------------------------------------
-    def record_bricks(self, keys, bricks) -> None:
-        """Take note of what the bricks read for ``keys`` (uint8 (n, P, P, P) codes) hold
-        (:func:`.own_data.brick_histograms`)."""
+    def histograms_of(self, keys, bricks) -> np.ndarray:
+        """``(n, 64)`` :func:`.own_data.brick_histograms` of the bricks read for ``keys`` (uint8
+        (n, P, P, P) codes); thread-safe (the loader calls it on its batches)."""
+        keys = np.asarray(keys, np.uint32)
+        flat, _ = self.table.flat(keys)
+        return brick_histograms(self.table.layout, self.table.value_range, keys, bricks,
+                                self.table.offset[flat], self.table.scale[flat])
+
+    def record_bricks(self, keys, bricks=None, *, histograms=None) -> None:
+        """Take note of what the bricks read for ``keys`` hold: their :meth:`histograms_of`,
+        or the ``histograms`` already made from them."""
         keys = np.asarray(keys, np.uint32)
         if len(keys):
-            flat, _ = self.table.flat(keys)
-            self.histograms.add(keys, brick_histograms(
-                self.table.layout, self.table.value_range, keys, bricks, self.table.offset[flat],
-                self.table.scale[flat]))
+            self.histograms.add(keys, self.histograms_of(keys, bricks) if histograms is None
+                                else histograms)
 
     def visible_mass(self, keys, mask: int) -> np.ndarray:
         """float64 (n,): the level-0 volume (voxels) the nodes' own voxels in bins the TF mask

@@ -62,15 +62,18 @@ class BrickLoader:
     max_ready : most bricks held in the ready queue; the thread pauses while it is full.
     on_missing : ``'error'`` (a missing or corrupt brick stops the loader, see the module
         docstring) or ``'parent'`` (it is skipped, warned about and counted).
+    summarise : ``summarise(keys, bricks) -> (n, ...) array``, run on every batch read, in the
+        loader's thread (off the frame); :meth:`take_summarised` hands the rows out with the
+        bricks (the working set's own-data histograms, :mod:`.own_data`).
     """
 
     def __init__(self, store: BrickStore, *, batch: int = 32, max_ready: int = 1024,
-                 on_missing: str = "error"):
+                 on_missing: str = "error", summarise=None):
         if batch < 1 or max_ready < 1:
             raise LfsimError(f"loader batch {batch} and max_ready {max_ready} must be >= 1")
         if on_missing not in ON_MISSING:
             raise LfsimError(f"on_missing {on_missing!r} must be one of {', '.join(ON_MISSING)}")
-        self.on_missing = on_missing
+        self.on_missing, self.summarise = on_missing, summarise
         self.failed: dict[int, str] = {}            # key -> why it could not be read
         self.store, self.batch, self.max_ready = store, int(batch), int(max_ready)
         self._pending: dict[int, float] = {}        # key -> priority
@@ -106,7 +109,7 @@ class BrickLoader:
                 if k in self.failed:                   # never retried: its parent stands in
                     continue
                 if k in self._ready:
-                    self._ready[k] = (p, self._ready[k][1])
+                    self._ready[k] = (p, *self._ready[k][1:])
                 elif k in self._in_flight:
                     self._in_flight[k] = p
                 else:
@@ -149,6 +152,10 @@ class BrickLoader:
         Returns ``(keys uint32 (n,), bricks uint8 (n, P, P, P))``. Raises :class:`LfsimError` if
         the thread failed reading the store.
         """
+        return self.take_summarised(max_count)[:2]
+
+    def take_summarised(self, max_count: int) -> tuple[np.ndarray, np.ndarray, list]:
+        """:meth:`take`, and the ``summarise`` row of each brick (``None`` without one)."""
         P = self.store.layout.padded
         with self._cond:
             self._check()
@@ -160,8 +167,8 @@ class BrickLoader:
             if full and order:                     # the thread may be waiting for room
                 self._cond.notify_all()
         keys = np.array([k for k, _ in order], np.uint32)
-        bricks = np.stack([b for _, (_, b) in order]) if order else np.zeros((0, P, P, P), np.uint8)
-        return keys, bricks
+        bricks = np.stack([v[1] for _, v in order]) if order else np.zeros((0, P, P, P), np.uint8)
+        return keys, bricks, [v[2] for _, v in order]
 
     @property
     def counts(self) -> dict[str, int]:
@@ -222,6 +229,7 @@ class BrickLoader:
                     self._in_flight[k] = p
             try:
                 bricks = self._read([k for k, _ in batch])
+                rows = self._summarise(bricks)
             except BaseException as e:          # surfaced in the frame thread by take()/request()
                 with self._cond:
                     self._error = e
@@ -233,9 +241,16 @@ class BrickLoader:
                     if k not in bricks:              # failed (on_missing='parent')
                         self._in_flight.pop(k, None)
                     elif k in self._in_flight:       # else cancelled while being read
-                        self._ready[k] = (self._in_flight.pop(k), bricks[k])
+                        self._ready[k] = (self._in_flight.pop(k), bricks[k], rows.get(k))
                         self.stats.loaded += 1
                 self._cond.notify_all()
+
+    def _summarise(self, bricks: dict[int, np.ndarray]) -> dict:
+        if self.summarise is None or not bricks:
+            return {}
+        keys = list(bricks)
+        rows = self.summarise(np.array(keys, np.uint32), np.stack([bricks[k] for k in keys]))
+        return dict(zip(keys, rows))
 
     def _read(self, keys: list[int]) -> dict[int, np.ndarray]:
         arr = np.array(keys, np.uint32)

@@ -45,6 +45,9 @@ def range_bins(vmin, vmax, value_range) -> np.ndarray:
         << lo.astype(np.uint64)
 
 
+_CHUNK = 32                     # bricks per bincount (bounds the temporary index array)
+
+
 def brick_histograms(layout: OctreeLayout, value_range, keys, bricks, offset, scale) -> np.ndarray:
     """``(n, 64)`` int64: per brick, its interior voxels that lie inside the volume, by occupancy
     bin of their decoded value ``offset + code · scale``.
@@ -53,20 +56,33 @@ def brick_histograms(layout: OctreeLayout, value_range, keys, bricks, offset, sc
     offset, scale : float (n,) the bricks' dequantisation (store index).
     """
     keys = np.asarray(keys, np.uint32)
-    out = np.zeros((len(keys), OCCUPANCY_BINS), np.int64)
-    if not len(keys):
-        return out
+    n = len(keys)
+    if not n:
+        return np.zeros((0, OCCUPANCY_BINS), np.int64)
     B, a = layout.brick, layout.apron
-    codes = np.arange(256, dtype=np.float64)
+    inner = np.asarray(bricks)[:, a:a + B, a:a + B, a:a + B]
+    # codes counted per brick, a bincount over (brick, code) pairs per chunk of bricks
+    per_code = np.zeros((n, 256), np.int64)
+    for i in range(0, n, _CHUNK):
+        part = inner[i:i + _CHUNK]
+        pairs = part + (np.arange(len(part), dtype=np.int32) * 256)[:, None, None, None]
+        per_code[i:i + _CHUNK] = np.bincount(pairs.ravel(), minlength=len(part) * 256).reshape(-1, 256)
+    # bricks at the far border of a level hold clamped copies past the volume: not counted
     level, z, y, x = (v.astype(np.int64) for v in unpack_keys(keys))
-    for i in range(len(keys)):
-        extent = np.array(layout.level_shape(int(level[i]))) - np.array([z[i], y[i], x[i]]) * B
-        nz, ny, nx = np.clip(extent, 0, B)
-        inner = bricks[i, a:a + nz, a:a + ny, a:a + nx]
-        per_code = np.bincount(inner.ravel(), minlength=256)
-        lut = _bins(float(offset[i]) + codes * float(scale[i]), value_range)
-        out[i] = np.bincount(lut, weights=per_code, minlength=OCCUPANCY_BINS).astype(np.int64)
-    return out
+    shapes = np.array([layout.level_shape(lv) for lv in range(layout.levels)], np.int64)
+    extent = np.clip(shapes[level] - np.stack([z, y, x], 1) * B, 0, B)
+    for i in np.flatnonzero((extent < B).any(axis=1)):
+        nz, ny, nx = extent[i]
+        keep = np.zeros((B, B, B), bool)
+        keep[:nz, :ny, :nx] = True
+        per_code[i] = np.bincount(inner[i][keep], minlength=256)
+    # each code's bin, per brick, from the brick's dequantisation; then codes summed into bins
+    code = np.arange(256, dtype=np.float64)
+    lut = _bins(np.asarray(offset, np.float64)[:, None] + code * np.asarray(scale, np.float64)[:, None],
+                value_range)
+    flat = (lut + np.arange(n, dtype=np.int64)[:, None] * OCCUPANCY_BINS).ravel()
+    return np.bincount(flat, weights=per_code.ravel(),
+                       minlength=n * OCCUPANCY_BINS).reshape(n, OCCUPANCY_BINS).astype(np.int64)
 
 
 def voxels_inside(layout: OctreeLayout, keys) -> np.ndarray:

@@ -124,7 +124,8 @@ class WorkingSet:
         # after the root: a root that cannot be read must not leave a loader thread behind
         self.loader = BrickLoader(store, batch=settings.loader_batch,
                                   max_ready=settings.loader_max_ready,
-                                  on_missing=settings.on_missing_brick)
+                                  on_missing=settings.on_missing_brick,
+                                  summarise=self.cut.histograms_of)
         self.arrays: IndexArrays | None = None
         self.index: SpatialIndex | None = None
         self._pull: PullUp | None = None
@@ -190,9 +191,10 @@ class WorkingSet:
         vis = None if visibility is None or self._pull is None else \
             self._pull(visibility, reached=self.cut.hollow)
         lap("visibility")
-        keys, bricks = self.loader.take(self.settings.upload_budget)
+        keys, bricks, histograms = self.loader.take_summarised(self.settings.upload_budget)
         self.cache.insert(keys, bricks)
-        self.cut.record_bricks(keys, bricks)               # what their own voxels show (cut.py)
+        if len(keys):                     # what their own voxels show (cut.py), made by the loader
+            self.cut.record_bricks(keys, histograms=np.stack(histograms))
         lap("upload")
         mask = self._mask(tf, tf_range)
         step = self.cut.step(views, mask, vis, self.cache.contains, capacity=self.cache.capacity)
