@@ -55,9 +55,11 @@ the feature again, so
   ``NONE``, :meth:`Cut.unblended`), so that they are drawn from their own data. Its brick stays
   pinned (it may become a leaf again when hidden).
 
-Masses are known for bricks that were read (the histograms are taken where the working set takes
-the loader's bricks): a node's ratio once it and its children were read, which a split guarantees.
-Without them (:meth:`Cut.record_bricks` never called) only the hollow rule acts.
+Masses are known for bricks that were read (the loader's thread makes their histograms,
+:meth:`Cut.histograms_of`; the working set files them, :meth:`Cut.record_bricks`): a node's ratio
+once it and its children were read, which a split guarantees. A lossy node whose children were
+never read is not found: only a hollow or lossy ancestor, or the level of detail, splits it
+first. Without histograms only the hollow rule acts.
 """
 
 from __future__ import annotations

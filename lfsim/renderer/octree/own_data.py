@@ -14,7 +14,8 @@ stored as such (no store format change):
   fall in each occupancy bin. With it, the *visible mass* of a node under a transfer function is
   the level-0 volume its visible voxels stand for, ``Σ_{b ∈ mask} count_b · 8^L``; a 2× average
   of a thick object keeps it (a boundary moves by at most a voxel), of a thin one loses it.
-  Computed where the working set takes the loader's bricks, which it reads anyway.
+  Computed in the loader's thread from the bricks it reads anyway (:class:`.loader.BrickLoader`
+  ``summarise``).
 """
 
 from __future__ import annotations

@@ -205,3 +205,17 @@ def test_unreadable_root_is_an_error_and_leaves_no_loader_thread(m, neghip_store
     with pytest.raises(LfsimError, match=f"level {top} brick"):
         WorkingSet(store, geo, m, WorkingSetSettings(on_missing_brick="parent"))
     assert sum(t.name == "lfsim-brick-loader" for t in threading.enumerate()) == before
+
+
+def test_summaries_come_with_their_bricks(neghip_store):
+    """``summarise`` runs on each batch in the loader's thread; take_summarised hands each brick's
+    row out with it (here the brick's code sum, against the brick itself)."""
+    idx = np.argwhere(neghip_store.index[0].flags == 4)[:20]
+    keys = pack_keys(0, *idx.T)
+    with BrickLoader(neghip_store, batch=7,
+                     summarise=lambda k, b: b.reshape(len(k), -1).sum(axis=1)) as loader:
+        loader.request(keys, np.arange(len(keys), dtype=float))
+        assert loader.wait(10.0, ready=len(keys))
+        got, bricks, rows = loader.take_summarised(100)
+    assert sorted(got.tolist()) == sorted(keys.tolist())
+    assert rows == [int(b.astype(np.int64).sum()) for b in bricks]
