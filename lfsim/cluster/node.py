@@ -36,23 +36,20 @@ def _open(setup, rank: int):
         return None, Hello(rank, socket.gethostname(), os.getpid(), path, None, one_line(e))
 
 
-def view_work(lf) -> np.ndarray:
-    """Samples + leaf visits of each of ``lf.views`` summed over every renderer frame of this
-    displayed frame (a converging node renders several: each traces all its views), shape
-    ``(n_views,)``. The dynamic strategy's per-view cost: it depends on the view and the pose
-    only, not on which node renders it or how busy that node's cores are (see NodeStats)."""
-    n = len(lf.views)
-    total = np.zeros(n, dtype=np.float64)
-    for f in lf.frames:
-        total += (np.asarray(f.output.samples, np.int64).reshape(n, -1).sum(1)
-                  + np.asarray(f.output.leaves, np.int64).reshape(n, -1).sum(1))
-    return total
+def total_work(lf) -> float:
+    """Samples + leaf visits over every view and every renderer frame of this displayed frame
+    (a converging node renders several, each tracing all its views): the node's work."""
+    return float(sum(np.asarray(f.output.samples, np.int64).sum()
+                     + np.asarray(f.output.leaves, np.int64).sum() for f in lf.frames))
 
 
 def _stats(rank: int, state: FrameState, lf, busy_ms: float, cpu_ms: float) -> NodeStats:
     frames = lf.frames
     last = frames[-1].stats
-    work = view_work(lf)
+    # one trace of each view (the last renderer frame's): the dynamic strategy's per-view cost,
+    # a property of the view and the pose; how many renderer frames the node needed (its cut
+    # refining) belongs to the node, and shows in its time (lfsim.cluster.planner)
+    work = np.array([v["samples"] + v["leaves"] for v in lf.per_view], dtype=np.float64)
     share = work / work.sum() if work.sum() > 0 else np.full(len(work), 1.0 / len(work))
     return NodeStats(rank=rank, frame=state.frame, views=list(lf.views),
                      bricks=int(last.working_set_bricks),
@@ -63,7 +60,7 @@ def _stats(rank: int, state: FrameState, lf, busy_ms: float, cpu_ms: float) -> N
                      busy_ms=round(busy_ms, 3), cpu_ms=round(cpu_ms, 3),
                      renderer_frames=len(frames),
                      view_cost_ms=[round(float(busy_ms * s), 4) for s in share],
-                     view_work=[int(w) for w in work], work=float(work.sum()))
+                     view_work=[int(w) for w in work], work=total_work(lf))
 
 
 def _inject_fault(rank: int, frame: int) -> None:

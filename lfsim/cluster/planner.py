@@ -3,36 +3,44 @@ the next frame's assignment. Pure (no MPI): :func:`lfsim.cluster.run.sequence` d
 
 The dynamic strategy models ``node time = speed × Σ view costs``:
 
-* per-view cost (:func:`view_costs`): samples + leaf visits of each view over the frame's
-  renderer frames (+ one per pixel), counted by the kernel per lane. A node traces all its
-  views in one launch, so no per-view *time* exists; the counts are its time proxy, and they
-  belong to the view and the pose, not to the node, so they move with a view to its new node.
+* per-view cost (:func:`view_costs`): samples + leaf visits of each view in one trace (the
+  node's last renderer frame; + one per pixel), counted by the kernel per lane. A node traces
+  all its views in one launch, so no per-view *time* exists; the counts are its time proxy, and
+  they belong to the view and the pose, not to the node, so they move with a view to its new
+  node.
 * per-node speed (:func:`node_speeds`): the node's measured time (``busy``: wall, what the
   frame waits for; ``cpu``: its process's CPU time, the node's load where ranks share cores and
   wall time is the scheduler's; ``work``: none, all nodes alike) over its summed cost. It folds
   in what the counts miss: cut updates and brick loads, a converging node's extra renderer
-  frames, a slower or busier host. At a fixed assignment the prediction ``speed × cost`` *is*
-  the measured time, so a re-plan that no longer moves anything has balanced the measured time
-  itself, not a model of it.
+  frames (a cut refining over several frames reads as a node slow for a frame, which the
+  hysteresis below filters, not as views grown costly), a slower or busier host. At a fixed
+  assignment the prediction ``speed × cost`` *is* the measured time, so a re-plan that no
+  longer moves anything has balanced the measured time itself, not a model of it.
 
-Both are exponential moving averages over frames, weight ``smoothing`` (costs: they move with
-the model) and ``speed_smoothing`` (speeds: a node's speed is a property of the node, and on this
-shared CPU one node frame's time varies by ≈ 17 % (residual of busy time against work, 2 ranks)
-while its speed does not), so one noisy frame does not move views; speeds start from the pooled speed of all nodes (the
-prior that nodes are alike) and move to a node's own as its frames accumulate. A node's first frame (kernels compiled, its cut built from the
-root) and a frame in which its views changed do not update its speed: that time holds one-off
-costs which would read as a slow node and send the views straight back.
+Both are exponential moving averages over frames, weight ``smoothing`` for costs (they move with
+the model) and ``speed_smoothing`` for speeds (a property of the node: on this shared CPU one
+node frame's time scatters by ≈ 17 % around a fit to its work, its speed does not), so one
+noisy frame does not move views. Speeds start from the pooled speed of all nodes (the prior that
+nodes are alike) and move to a node's own as its frames accumulate. A node's first frame
+(kernels compiled, its cut built from the root) and a frame in which its views changed do not
+update its speed: that time holds one-off costs which would read as a slow node and send the
+views straight back.
 
 Moving views has a price, measured here: the frame after a move takes longer than predicted (new
 rays; on LLVM a kernel compiled for a ray count that node has not rendered before, ≈ 0.2–0.3 s
 CPU for the 1,700-op ray-marching kernel, reloaded from Dr.Jit's disk cache in milliseconds once
 built; the node's culled cut refining for what it had not seen). A re-plan is adopted only if
-(:meth:`Planner.next`) its predicted max/avg is lower by more than ``gain`` (noise) *and* the time
+(:meth:`Planner.next`) its predicted max/avg is lower by more than the hysteresis *and* the time
 it saves per frame, over ``payback`` frames, exceeds the last measured price of a move (none
 measured yet: one frame's time, the order of new rays and a cut refining; the first move made
-teaches the real price). Costs lag the rotating model by a
-frame: a cost that jumps within a frame (a node's cut refining a level over several renderer
-frames) cannot be foreseen.
+teaches the real price). Costs lag the rotating model by a frame.
+
+The hysteresis is ``gain`` or, if larger, what the measured noise allows: each frame's relative
+residual ``r_j = t_j / (speed_j cost_j) − 1`` of the nodes that kept their views gives the noise
+``σ`` (an EMA of ``r²``, weight ``speed_smoothing``); an EMA of weight ``b`` keeps
+``σ √(b / (2 − b))`` of it in the speed estimate, so a predicted drop of max/avg below ``z`` times
+that (``z = 2``) is not told apart from noise. On this shared CPU ``σ`` ≈ 0.15–0.2, which puts
+the hysteresis near 0.15: identical nodes are left alone, a node twice as slow is not.
 """
 
 from __future__ import annotations
@@ -43,6 +51,7 @@ from ..errors import LfsimError
 from . import assign
 
 TIME_SOURCES = ("busy", "cpu", "work")
+NOISE_Z = 2.0           # how many standard errors of the speed estimate a predicted gain must beat
 
 
 def view_costs(stats, n_views: int, pixels: int) -> np.ndarray:
@@ -93,6 +102,7 @@ class Planner:
         self.seen = 0                               # frames observed
         self.price = 0.0                            # price of a move (time units; see observe)
         self.price_measured = False
+        self.noise2 = 0.0                           # EMA of the squared relative residual
         self.assignment = assign.plan(strategy, self.n_views, self.n_nodes)
         self.changed = [False] * self.n_nodes       # which nodes' views changed in `next`
         self.moved = 0                              # views that changed node in `next`
@@ -100,12 +110,18 @@ class Planner:
     def _speeds(self) -> np.ndarray:
         return np.ones(self.n_nodes) if self.speeds is None else self.speeds
 
+    @property
+    def hysteresis(self) -> float:
+        """The smallest predicted drop of max/avg that moves views: ``gain`` or the noise's."""
+        b = self.speed_smoothing
+        return max(self.gain, NOISE_Z * float(np.sqrt(self.noise2 * b / (2 - b))))
+
     def next(self) -> assign.Assignment:
         """This frame's assignment (re-planned from what :meth:`observe` saw so far)."""
         before = self.assignment
         if self.strategy == "dynamic" and self.costs is not None:
             speeds = self._speeds()
-            proposal = assign.rebalance(before, self.costs, speeds, gain=self.gain)
+            proposal = assign.rebalance(before, self.costs, speeds, gain=self.hysteresis)
             saving = (assign.node_loads(before, self.costs, speeds).max()
                       - assign.node_loads(proposal, self.costs, speeds).max())
             if self.payback is None or saving * self.payback >= self.price:
@@ -134,5 +150,9 @@ class Planner:
             self.speeds = np.full(self.n_nodes, float((v * w).sum() / max(w.sum(), 1.0)))
         elif self.seen > 1:
             b = self.speed_smoothing
+            kept = ~np.asarray(self.changed)
+            if kept.any() and self.time != "work":
+                r = t[kept] / np.maximum(self.speeds[kept] * w[kept], 1e-12) - 1.0
+                self.noise2 = b * float(np.mean(r * r)) + (1 - b) * self.noise2
             self.speeds = np.where(self.changed, self.speeds, b * v + (1 - b) * self.speeds)
         self.seen += 1

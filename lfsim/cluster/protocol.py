@@ -64,9 +64,10 @@ class NodeStats:
     process (all its threads) over the same span (``time.process_time``): what the node computed,
     whoever else shared its cores, so the node's load where ranks oversubscribe the cores and wall
     time is the scheduler's; idle_ms : the front's frame time minus busy_ms (waiting at the frame
-    barrier; filled by the front). view_work : samples + leaf visits of each view over all
-    renderer frames of this frame (:func:`.node.view_work`), work their sum; view_cost_ms :
-    busy_ms split over the views by their share of it. The dynamic strategy's inputs are
+    barrier; filled by the front). view_work : samples + leaf visits of each view in one trace
+    (the last renderer frame); work : samples + leaf visits over all views and all renderer
+    frames of this frame (:func:`.node.total_work`); view_cost_ms : busy_ms split over the
+    views by their share of view_work. The dynamic strategy's inputs are
     view_work (per view, independent of the node) and busy_ms or cpu_ms (per node: its speed,
     :func:`lfsim.cluster.run.sequence`)."""
 

@@ -153,3 +153,19 @@ def test_a_move_must_pay_back_its_measured_price(payback, moves):
         a = p.next()
         p.observe(_frame(a, skew, np.ones(4)))
     assert (p.assignment != first) is moves
+
+
+@pytest.mark.parametrize("speed,moves", [([1.0, 1.0, 1.0, 1.0], False),
+                                         ([1.0, 1.0, 2.0, 1.0], True)])
+def test_node_time_noise_raises_the_hysteresis_but_a_slow_node_still_moves(speed, moves):
+    """Node times ×(1 + 0.15 N(0, 1)) per frame (this shared CPU's scale): identical nodes keep
+    their blocks; a node twice as slow sheds views until max/avg ≤ 1.10 (noise-free truth)."""
+    rng = np.random.default_rng(0)
+    speed = np.array(speed)
+    work = np.full(72, 500.0)
+    p = Planner("dynamic", 72, 4, pixels=PIXELS, time="busy")
+    for _ in range(40):
+        p.observe(_frame(p.next(), work, speed * (1 + 0.15 * rng.standard_normal(4))))
+    assert p.hysteresis > 0.1                            # the noise was measured
+    assert (p.assignment != assign.block(72, 4)) is moves
+    assert assign.imbalance(assign.node_loads(p.assignment, work + PIXELS, speed)) <= 1.10
