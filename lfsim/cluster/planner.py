@@ -82,9 +82,9 @@ class Planner:
 
     pixels : pixels per view (the cost floor). time : one of :data:`TIME_SOURCES`.
     smoothing, speed_smoothing : EMA weights of the newest frame for costs and speeds, in
-    (0, 1]. gain : the smallest predicted drop of
-    max/avg worth a move (hysteresis against noise). payback : frames within which a move must
-    save its measured price (``None``: moves are free)."""
+    (0, 1]. gain : the least hysteresis, a predicted drop of max/avg (:attr:`hysteresis`).
+    payback : frames within which a move must save its measured price (``None``: moves are
+    free)."""
 
     def __init__(self, strategy: str, n_views: int, n_nodes: int, *, pixels: int = 0,
                  time: str = "busy", smoothing: float = 0.5, speed_smoothing: float = 0.3,
@@ -94,10 +94,9 @@ class Planner:
         for name, w in (("smoothing", smoothing), ("speed_smoothing", speed_smoothing)):
             if not 0 < w <= 1:
                 raise LfsimError(f"{name} {w:g} must be in (0, 1]")
-        self.speed_smoothing = speed_smoothing
         self.strategy, self.n_views, self.n_nodes = strategy, int(n_views), int(n_nodes)
-        self.pixels, self.time, self.smoothing, self.gain = int(pixels), time, smoothing, gain
-        self.payback = payback
+        self.pixels, self.time, self.gain, self.payback = int(pixels), time, gain, payback
+        self.smoothing, self.speed_smoothing = smoothing, speed_smoothing
         self.costs = self.speeds = None
         self.seen = 0                               # frames observed
         self.price = 0.0                            # price of a move (time units; see observe)
