@@ -171,6 +171,7 @@ class RayState:
     codes: Any = None      # (leaf, parent) BrickCodes of the current leaf, read at its entry
     direction: Any = None  # Array3f world direction for the next step (refraction only)
     n_prev: Any = None     # Float refraction index of the last segment, 0 before it (refraction only)
+    tf_prev: Any = None    # the colour table read at s_prev (PreintegratedTF.segment_from)
 
 
 class _Integrator:
@@ -208,8 +209,10 @@ class _Integrator:
                            false_fn=lambda c: c, label="leaf_codes")
         bricks = self.sampler.bricks_in(codes, leaf.level, leaf.lo, leaf.size, lod)
         s_cur = self.sampler.value(*bricks, ray.at(t_next))
-        c_alpha, alpha, importance, refraction = self.tf.segment(state.s_prev, s_cur,
-                                                                 d * ray.metres * k.model_per_metre)
+        # the colour table at s_prev was read by the last step (carried, bit-identical to reading
+        # it again): each sample reads the pre-integration tables once
+        (c_alpha, alpha, importance, refraction), tf_cur = self.tf.segment_from(
+            state.s_prev, state.tf_prev, s_cur, d * ray.metres * k.model_per_metre)
         mid = ray.at(t_next - 0.5 * d)
         if self.levels:                       # both levels' gradients for multilevel shading
             fine, coarse = self.sampler.level_gradients(bricks[0], bricks[1], leaf.node, live, mid)
@@ -263,7 +266,8 @@ class _Integrator:
                         s_prev=dr.select(live, s_cur, state.s_prev), composite=composite,
                         enhancers=enh, contributed=contributed & ~leaving,
                         samples=dr.select(live, state.samples + 1, state.samples),
-                        codes=codes, direction=direction, n_prev=n_prev)
+                        codes=codes, direction=direction, n_prev=n_prev,
+                        tf_prev=tuple(dr.select(live, c, p) for c, p in zip(tf_cur, state.tf_prev)))
 
 
 def _next_on_grid(t0, t, dt, t_out):
@@ -428,7 +432,8 @@ def _frame(settings: RenderSettings, compositor, enhancers, tool_params, rays: R
                      contributed=dr.zeros(m.Bool, n), samples=dr.zeros(m.UInt32, n),
                      codes=sampler.leaf_codes(dr.zeros(m.UInt32, n), m.Bool(False)),
                      direction=m.Array3f(ray.world_direction) if k.refraction else None,
-                     n_prev=dr.zeros(m.Float, n) if k.refraction else None)
+                     n_prev=dr.zeros(m.Float, n) if k.refraction else None,
+                     tf_prev=tuple(tf.colour_lookup(dr.zeros(m.Float, n))))
     state, leaves = walker.walk(ray, integrator, state)
     rgba = chain.ray_end(compositor.finish(state.composite, k.background), state.enhancers)
     samples = state.samples

@@ -229,11 +229,26 @@ class PreintegratedTF:
         (c_alpha, alpha, importance, refraction) : ``Array3f`` premultiplied colour ``c_i α_i``,
             ``Float`` opacity ``α_i``, segment-averaged importance ``i_i`` and refraction index.
         """
+        return self.segment_from(s_prev, None, s_cur, d)[0]
+
+    def colour_lookup(self, s):
+        """The colour–extinction table read at scalar ``s``, what :meth:`segment_from` carries
+        from one segment's end to the next one's start."""
+        m = module_of(self._float)
+        return self._lookup(m, self._locate(m, self.normalise(m.Float(s))), ("kt",))[0]
+
+    def segment_from(self, s_prev, prev, s_cur, d):
+        """:meth:`segment` with the colour table at ``s_prev`` already read (``prev``, from the
+        last call's second result or :meth:`colour_lookup`; None: read it here). Returns
+        ``(segment's result, the colour table at s_cur)``: a ray marcher carries the latter, so
+        each sample reads the 12 colour-table words once instead of twice (the other tables are
+        read only where the kernel uses them)."""
         import drjit as dr
         m = module_of(self._float)
         la = self._locate(m, self.normalise(m.Float(s_prev)))     # (node j, in-cell t, outside)
         lb = self._locate(m, self.normalise(m.Float(s_cur)))
-        a, b = self._lookup(m, la), self._lookup(m, lb)
+        a, b = self._lookup(m, la, ("importance", "refraction")), self._lookup(m, lb)
+        a = [self._lookup(m, la, ("kt",))[0] if prev is None else prev, *a]
 
         # ---- segment averages: (F(u1) − F(u0)) / Δu, or f(u1) for |Δu| ≤ ε --------------------
         # Δu is rebuilt from the same pieces F was: a Δu from the rounded u's would be up to
@@ -255,7 +270,7 @@ class PreintegratedTF:
                                        -0.5), 1.0),
                       (1.0 - dr.exp(-xs)) / xs)
         c_alpha = dr.maximum(m.Array3f(kt.x, kt.y, kt.z), 0.0) * (d * g)
-        return c_alpha, x * g, imp, ior
+        return (c_alpha, x * g, imp, ior), b[0]
 
     def _locate(self, m, u):
         """``(j, t, u − clamp(u))``: node at or below the clamped ``u``, in-cell fraction, and how
@@ -267,15 +282,15 @@ class PreintegratedTF:
         j = m.UInt32(dr.minimum(dr.floor(x), float(n - 2)))
         return j, x - m.Float(j), u - uc
 
-    def _lookup(self, m, loc):
-        """Per table: ``(f(u), F(u_j), ∫_{u_j}^{clamp(u)} f)`` (f64, f32, f32)."""
+    def _lookup(self, m, loc, tables=("kt", "importance", "refraction")):
+        """Per table of ``tables``: ``(f(u), F(u_j), ∫_{u_j}^{clamp(u)} f)`` (f32, f64, f32)."""
         import drjit as dr
         j, t, _ = loc
         width = t * (1.0 / (self.resolution - 1))
         out = []
-        for kind, kind64, f, F in ((m.Array4f, m.Array4f64, self.kt, self.kt_integral),
-                                   (m.Float, m.Float64, self.importance, self.importance_integral),
-                                   (m.Float, m.Float64, self.refraction, self.refraction_integral)):
+        for name in tables:
+            kind, kind64 = (m.Array4f, m.Array4f64) if name == "kt" else (m.Float, m.Float64)
+            f, F = getattr(self, name), getattr(self, name + "_integral")
             f0, f1 = dr.gather(kind, f, j), dr.gather(kind, f, j + 1)
             fu = dr.fma(t, f1 - f0, f0)
             out.append((fu, dr.gather(kind64, F, j), width * 0.5 * (f0 + fu)))

@@ -237,3 +237,18 @@ def test_tables_are_uploaded_from_64_byte_aligned_memory():
             out = aligned(src, dtype)
             assert out.ctypes.data % 64 == 0 and out.dtype == dtype
             np.testing.assert_array_equal(out, src.astype(dtype))
+
+
+def test_carried_colour_lookup_equals_reading_the_table_again(m):
+    """segment_from with the last segment's end lookup gives bit for bit what segment gives from
+    the scalars alone, along a chain of segments (out-of-range and equal scalars included)."""
+    ptf = PreintegratedTF.bind(TransferFunction.preset("moderately_opaque"), value_range=(0, 255))
+    rng = np.random.default_rng(8)
+    chain = np.concatenate([rng.uniform(-30, 285, 40), [7.0, 7.0, 300.0, -5.0]])
+    prev = ptf.colour_lookup(m.Float(chain[0]))
+    d = m.Float(0.01)
+    for s0, s1 in zip(chain[:-1], chain[1:]):
+        fresh = ptf.segment(m.Float(s0), m.Float(s1), d)
+        carried, prev = ptf.segment_from(m.Float(s0), prev, m.Float(s1), d)
+        for a, b in zip(fresh[:2], carried[:2]):
+            np.testing.assert_array_equal(np.array(a), np.array(b))
