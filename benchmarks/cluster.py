@@ -135,7 +135,7 @@ def _job(spec: dict, ranks: int, tmp: Path, name: str | None = None,
     except subprocess.TimeoutExpired:
         os.killpg(p.pid, signal.SIGKILL)                    # mpiexec and every rank it started
         p.wait()
-        raise SystemExit(f"{name} x{ranks}: no result within {JOB_TIMEOUT_S} s (killed)")
+        raise SystemExit(f"{name} x{ranks}: no result within {JOB_TIMEOUT_S} s (killed)") from None
     print(f"  {name} x{ranks}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     records = json.loads(out.read_text())
     if spec.get("trace"):

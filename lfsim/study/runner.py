@@ -347,6 +347,9 @@ def _check_client_args(scheduler, workers) -> None:
                          "process)")
 
 
+_LOCALHOST = "127.0.0.1"    # the local scheduler, its workers and its dashboard serve this machine only
+
+
 def _client(scheduler, workers, backend_name):
     """A Dask client: to ``scheduler``, or to a new LocalCluster of ``workers`` processes."""
     from distributed import Client, LocalCluster
@@ -359,13 +362,14 @@ def _client(scheduler, workers, backend_name):
     n = workers if workers is not None else (1 if backend_name == "cuda" else os.cpu_count() or 1)
     if n == 0:              # in-process: tests and debugging (kernels compiled once, here)
         cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                               dashboard_address=":0", silence_logs=logging.CRITICAL)
+                               dashboard_address=f"{_LOCALHOST}:0", silence_logs=logging.CRITICAL)
         return Client(cluster), cluster
     # the workers are fresh processes: same backend as here, the cores shared between them
     os.environ["LFSIM_BACKEND"] = backend_name
     os.environ["LFSIM_STUDY_THREADS"] = str(max(1, (os.cpu_count() or 1) // n))
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.CRITICAL)
+                           host=_LOCALHOST, dashboard_address=f"{_LOCALHOST}:0",
+                           silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 

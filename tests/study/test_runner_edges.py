@@ -120,3 +120,19 @@ def test_sweep_with_per_config_and_per_observer_outputs_only(hydrogen_store, tmp
     np.testing.assert_allclose(ds["mean_config"], eye.mean(("observer", "eye")), rtol=1e-6)
     assert not np.allclose(ds["mean_config"].sel(observer_h=0.0),
                            ds["mean_config"].sel(observer_h=1.0))
+
+
+def test_a_local_cluster_serves_this_machine_only(monkeypatch):
+    """Servers bind to localhost by default: the scheduler, its worker and the dashboard."""
+    from lfsim.study.runner import _client
+
+    for name in ("LFSIM_BACKEND", "LFSIM_STUDY_THREADS"):     # _client sets them for its workers
+        monkeypatch.setenv(name, "llvm" if name == "LFSIM_BACKEND" else "1")
+    client, cluster = _client(None, 1, "llvm")
+    try:
+        assert client.scheduler.address.startswith("tcp://127.0.0.1:")
+        assert all(w.startswith("tcp://127.0.0.1:") for w in client.scheduler_info()["workers"])
+        assert "127.0.0.1" in (client.dashboard_link or "http://127.0.0.1")
+    finally:
+        client.close()
+        cluster.close()

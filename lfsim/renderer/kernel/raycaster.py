@@ -467,7 +467,7 @@ def _tile_order(m, width: int, rows: int):
     tile, within = lane // (tx * ty), lane % (tx * ty)
     x = tile % across * tx + within % tx
     y = tile // across * ty + within // tx
-    inside = (x < width) & (y < rows)
+    inside = (x < width) & (y < dr.opaque(m.UInt32, rows))   # a new row count: no new kernel
     return dr.select(inside, y * width + x, 0), inside
 
 

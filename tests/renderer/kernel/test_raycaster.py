@@ -310,6 +310,17 @@ def test_frozen_frames_follow_every_change(m, neghip_store):
     assert frozen._frozen.n_recordings < len(steps)
 
 
+def _kernels(render) -> set:
+    """Hashes of the ray-marching kernels ``render()`` launched (Dr.Jit's kernel history; a hash
+    not seen before is a kernel that had to be compiled, whatever the caches hold)."""
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history_clear()
+        out = render()
+        dr.eval(out.rgba)
+        history = dr.kernel_history([dr.KernelType.JIT])
+    return {h["hash"] for h in history if h.get("operation_count", 0) > 200}
+
+
 def _rotated(shape, degrees: float, shift=(0.0, 0.0, 0.0)) -> VolumeGeometry:
     """The centred geometry turned about y by ``degrees`` and moved by ``shift`` (metres)."""
     g = VolumeGeometry.centred(shape)
@@ -334,13 +345,15 @@ def test_a_moving_model_replays_one_recording_with_its_new_placement(m, neghip_s
     images = []
     for k, (degrees, shift) in enumerate(poses):
         geometry = _rotated(store.layout.shape, degrees, shift)     # a new object every frame
-        if k == 2:
-            dr.kernel_history_clear()
-        a = frozen.render(cam.rays(m), cut.index, cut.atlas, tf, geometry)
-        if k >= 2:                      # the replay compiled nothing (the traced one below does)
-            compiled = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT
-                        and h.get("cache_hit") is False and h.get("operation_count", 0) > 200]
-            assert compiled == [], f"pose {k} compiled a kernel"
+        rays = cam.rays(m)
+        dr.eval(rays.origin, rays.direction)
+        outputs = []
+        kernels = _kernels(lambda: outputs.append(
+            frozen.render(rays, cut.index, cut.atlas, tf, geometry)) or outputs[-1])
+        if k == 0:
+            first = kernels
+        assert first and kernels <= first, f"pose {k} launched a new kernel"
+        a = outputs[-1]
         b = traced.render(cam.rays(m), cut.index, cut.atlas, tf, geometry)
         np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=f"pose {k}")
         np.testing.assert_array_equal(np.asarray(a.visibility), np.asarray(b.visibility))
@@ -369,14 +382,16 @@ def test_a_moving_tool_replays_one_recording_with_its_new_pose(m, neghip_store):
     for k, (centre, radius) in enumerate(poses):
         for c in (frozen, traced):
             c.set_enhancers([Probe(centre=centre, radius=radius, gradient_max=50.0)])
-        if k == 1:
-            dr.kernel_history_clear()
-        a = frozen.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(
-            store.layout.shape))
-        if k >= 1:
-            compiled = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT
-                        and h.get("cache_hit") is False and h.get("operation_count", 0) > 200]
-            assert compiled == [], f"pose {k} compiled a kernel"
+        rays = cam.rays(m)
+        dr.eval(rays.origin, rays.direction)
+        outputs = []
+        kernels = _kernels(lambda: outputs.append(frozen.render(
+            rays, cut.index, cut.atlas, tf, VolumeGeometry.centred(store.layout.shape)))
+            or outputs[-1])
+        if k == 0:
+            first = kernels
+        assert first and kernels <= first, f"pose {k} launched a new kernel"
+        a = outputs[-1]
         b = traced.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(
             store.layout.shape))
         np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=f"pose {k}")
@@ -386,6 +401,23 @@ def test_a_moving_tool_replays_one_recording_with_its_new_pose(m, neghip_store):
     frozen.set_enhancers([ClipPlane(point=(0, 0, 0.05))])
     frozen.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(store.layout.shape))
     assert frozen._frozen.n_recordings == 2
+
+
+def test_a_new_number_of_image_rows_records_but_compiles_nothing(m, neghip_store):
+    """More rows of the same width (a cluster node given more views: their images stack) is a
+    new recording (sizes are part of its key) but the same kernel: no compilation."""
+    store = neghip_store
+    cut = load_cut(store, full_cut_keys(store.layout, 1), m)
+    tf = bind(store, "moderately_opaque")
+    caster, geometry = RayCaster(), VolumeGeometry.centred(store.layout.shape)
+    for k, rows in enumerate((H, 2 * H, 3 * H + 4)):
+        cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=rows, fov_y_deg=35.0)
+        rays = cam.rays(m)
+        dr.eval(rays.origin, rays.direction)
+        kernels = _kernels(lambda: caster.render(rays, cut.index, cut.atlas, tf, geometry))
+        first = kernels if k == 0 else first
+        assert first and kernels == first, f"{rows} rows launched another kernel"
+    assert caster._frozen.n_recordings == 3
 
 
 def test_a_geometry_moved_in_place_is_seen_by_the_replay(m, neghip_store):
