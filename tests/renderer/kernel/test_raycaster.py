@@ -310,15 +310,17 @@ def test_frozen_frames_follow_every_change(m, neghip_store):
     assert frozen._frozen.n_recordings < len(steps)
 
 
-def _kernels(render) -> set:
-    """Hashes of the ray-marching kernels ``render()`` launched (Dr.Jit's kernel history; a hash
-    not seen before is a kernel that had to be compiled, whatever the caches hold)."""
+def _kernels(caster, *args):
+    """``(hashes of the ray-marching kernels launched, output)`` of ``caster.render(*args)``
+    (Dr.Jit's kernel history; a hash not seen before is a kernel that had to be compiled,
+    whatever the caches hold). The rays are evaluated first: their kernel is not the caster's."""
+    dr.eval(args[0].origin, args[0].direction)
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         dr.kernel_history_clear()
-        out = render()
+        out = caster.render(*args)
         dr.eval(out.rgba)
         history = dr.kernel_history([dr.KernelType.JIT])
-    return {h["hash"] for h in history if h.get("operation_count", 0) > 200}
+    return {h["hash"] for h in history if h.get("operation_count", 0) > 200}, out
 
 
 def _rotated(shape, degrees: float, shift=(0.0, 0.0, 0.0)) -> VolumeGeometry:
@@ -342,18 +344,12 @@ def test_a_moving_model_replays_one_recording_with_its_new_placement(m, neghip_s
     cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_y_deg=35.0)
     poses = [(0.0, (0, 0, 0)), (0.0, (0, 0, 0)), (25.0, (0, 0, 0)), (70.0, (0.08, -0.05, 0.0)),
              (160.0, (0.0, 0.02, -0.1))]
-    images = []
+    images, first = [], set()
     for k, (degrees, shift) in enumerate(poses):
         geometry = _rotated(store.layout.shape, degrees, shift)     # a new object every frame
-        rays = cam.rays(m)
-        dr.eval(rays.origin, rays.direction)
-        outputs = []
-        kernels = _kernels(lambda: outputs.append(
-            frozen.render(rays, cut.index, cut.atlas, tf, geometry)) or outputs[-1])
-        if k == 0:
-            first = kernels
+        kernels, a = _kernels(frozen, cam.rays(m), cut.index, cut.atlas, tf, geometry)
+        first = first or kernels                        # the first frame's kernels
         assert first and kernels <= first, f"pose {k} launched a new kernel"
-        a = outputs[-1]
         b = traced.render(cam.rays(m), cut.index, cut.atlas, tf, geometry)
         np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=f"pose {k}")
         np.testing.assert_array_equal(np.asarray(a.visibility), np.asarray(b.visibility))
@@ -378,20 +374,14 @@ def test_a_moving_tool_replays_one_recording_with_its_new_pose(m, neghip_store):
     cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=H, fov_y_deg=35.0)
     poses = [((0.0, 0.0, 0.0), 0.2), ((0.1, 0.0, 0.05), 0.2), ((-0.1, 0.05, 0.1), 0.3),
              ((0.05, -0.1, 0.2), 0.15)]
-    images = []
+    images, first = [], set()
     for k, (centre, radius) in enumerate(poses):
         for c in (frozen, traced):
             c.set_enhancers([Probe(centre=centre, radius=radius, gradient_max=50.0)])
-        rays = cam.rays(m)
-        dr.eval(rays.origin, rays.direction)
-        outputs = []
-        kernels = _kernels(lambda: outputs.append(frozen.render(
-            rays, cut.index, cut.atlas, tf, VolumeGeometry.centred(store.layout.shape)))
-            or outputs[-1])
-        if k == 0:
-            first = kernels
+        kernels, a = _kernels(frozen, cam.rays(m), cut.index, cut.atlas, tf,
+                              VolumeGeometry.centred(store.layout.shape))
+        first = first or kernels                        # the first frame's kernels
         assert first and kernels <= first, f"pose {k} launched a new kernel"
-        a = outputs[-1]
         b = traced.render(cam.rays(m), cut.index, cut.atlas, tf, VolumeGeometry.centred(
             store.layout.shape))
         np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=f"pose {k}")
@@ -410,12 +400,11 @@ def test_a_new_number_of_image_rows_records_but_compiles_nothing(m, neghip_store
     cut = load_cut(store, full_cut_keys(store.layout, 1), m)
     tf = bind(store, "moderately_opaque")
     caster, geometry = RayCaster(), VolumeGeometry.centred(store.layout.shape)
-    for k, rows in enumerate((H, 2 * H, 3 * H + 4)):
+    first = set()
+    for rows in (H, 2 * H, 3 * H + 4):
         cam = PinholeCamera(position=(0.35, 0.45, 1.9), width=W, height=rows, fov_y_deg=35.0)
-        rays = cam.rays(m)
-        dr.eval(rays.origin, rays.direction)
-        kernels = _kernels(lambda: caster.render(rays, cut.index, cut.atlas, tf, geometry))
-        first = kernels if k == 0 else first
+        kernels, _ = _kernels(caster, cam.rays(m), cut.index, cut.atlas, tf, geometry)
+        first = first or kernels                        # the first frame's kernels
         assert first and kernels == first, f"{rows} rows launched another kernel"
     assert caster._frozen.n_recordings == 3
 
