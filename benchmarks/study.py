@@ -161,7 +161,9 @@ def _child(mode: str, toml: Path, out: Path) -> float:
                "--workers", mode.split("-")[1], "--no-progress", "--no-report"]
     elif mode.startswith("loop-"):      # N bare processes splitting the configurations, the
         n = int(mode.split("-")[1])     # cores shared as the runner shares them between workers
-        env = {**os.environ, "LFSIM_STUDY_THREADS": str(max(1, (os.cpu_count() or 1) // n))}
+        threads = str(max(1, (os.cpu_count() or 1) // n))     # as the runner gives its workers
+        env = {**os.environ, "LFSIM_STUDY_THREADS": threads, "OMP_NUM_THREADS": threads,
+               "MKL_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads}
         t0 = time.perf_counter()
         procs = [subprocess.Popen([sys.executable, __file__, "--child", "loop", "--toml",
                                    str(toml), "--part", f"{i}/{n}"], cwd=REPO, env=env,

@@ -365,11 +365,20 @@ def _client(scheduler, workers, backend_name):
                                dashboard_address=f"{_LOCALHOST}:0", silence_logs=logging.CRITICAL)
         return Client(cluster), cluster
     # the workers are fresh processes: same backend as here, the cores shared between them
+    import dask
+
+    threads = max(1, (os.cpu_count() or 1) // n)
     os.environ["LFSIM_BACKEND"] = backend_name
-    os.environ["LFSIM_STUDY_THREADS"] = str(max(1, (os.cpu_count() or 1) // n))
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           host=_LOCALHOST, dashboard_address=f"{_LOCALHOST}:0",
-                           silence_logs=logging.CRITICAL)
+    os.environ["LFSIM_STUDY_THREADS"] = str(threads)
+    # Dask starts workers with BLAS pinned to one thread and glibc told to return freed memory
+    # at once (MALLOC_TRIM_THRESHOLD_); the observer's NumPy work then ran 35 % and 10 % slower
+    # per task (1 worker, 2 cores). Give BLAS the worker's share of the cores, malloc its default.
+    spawn_env = {name: threads for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                                             "OPENBLAS_NUM_THREADS")}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": spawn_env}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host=_LOCALHOST, dashboard_address=f"{_LOCALHOST}:0",
+                               silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 

@@ -26,7 +26,6 @@ import numpy as np
 
 #: per worker process: (store, render settings, voxels_per_pixel) -> LightFieldRenderer
 _RENDERERS: dict = {}
-_KEEP_ALIVE: list = []
 _PREPARED: str | None = None          # the backend this process was set up for
 
 
@@ -127,10 +126,7 @@ def _renderer(spec, config: dict, display, tf):
     spacing = tuple(lf.store.manifest["source"]["spacing_xyz"])
     lf.set_display(display, resolution=r.resolution, lod=r.lod)
     placement = spec.placement_for(config, display, shape, spacing)
-    if placement != lf.placement:
-        # the ray caster keys its recorded kernels on id(geometry): keep the old geometry alive
-        # so that the new one cannot take its id and replay a recording of another placement
-        _KEEP_ALIVE.append(lf.renderer.geometry)
+    if placement != lf.placement:       # the placement is kernel input: nothing recompiles
         lf.set_placement(placement)
     lf.set_transfer_function(tf)
     return lf

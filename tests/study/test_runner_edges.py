@@ -12,6 +12,8 @@ the same run.
 
 from __future__ import annotations
 
+import os
+
 import sys
 import types
 
@@ -133,6 +135,12 @@ def test_a_local_cluster_serves_this_machine_only(monkeypatch):
         assert client.scheduler.address.startswith("tcp://127.0.0.1:")
         assert all(w.startswith("tcp://127.0.0.1:") for w in client.scheduler_info()["workers"])
         assert "127.0.0.1" in (client.dashboard_link or "http://127.0.0.1")
+        # the worker's BLAS gets its share of the cores (Dask's default pins it to 1), glibc
+        # keeps its default trim threshold
+        env = next(iter(client.run(lambda: {k: os.environ.get(k) for k in (
+            "OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")}).values()))
+        assert env == {"OPENBLAS_NUM_THREADS": str(max(1, os.cpu_count() or 1)),
+                       "MALLOC_TRIM_THRESHOLD_": None}
     finally:
         client.close()
         cluster.close()
