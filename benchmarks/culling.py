@@ -53,8 +53,7 @@ def breakdown(renderer, frame) -> dict:
     visibility of ``frame``, rendered with that cut."""
     import drjit as dr
 
-    from lfsim.renderer import PullUp
-    from lfsim.renderer.octree.visibility import CONTRIBUTED
+    from lfsim.renderer import CONTRIBUTED, PullUp
 
     cut = renderer.ws.cut
     needs, child = cut.needs, cut.child

@@ -47,9 +47,10 @@ def test_the_chosen_backend_and_its_arrays_agree(backend_name):
 
 
 def test_the_atlas_layout_follows_the_backend(backend_name):
-    """``make_atlas(kind='auto')``: hardware-filtered texture on CUDA, gathers on LLVM."""
-    from lfsim.renderer.octree.atlas import BrickAtlas, TextureAtlas, make_atlas
+    """``make_atlas(kind='auto')``: hardware-filtered texture on CUDA, gathers with stored
+    central differences on LLVM."""
+    from lfsim.renderer.octree.atlas import GradientAtlas, TextureAtlas, make_atlas
 
     m = backend.array_module()
-    want = TextureAtlas if backend.current() == "cuda" else BrickAtlas
+    want = TextureAtlas if backend.current() == "cuda" else GradientAtlas
     assert type(make_atlas(4, 6, m)) is want

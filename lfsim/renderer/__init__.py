@@ -20,8 +20,8 @@ Public names for scripts and the CLI: the camera (:class:`Camera`, the one inter
 :mod:`lfsim.camera`; :class:`PinholeCamera`, :func:`view_rotation`,
 :func:`oriented`), the cut's :class:`View`, :func:`full_cut` (the whole finest level in core, for
 benchmarks and references), :func:`render_reference` over a :class:`DenseVolume`,
-:class:`PullUp` (the visibility pull-up plan), :func:`unpack_keys` (octree keys),
-:func:`to_device` (NumPy → a flat Dr.Jit array) and :class:`BrickReadWarning`.
+:class:`PullUp` (the visibility pull-up plan), ``CONTRIBUTED`` and ``REACHED`` (visibility codes),
+:func:`unpack_keys` (octree keys), :func:`to_device` (NumPy → a flat Dr.Jit array) and :class:`BrickReadWarning`.
 """
 
 from ._device import to_device
@@ -45,12 +45,12 @@ from .rays import Footprint, Rays, VolumeGeometry
 from .reference import DenseVolume, render_reference
 from .renderer import Frame, VolumeRenderer
 from .tf.transfer_function import TransferFunction
-from .octree.visibility import PullUp
+from .octree.visibility import CONTRIBUTED, REACHED, PullUp
 from .octree.working_set import WorkingSet, WorkingSetSettings
 
-__all__ = ["BrickReadWarning", "Camera", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume",
+__all__ = ["BrickReadWarning", "CONTRIBUTED", "Camera", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume",
            "EPSILON", "Footprint", "Frame", "FrontToBack", "MImDA", "PinholeCamera", "PreintegratedTF",
-           "PreintegrationTables", "PullUp", "RayCaster", "Rays", "RenderOutput",
+           "PreintegrationTables", "PullUp", "REACHED", "RayCaster", "Rays", "RenderOutput",
            "RenderSettings", "TransferFunction", "View", "VolumeGeometry", "VolumeRenderer",
            "WorkingSet", "WorkingSetSettings", "full_cut", "oriented", "preintegrate",
            "render_reference", "segment_reference", "to_device", "unpack_keys", "view_rotation"]

@@ -62,10 +62,11 @@ tools = [ { type = "probe", centre = [0.1, 0, 0], radius = 0.15 } ]
 def test_quality_recovers_after_a_jump(write_seq, tmp_path, reconstruction):
     """The camera jumps at frame 8 and stays: PSNR to the converged render falls, then rises
     frame by frame as the loader catches up (and the quincunx buffer refills) without any frame
-    waiting for the disk."""
+    waiting for the disk. (Frames are not paced: 22 frames after the jump leave the loader time
+    however fast the kernel is.)"""
     spec = load_sequence(write_seq(f"""
 fps = 20
-duration = 1.0
+duration = 1.5
 psnr_every = 1
 reconstruction = "{reconstruction}"
 [camera]
@@ -74,7 +75,7 @@ height = 36
 fov_deg = 35
 [working_set]
 voxels_per_pixel = 1.0
-cache_bytes = 16_000_000
+cache_bytes = 80_000_000          # 16 MB of 1-byte voxels on the 5-byte CPU gradient atlas
 [[keyframe]]
 time = 0.0
 camera = {{ position = [0.0, 0.0, 8.0] }}
