@@ -27,9 +27,9 @@ update its speed: that time holds one-off costs which would read as a slow node 
 views straight back.
 
 Moving views has a price, measured here: the frame after a move takes longer than predicted (new
-rays; on LLVM a kernel compiled for a ray count that node has not rendered before, ≈ 0.2–0.3 s
-CPU for the 1,700-op ray-marching kernel, reloaded from Dr.Jit's disk cache in milliseconds once
-built; the node's culled cut refining for what it had not seen). A re-plan is adopted only if
+rays and a new recording of the frozen kernel for a ray count that node has not rendered before —
+no compilation since the tile order's row count became an opaque input, where it once cost
+0.2–0.3 s CPU; the node's culled cut refining for what it had not seen). A re-plan is adopted only if
 (:meth:`Planner.next`) its predicted max/avg is lower by more than the hysteresis *and* the time
 it saves per frame, over ``payback`` frames, exceeds the last measured price of a move (none
 measured yet: one frame's time, the order of new rays and a cut refining; the first move made
