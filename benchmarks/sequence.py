@@ -126,8 +126,8 @@ def main() -> None:
     ap.add_argument("--rss-frames", type=int, default=1000, help="0: skip the RSS run")
     ap.add_argument("--cache-mb", type=float, default=600.0)
     ap.add_argument("--no-probe", action="store_true",
-                    help="leave the probe out (then only the camera moves on the desktop and the "
-                    "renderer replays its frozen kernel; a moving tool or model retraces it)")
+                    help="leave the probe out (then only the camera moves on the desktop; a "
+                    "moving probe or model replays the frozen kernel as well)")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
 

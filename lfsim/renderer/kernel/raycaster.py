@@ -20,8 +20,8 @@ zero-extinction data would. A segment's length is converted to the transfer func
 Nothing the user changes per frame is a kernel literal: camera, model placement, transfer
 function, index content, material, step, LOD bias and the termination threshold are data or
 opaque scalars. Kernels differ per traversal mode, multilevel on/off, shading on/off (no diffuse
-and no specular: no gradient lookups), footprint depth mode, brick/apron size, enhancer chain and
-compositor.
+and no specular: no gradient lookups), footprint depth mode, brick/apron size, the enhancer
+chain's structure (its numbers are data) and the compositor.
 
 Replay and lane order. The frame's kernel is traced once per configuration and then replayed by
 ``dr.freeze`` (:func:`_frame` reads nothing but its arguments; :func:`_recording_key` lists what
