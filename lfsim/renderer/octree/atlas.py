@@ -108,21 +108,9 @@ class BrickAtlas:
         return self.m.UInt32(slot) * (self.padded ** 3)
 
     def sample_at(self, where, p):
-        m, P = self.m, self.padded
-        q = p - 0.5
-        i0 = dr.clip(m.Array3i(dr.floor(q)), 0, P - 2)
-        f = dr.clip(q - m.Array3f(i0), 0.0, 1.0)
-        base = where + m.UInt32((i0.z * P + i0.y) * P + i0.x)
-        out = m.Float(0)
-        for dz in (0, 1):
-            wz = f.z if dz else 1.0 - f.z
-            for dy in (0, 1):
-                wy = f.y if dy else 1.0 - f.y
-                row = base + (dz * P + dy) * P
-                v0 = m.Float(dr.gather(m.UInt8, self.data, row))
-                v1 = m.Float(dr.gather(m.UInt8, self.data, row + 1))
-                out += wz * wy * dr.lerp(v0, v1, f.x)
-        return out
+        m = self.m
+        return _trilinear(m, self.padded, where, p, lo=0,
+                          read=lambda at: m.Float(dr.gather(m.UInt8, self.data, at)))
 
 
 class GradientAtlas(BrickAtlas):
@@ -181,25 +169,35 @@ class GradientAtlas(BrickAtlas):
     def gradient_at(self, where, q):
         """``(T(q + e_a) − T(q − e_a)) / 2`` per axis (Array3f, codes per padded-brick voxel) at
         padded-brick coordinates ``q`` of the brick at ``where``."""
-        m, P, mask = self.m, self.padded, (1 << self._BITS) - 1
-        c = q - 0.5
-        i = dr.clip(m.Array3i(dr.floor(c)), 1, P - 3)
-        f = dr.clip(c - m.Array3f(i), 0.0, 1.0)
-        base = where + m.UInt32((i.z * P + i.y) * P + i.x)
-        out = m.Array3f(0.0)
-        for dz in (0, 1):
-            wz = f.z if dz else 1.0 - f.z
-            for dy in (0, 1):
-                wy = f.y if dy else 1.0 - f.y
-                row = base + (dz * P + dy) * P
-                w0 = dr.gather(m.UInt32, self.grad, row)
-                w1 = dr.gather(m.UInt32, self.grad, row + 1)
-                d0 = m.Array3f(m.Float(w0 & mask), m.Float((w0 >> self._BITS) & mask),
-                               m.Float(w0 >> (2 * self._BITS)))
-                d1 = m.Array3f(m.Float(w1 & mask), m.Float((w1 >> self._BITS) & mask),
-                               m.Float(w1 >> (2 * self._BITS)))
-                out += (wz * wy) * dr.lerp(d0, d1, f.x)
-        return (out - float(self._BIAS)) * 0.5
+        m, bits = self.m, self._BITS
+        mask = (1 << bits) - 1
+
+        def read(at):
+            w = dr.gather(m.UInt32, self.grad, at)
+            return m.Array3f(m.Float(w & mask), m.Float((w >> bits) & mask),
+                             m.Float(w >> (2 * bits)))
+
+        # the cell one voxel inside the brick: its corners' differences are all stored
+        return (_trilinear(m, self.padded, where, q, lo=1, read=read) - float(self._BIAS)) * 0.5
+
+
+def _trilinear(m, P: int, where, p, *, lo: int, read):
+    """Trilinear filter at padded-brick coordinates ``p`` (voxel ``i``'s centre at ``i + 0.5``) of
+    the brick at storage offset ``where``, from ``read(storage index)`` per corner; the 2×2×2
+    cell is clamped to ``[lo, P − 1 − lo]`` per axis and the weights to [0, 1]."""
+    q = p - 0.5
+    i = dr.clip(m.Array3i(dr.floor(q)), lo, P - 2 - lo)
+    f = dr.clip(q - m.Array3f(i), 0.0, 1.0)
+    base = where + m.UInt32((i.z * P + i.y) * P + i.x)
+    out = None
+    for dz in (0, 1):
+        wz = f.z if dz else 1.0 - f.z
+        for dy in (0, 1):
+            wy = f.y if dy else 1.0 - f.y
+            row = base + (dz * P + dy) * P
+            term = (wz * wy) * dr.lerp(read(row), read(row + 1), f.x)
+            out = term if out is None else out + term
+    return out
 
 
 def _along(axis: int, start, stop) -> tuple:

@@ -26,14 +26,19 @@ def trilinear_reference(brick: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def neghip_bricks(real_volume, P: int) -> np.ndarray:
+    """Two real (P, P, P) bricks of neghip, (z, y, x)."""
+    vol = np.asarray(real_volume("neghip"))
+    return np.stack([vol[10:10 + P, 20:20 + P, 30:30 + P], vol[30:30 + P, 30:30 + P, 30:30 + P]])
+
+
 @pytest.mark.parametrize("cls", [BrickAtlas, GradientAtlas, TextureAtlas])
 def test_atlas_samples_its_bricks(backend_name, real_volume, cls, jit_debug):
     from lfsim import backend
 
     m = backend.array_module()
     P = 12
-    vol = np.asarray(real_volume("neghip"))
-    bricks = np.stack([vol[10:10 + P, 20:20 + P, 30:30 + P], vol[30:30 + P, 30:30 + P, 30:30 + P]])
+    bricks = neghip_bricks(real_volume, P)
     atlas = cls(9, P, m)
     atlas.upload([7, 3], bricks)
     rng = np.random.default_rng(4)
@@ -115,10 +120,10 @@ def test_gradient_atlas_gradient_is_the_central_difference_of_the_trilinear_filt
     """Filtering the stored differences (8 reads) gives the central difference of the trilinear
     filter at ±1 voxel (NumPy, on the brick), wherever the 2×2×2 cell lies one voxel inside."""
     from lfsim import backend
+
     m = backend.array_module()
     P = 12
-    vol = np.asarray(real_volume("neghip"))
-    bricks = np.stack([vol[10:10 + P, 20:20 + P, 30:30 + P], vol[30:30 + P, 30:30 + P, 30:30 + P]])
+    bricks = neghip_bricks(real_volume, P)
     atlas = GradientAtlas(9, P, m)
     atlas.upload([7, 3], bricks)
     np.testing.assert_array_equal(atlas.bricks([3, 7]), bricks[::-1])
