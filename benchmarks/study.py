@@ -25,6 +25,7 @@ first round every mode runs warm, and the minimum over rounds is kept.
 ``layer_phases_s`` times the layer's own steps inside one run (cluster start, template,
 region writes, CSV; ``_schedule`` includes the tasks): on a machine shared with other jobs the
 wall-clock comparison is noisy, these step times are not.
+``--size cpu-sweep`` (64 configurations) shows the fixed start-up amortised over a real sweep.
 ``--size full`` is the issue's GPU throughput case (holovizio72, 72 x 800 x 600, 25 observers,
 8 configurations; target >= 20 configurations/min)::
 
@@ -52,6 +53,11 @@ SIZES = {
                  x=[-0.15, 0.15], z=[1.9, 2.1], eye=[48, 27]),
     "cpu": dict(preset="small", resolution=[128, 96], h=[0.25, 0.5, 0.75, 1.0], counts=[6, 8],
                 x=[-0.2, 0.0, 0.2], z=[1.9, 2.1], eye=[128, 72]),
+    # a design-space sweep of 64 configurations (32 h x 2 counts): the layer's fixed start-up
+    # (cluster, template, worker imports: ~2.5 s) amortised as in a real sweep
+    "cpu-sweep": dict(preset="small", resolution=[128, 96],
+                      h=[round(0.1 + 0.9 * k / 31, 4) for k in range(32)], counts=[6, 8],
+                      x=[-0.2, 0.0, 0.2], z=[1.9, 2.1], eye=[128, 72]),
     "full": dict(preset="holovizio72", resolution=[800, 600], h=[0.25, 0.5, 0.75, 1.0],
                  counts=None, phi=[0.8, 1.2], x=[-0.4, -0.2, 0.0, 0.2, 0.4],
                  z=[1.6, 1.8, 2.0, 2.2, 2.4], eye=[320, 180]),
