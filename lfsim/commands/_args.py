@@ -77,7 +77,9 @@ def add_renderer_options(parser, lod_help: str = "level-of-detail target"):
     g = parser.add_argument_group("renderer")
     g.add_argument("--frames", type=int, default=0, help="frames to render (0: until converged)")
     g.add_argument("--voxels-per-pixel", type=float, default=1.0, help=lod_help)
-    g.add_argument("--cache-mb", type=float, default=600.0, help="brick cache budget, MiB")
+    g.add_argument("--cache-mb", type=float, default=600.0,
+                   help="brick cache budget, MiB of device memory (on the CPU the gradient atlas "
+                   "stores 5 bytes per voxel: a fifth of the bricks of the GPU's 8-bit texture)")
     g.add_argument("--no-culling", action="store_true", help="ignore visibility feedback")
     g.add_argument("--traversal", choices=("stackless", "kd_restart"), default="stackless",
                    help="how rays walk the brick tree (RenderSettings.traversal)")
