@@ -47,6 +47,7 @@ import drjit as dr
 import numpy as np
 
 from ..._params import boolean, choice, number, reject_unknown, vector
+from ...backend import backend_of
 from ...errors import LfsimError
 from ..octree.atlas import BrickAtlas
 from .compositing import FrontToBack
@@ -209,8 +210,9 @@ class _Integrator:
                            false_fn=lambda c: c, label="leaf_codes")
         bricks = self.sampler.bricks_in(codes, leaf.level, leaf.lo, leaf.size, lod)
         s_cur = self.sampler.value(*bricks, ray.at(t_next))
-        # the colour table at s_prev was read by the last step (carried, bit-identical to reading
-        # it again): each sample reads the pre-integration tables once
+        # on LLVM the colour table at s_prev was read by the last step (carried, bit-identical to
+        # reading it again): each sample reads the pre-integration tables once. CUDA reads them
+        # again (a small cached table against 12 more registers of loop state; not measured there)
         (c_alpha, alpha, importance, refraction), tf_cur = self.tf.segment_from(
             state.s_prev, state.tf_prev, s_cur, d * ray.metres * k.model_per_metre)
         mid = ray.at(t_next - 0.5 * d)
@@ -267,7 +269,8 @@ class _Integrator:
                         enhancers=enh, contributed=contributed & ~leaving,
                         samples=dr.select(live, state.samples + 1, state.samples),
                         codes=codes, direction=direction, n_prev=n_prev,
-                        tf_prev=tuple(dr.select(live, c, p) for c, p in zip(tf_cur, state.tf_prev)))
+                        tf_prev=None if state.tf_prev is None else
+                        tuple(dr.select(live, c, p) for c, p in zip(tf_cur, state.tf_prev)))
 
 
 def _next_on_grid(t0, t, dt, t_out):
@@ -433,7 +436,8 @@ def _frame(settings: RenderSettings, compositor, enhancers, tool_params, rays: R
                      codes=sampler.leaf_codes(dr.zeros(m.UInt32, n), m.Bool(False)),
                      direction=m.Array3f(ray.world_direction) if k.refraction else None,
                      n_prev=dr.zeros(m.Float, n) if k.refraction else None,
-                     tf_prev=tuple(tf.colour_lookup(dr.zeros(m.Float, n))))
+                     tf_prev=tuple(tf.colour_lookup(dr.zeros(m.Float, n)))
+                     if backend_of(m) == "llvm" else None)
     state, leaves = walker.walk(ray, integrator, state)
     rgba = chain.ray_end(compositor.finish(state.composite, k.background), state.enhancers)
     samples = state.samples
