@@ -146,9 +146,9 @@ class GradientAtlas(BrickAtlas):
     @classmethod
     def pack_differences(cls, bricks: np.ndarray) -> np.ndarray:
         """(n, P, P, P) uint8 ``(z, y, x)`` → (n, P, P, P) uint32 packed central differences
-        (NumPy; also the slow oracle of what :meth:`gradient_at` filters). int16 differences and
-        in-place shifts: 163 ms for 256 bricks of 36³ on this CPU (593 ms with int32
-        temporaries), spent in the frame that uploads them."""
+        (NumPy: the oracle of what :meth:`upload` computes on the device). int16 differences and
+        in-place shifts: 163 ms for 256 bricks of 36³ on this CPU; the device kernel: 45 ms
+        for the whole upload."""
         v = np.asarray(bricks, np.uint8).astype(np.int16)
         zero = cls._BIAS | cls._BIAS << cls._BITS | cls._BIAS << 2 * cls._BITS
         packed = np.full(v.shape, zero, np.uint32)         # the outer faces: no difference
@@ -167,11 +167,23 @@ class GradientAtlas(BrickAtlas):
         slots = np.asarray(slots, np.int64).ravel()
         if len(slots) == 0:
             return
-        m, n3 = self.m, self.padded ** 3
+        # the differences are taken on the device from the bricks just written, in one kernel
+        # (:meth:`pack_differences` is its NumPy oracle, 3.6x slower here)
+        m, P = self.m, self.padded
+        n3 = P ** 3
         voxel = dr.arange(m.UInt32, len(slots) * n3)
         slot = dr.gather(m.UInt32, to_device(m.UInt32, slots), voxel // n3)
-        dr.scatter(self.grad, to_device(m.UInt32, self.pack_differences(bricks)),
-                   self._voxel_index(slot, voxel % n3))
+        local = voxel % n3
+        at = self._voxel_index(slot, local)
+        coords = (local % P, local // P % P, local // (P * P))          # x, y, z
+        packed = m.UInt32(0)
+        for k, (c, stride) in enumerate(zip(coords, (1, P, P * P))):
+            inner = (c >= 1) & (c <= P - 2)
+            up = m.Int32(dr.gather(m.UInt8, self.data, at + stride, inner))
+            down = m.Int32(dr.gather(m.UInt8, self.data, at - stride, inner))
+            d = dr.select(inner, up - down, 0) + self._BIAS
+            packed |= m.UInt32(d) << (k * self._BITS)
+        dr.scatter(self.grad, packed, at)
 
     def gradient_at(self, where, q):
         """``(T(q + e_a) − T(q − e_a)) / 2`` per axis (Array3f, codes per padded-brick voxel) at

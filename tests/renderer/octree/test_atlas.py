@@ -127,6 +127,9 @@ def test_gradient_atlas_gradient_is_the_central_difference_of_the_trilinear_filt
     atlas = GradientAtlas(9, P, m)
     atlas.upload([7, 3], bricks)
     np.testing.assert_array_equal(atlas.bricks([3, 7]), bricks[::-1])
+    # the device's differences (one kernel at upload) are the NumPy oracle's, bit for bit
+    stored = np.asarray(atlas.grad).reshape(9, P, P, P)[[7, 3]]
+    np.testing.assert_array_equal(stored, GradientAtlas.pack_differences(bricks))
     rng = np.random.default_rng(6)
     p = rng.uniform(1.5, P - 1.5, (400, 3))
     slot = np.repeat([7, 3], 200)
