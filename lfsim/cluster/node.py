@@ -92,10 +92,7 @@ def _render(renderer, state: FrameState):
     if list(state.views) != renderer.views:
         renderer.set_views(state.views)
     if state.placement != renderer.placement:
-        # A moved model records a new frozen kernel per pose, and replaying dr.freeze with a new
-        # geometry fails (ValueError from comparing its numpy matrix, raycaster since 86bc607):
-        # a moving sequence traces instead (same kernel, cached by Dr.Jit).
-        renderer.renderer.caster.freeze = False
+        # the placement is an input of the frozen kernel: a moving model replays it
         renderer.set_placement(state.placement)
     if state.max_frames == 0:
         return renderer.converge()
