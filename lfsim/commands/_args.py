@@ -157,6 +157,21 @@ def add_placement_options(parser) -> None:
             help="length of the model's longest side in metres (default: fit the workspace)")
 
 
+def check_light_field_numbers(args, positive: dict) -> None:
+    """The numbers ``lightfield`` and ``cluster lightfield`` share: ``--frames`` >= 0, the
+    projector size, the model size, and every flag of ``positive`` (flag -> value) > 0."""
+    if args.frames < 0:
+        raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
+    if args.projector_size is not None and min(args.projector_size) < 1:
+        raise LfsimError(f"{spelled(args, '--projector-size')} {args.projector_size[0]}x"
+                         f"{args.projector_size[1]} must be at least 1x1 pixels")
+    if args.model_size is not None and not args.model_size > 0:
+        raise LfsimError(f"{spelled(args, '--model-size')} {args.model_size:g} must be > 0 m")
+    for flag, v in positive.items():
+        if not v > 0:
+            raise LfsimError(f"{flag} {v:g} must be > 0")
+
+
 def add_overrides(parser, *targets: str) -> None:
     """``-D KEY=VALUE`` / ``--set KEY=VALUE`` (repeatable) for the TOML tables ``targets``."""
     examples = {"display": "display.projectors.count=48", "tf": "tf.extinction=[[0,0],[1,20]]",

@@ -119,22 +119,14 @@ def pin_gpu(comm) -> None:
 def check(args) -> None:
     """The command line's checks that need no file read: output paths and numbers. Run before
     any MPI work (by the supervisor of ``--ranks``, else by rank 0 before the ranks start)."""
-    from ._args import check_output, spelled
+    from ._args import check_light_field_numbers, check_output
 
     for flag, path, suffixes in (("-o", args.output, (".exr",)),
                                  ("--stats", args.stats, (".json",))):
         check_output(flag, path, suffixes)
-    if args.frames < 0:
-        raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
-    if args.projector_size is not None and min(args.projector_size) < 1:
-        raise LfsimError(f"{spelled(args, '--projector-size')} {args.projector_size[0]}x"
-                         f"{args.projector_size[1]} must be at least 1x1 pixels")
-    if args.model_size is not None and not args.model_size > 0:
-        raise LfsimError(f"{spelled(args, '--model-size')} {args.model_size:g} must be > 0 m")
-    for flag, v in (("--cache-mb", args.cache_mb), ("--rank-timeout", args.rank_timeout),
-                    ("--voxels-per-pixel", args.voxels_per_pixel)):
-        if not v > 0:
-            raise LfsimError(f"{flag} {v:g} must be > 0")
+    check_light_field_numbers(args, {"--cache-mb": args.cache_mb,
+                                     "--rank-timeout": args.rank_timeout,
+                                     "--voxels-per-pixel": args.voxels_per_pixel})
 
 
 def run(args) -> int:

@@ -14,9 +14,10 @@ import sys
 from pathlib import Path
 
 from ..errors import LfsimError
-from ._args import (add_mesh_option, add_overrides, add_placement_options, add_renderer_options, add_scene_option,
-                    check_output, display_from_args, display_help, overrides, progress, renamed,
-                    scene_from_args, size, spelled, tf_help, triple)
+from ._args import (add_mesh_option, add_overrides, add_placement_options, add_renderer_options,
+                    add_scene_option, check_light_field_numbers, check_output, display_from_args,
+                    display_help, overrides, progress, renamed, scene_from_args, size, spelled,
+                    tf_help, triple)
 
 # a CPU light field at most this many pixels per projector by default (--projector-size says)
 CPU_PIXELS = 200 * 150
@@ -87,17 +88,9 @@ def _with_flags(display, *, h=None, phi=None, fov=None, fov_flag="--display-fov"
 
 
 def _check(args) -> None:
-    if args.frames < 0:
-        raise LfsimError(f"--frames {args.frames} must be >= 0 (0: until converged)")
-    if args.projector_size is not None and min(args.projector_size) < 1:
-        raise LfsimError(f"{spelled(args, '--projector-size')} {args.projector_size[0]}x"
-                         f"{args.projector_size[1]} must be at least 1x1 pixels")
-    if args.model_size is not None and not args.model_size > 0:
-        raise LfsimError(f"{spelled(args, '--model-size')} {args.model_size:g} must be > 0 m")
-    for flag, v in (("--cache-mb", args.cache_mb), ("--voxels-per-pixel", args.voxels_per_pixel),
-                    ("--step", args.step), ("--cursor-size", args.cursor_size)):
-        if not v > 0:
-            raise LfsimError(f"{flag} {v:g} must be > 0")
+    check_light_field_numbers(args, {"--cache-mb": args.cache_mb,
+                                     "--voxels-per-pixel": args.voxels_per_pixel,
+                                     "--step": args.step, "--cursor-size": args.cursor_size})
     if args.sheet_downsample < 1:
         raise LfsimError(f"--sheet-downsample {args.sheet_downsample} must be >= 1")
     if args.overlay_depth and args.cursor is None and args.scene is None:

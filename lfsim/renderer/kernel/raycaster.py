@@ -326,6 +326,7 @@ class RayCaster:
         self.chain = EnhancerChain(enhancers)
         self.freeze = bool(freeze)
         self._frozen = dr.freeze(_frozen_frame, state_fn=_recording_key, warn_after=1 << 30)
+        self._placed_memo = self._params_memo = None     # (key, value) of the last frame
 
     def set_enhancers(self, enhancers) -> None:
         """Replace the chain. Same types in the same order with new parameter values (a moved tool,
@@ -362,8 +363,8 @@ class RayCaster:
         dr.make_opaque(visibility)                        # the kernel's scatter target
         # the placement and the tools' numbers are bound here, outside the recording: a frozen
         # replay takes them as input arrays (a moving model or tool records nothing new)
-        args = (self.settings, self.compositor, self.chain.enhancers, self.chain.bind(m), rays,
-                index, atlas, tf, PlacedVolume.of(geometry, m), visibility, t_max,
+        args = (self.settings, self.compositor, self.chain.enhancers, self._tool_params(m), rays,
+                index, atlas, tf, self._placed(geometry, m), visibility, t_max,
                 self.voxels_per_pixel)
         if trace is not None or not self.freeze:
             rgba, samples, leaves, walker_trace = _frame(*args, trace=trace)
@@ -384,6 +385,23 @@ class RayCaster:
                             trace=walker_trace)
 
     # -- helpers ------------------------------------------------------------------------------
+    def _placed(self, geometry: VolumeGeometry, m) -> "PlacedVolume":
+        """:meth:`PlacedVolume.of`, made again only when the placement's values change (each
+        value is an opaque scalar: on CUDA one small upload, not to be repeated every frame)."""
+        key = (m, tuple(geometry.shape_zyx),
+               np.asarray(geometry.voxel_to_world, np.float64).tobytes())   # moved in place too
+        if self._placed_memo is None or self._placed_memo[0] != key:
+            self._placed_memo = (key, PlacedVolume.of(geometry, m))
+        return self._placed_memo[1]
+
+    def _tool_params(self, m) -> tuple:
+        """:meth:`EnhancerChain.bind`, made again only when the tools' values change (enhancers
+        are frozen dataclasses, equal by value)."""
+        key = (m, self.chain.enhancers)
+        if self._params_memo is None or self._params_memo[0] != key:
+            self._params_memo = (key, self.chain.bind(m))
+        return self._params_memo[1]
+
     @staticmethod
     def _check(index: SpatialIndex, atlas: BrickAtlas, geometry: VolumeGeometry) -> None:
         if atlas.padded != index.brick + 2 * index.apron:
@@ -398,9 +416,8 @@ class RayCaster:
 # The traced frame (dr.freeze replays it)
 # =============================================================================================
 def _frame(settings: RenderSettings, compositor, enhancers, tool_params, rays: Rays,
-           index: SpatialIndex,
-           atlas: BrickAtlas, tf: PreintegratedTF, placed: "PlacedVolume", visibility, t_max,
-           voxels_per_pixel: float = 1.0, *, trace=None):
+           index: SpatialIndex, atlas: BrickAtlas, tf: PreintegratedTF, placed: "PlacedVolume",
+           visibility, t_max, voxels_per_pixel: float = 1.0, *, trace=None):
     """One frame's kernel from its arguments alone (nothing else may enter a frozen recording):
     ``(rgba, samples, leaves, walker trace)``, evaluated."""
     m = module_of(rays.direction.x)
@@ -564,7 +581,6 @@ def _recording_key(settings, compositor, enhancers, tool_params, rays, index, at
             index.apron, index.levels,
             tuple(index.shape_xyz), type(atlas).__name__, atlas.capacity, atlas.padded,
             getattr(atlas, "tiles", None), len(getattr(atlas, "pages", ())),
-            plain_state(compositor), enhancers.key if isinstance(enhancers, _Structure)
-            else EnhancerChain(enhancers).structure(), id(tf.tf),
+            plain_state(compositor), enhancers.key, id(tf.tf),
             tf.value_range, tf.resolution, rays.footprint.depth,
             rays.footprint.vertical is None, voxels_per_pixel)

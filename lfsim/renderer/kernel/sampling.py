@@ -183,21 +183,18 @@ class LevelOfDetail:
     ``|z_world|`` of the sample (``'screen'``), see :class:`~lfsim.renderer.rays.Footprint`; with
     a vertical part, the smaller of that and ``pitch − (pitch / distance) · z_world``.
     All numbers are opaque: new values reuse the kernel; the depth mode (and whether there is a
-    vertical part) selects it. ``voxel_size`` (metres): a float, or an opaque Float.
+    vertical part) selects it. ``voxel_size``: metres, an opaque Float.
     """
 
-    def __init__(self, m, footprint, voxel_size: float, lod_bias: float,
+    def __init__(self, m, footprint, voxel_size, lod_bias: float,
                  voxels_per_pixel: float = 1.0):
         self.depth = footprint.depth
         self.s0 = dr.opaque(m.Float, float(footprint.s0))
         self.slope = dr.opaque(m.Float, float(footprint.slope))
-        # voxel_size may be an opaque Float (the kernel's placement input, which moves the model
-        # without a new recording); its log is then taken in the kernel, once per lane
+        # voxel_size is the kernel's placement input (moving the model records nothing new):
+        # its log is taken in the kernel, once per lane
         shift = float(lod_bias) - math.log2(float(voxels_per_pixel))
-        if isinstance(voxel_size, (int, float)):
-            self.offset = dr.opaque(m.Float, shift - math.log2(float(voxel_size)))
-        else:
-            self.offset = dr.opaque(m.Float, shift) - dr.log2(voxel_size)
+        self.offset = dr.opaque(m.Float, shift) - dr.log2(voxel_size)
         self.vertical = None
         if footprint.vertical is not None:
             pitch, distance = footprint.vertical

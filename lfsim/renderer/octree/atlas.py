@@ -119,13 +119,13 @@ class GradientAtlas(BrickAtlas):
     Voxel ``v`` of a padded brick stores ``d_a = v[i + e_a] − v[i − e_a]`` (integers in
     [−255, 255]) for the three axes as ``(d_x + 255) | (d_y + 255) << 9 | (d_z + 255) << 18`` in
     ``grad`` (``UInt32``, the same layout as ``data``); the brick's outermost voxels, which have
-    no neighbour on one side, store 0. Trilinear filtering is linear and shift-invariant, so the
-    trilinear blend of ``d_a / 2`` at ``q`` *is* the central difference of the trilinear filter,
-    ``(T(q + e_a) − T(q − e_a)) / 2``: :meth:`gradient_at` equals
-    :meth:`~lfsim.renderer.kernel.sampling.BrickSampler.gradient_shared` exactly (9 bits hold
-    every difference; only float rounding differs), from 8 ``UInt32`` gathers instead of 32
+    no neighbour on one side, store a zero difference along that axis. Trilinear filtering is
+    linear and shift-invariant, so the trilinear blend of ``d_a / 2`` at ``q`` *is* the central
+    difference of the trilinear filter, ``(T(q + e_a) − T(q − e_a)) / 2``: :meth:`gradient_at`
+    equals :meth:`~lfsim.renderer.kernel.sampling.BrickSampler.gradient_shared` exactly (9 bits
+    hold every difference; only float rounding differs), from 8 ``UInt32`` gathers instead of 32
     ``UInt8`` ones. The same cell clamp applies: the 2×2×2 cell is kept one voxel inside the
-    brick, so the zero edge entries are never read.
+    brick, so the edge entries are never read.
     """
 
     DRJIT_STRUCT = {"data": object, "grad": object}
@@ -145,21 +145,14 @@ class GradientAtlas(BrickAtlas):
 
     @classmethod
     def pack_differences(cls, bricks: np.ndarray) -> np.ndarray:
-        """(n, P, P, P) uint8 ``(z, y, x)`` → (n, P, P, P) uint32 packed central differences
-        (NumPy: the oracle of what :meth:`upload` computes on the device). int16 differences and
-        in-place shifts: 163 ms for 256 bricks of 36³ on this CPU; the device kernel: 45 ms
-        for the whole upload."""
-        v = np.asarray(bricks, np.uint8).astype(np.int16)
-        zero = cls._BIAS | cls._BIAS << cls._BITS | cls._BIAS << 2 * cls._BITS
-        packed = np.full(v.shape, zero, np.uint32)         # the outer faces: no difference
+        """(n, P, P, P) uint8 ``(z, y, x)`` → (n, P, P, P) uint32 packed central differences:
+        the NumPy oracle of what :meth:`upload` computes on the device."""
+        v = np.asarray(bricks, np.int32)
+        packed = np.zeros(v.shape, np.uint32)
         for shift, axis in ((0, 3), (cls._BITS, 2), (2 * cls._BITS, 1)):     # x, y, z
-            d = np.subtract(v[_along(axis, 2, None)], v[_along(axis, None, -2)])
-            d += cls._BIAS                                  # 0..510, still int16
-            field = d.astype(np.uint32)
-            field <<= np.uint32(shift)
-            inner = packed[_along(axis, 1, -1)]
-            inner &= np.uint32(~(((1 << cls._BITS) - 1) << shift) & 0xFFFFFFFF)   # clear the bias
-            inner |= field
+            d = np.zeros(v.shape, np.int32)                 # the outer faces: no difference
+            d[_along(axis, 1, -1)] = v[_along(axis, 2, None)] - v[_along(axis, None, -2)]
+            packed |= (d + cls._BIAS).astype(np.uint32) << np.uint32(shift)
         return packed
 
     def upload(self, slots: np.ndarray, bricks: np.ndarray) -> None:
@@ -168,7 +161,7 @@ class GradientAtlas(BrickAtlas):
         if len(slots) == 0:
             return
         # the differences are taken on the device from the bricks just written, in one kernel
-        # (:meth:`pack_differences` is its NumPy oracle, 3.6x slower here)
+        # (:meth:`pack_differences` is its NumPy oracle)
         m, P = self.m, self.padded
         n3 = P ** 3
         voxel = dr.arange(m.UInt32, len(slots) * n3)

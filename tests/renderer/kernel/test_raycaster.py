@@ -530,3 +530,22 @@ def test_lod_selects_the_leaf_or_the_parent_level(m, neghip_store):
     assert_images_close(parent.reshape(H, W, 4), level1.reshape(H, W, 4), psnr_min=45,
                         channels=RGB)
     assert psnr(parent, render(fine, multilevel=False, step=1.0)) < 40
+
+
+def test_placement_and_tool_numbers_are_uploaded_again_only_when_they_change(m, neghip_store):
+    """A steady frame reuses the last frame's placement and tool inputs (on CUDA every opaque
+    scalar is an upload); a move, in place or to a new object, makes them anew."""
+    from lfsim.renderer.enhancers import Probe
+
+    caster = RayCaster(enhancers=[Probe(radius=0.2)])
+    g = VolumeGeometry.centred(neghip_store.layout.shape)
+    first, params = caster._placed(g, m), caster._tool_params(m)
+    assert caster._placed(VolumeGeometry.centred(neghip_store.layout.shape), m) is first
+    assert caster._tool_params(m) is params
+    g.voxel_to_world[:3, 3] += (0.1, 0.0, 0.0)                      # moved in place
+    assert caster._placed(g, m) is not first
+    caster.set_enhancers([Probe(radius=0.3)])
+    moved = caster._tool_params(m)
+    assert moved is not params
+    caster.set_enhancers([Probe(radius=0.3)])                         # a new, equal tool: reused
+    assert caster._tool_params(m) is moved
