@@ -60,6 +60,19 @@ def backend_name() -> str:
     return backend.select(os.environ.get("LFSIM_BACKEND", "llvm"))
 
 
+@pytest.fixture(autouse=True)
+def _backend_unchanged():
+    """A test that re-selects the process backend (``backend.select('llvm')``) silently moves every
+    later test of a CUDA run onto LLVM, where they fail on mixed array types; fail it instead."""
+    from lfsim import backend
+    before = backend._chosen
+    yield
+    if before is not None and backend._chosen != before:
+        after, backend._chosen = backend._chosen, before
+        pytest.fail(f"the test switched the process backend from {before} to {after}; "
+                    "use the `m` fixture or backend.array_module(name) instead")
+
+
 @pytest.fixture(scope="session")
 def m(backend_name):
     """The Dr.Jit array namespace of the test backend (``drjit.llvm`` or ``drjit.cuda``)."""

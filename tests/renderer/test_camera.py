@@ -18,7 +18,6 @@ import warnings
 import numpy as np
 import pytest
 
-from lfsim import backend
 from lfsim.camera import Camera, project_points
 from lfsim.errors import LfsimError
 from lfsim.observer import EyeCamera
@@ -52,20 +51,19 @@ def cameras(fov_x_deg, W, H, o=(0.2, 0.1, 1.5), t=(0.05, -0.02, 0.0)):
             EyeCamera(o, resolution=(W, H), fov_x_deg=fov_x_deg, target=t)]
 
 
-def device_directions(cam) -> np.ndarray:
-    backend.select("llvm")
-    rays = cam.generate_rays(backend.array_module())
+def device_directions(cam, m) -> np.ndarray:
+    rays = cam.generate_rays(m)
     W, H = cam.resolution
     return np.stack([np.asarray(rays.direction[a]) for a in range(3)], -1).reshape(H, W, 3)
 
 
 @pytest.mark.parametrize("cam", cameras(47.0, 13, 7), ids=["pinhole", "eye"])
-def test_rays_match_a_pinhole_built_by_hand(cam):
+def test_rays_match_a_pinhole_built_by_hand(cam, m):
     assert isinstance(cam, Camera)
     ref = pinhole_by_hand(cam.position, cam.target, 47.0, 13, 7)
     assert np.abs(cam.directions_numpy() - ref).max() < 1e-12
-    assert np.abs(device_directions(cam) - ref).max() < 2e-6          # float32 on the device
-    rays = cam.generate_rays(backend.array_module())
+    assert np.abs(device_directions(cam, m) - ref).max() < 2e-6          # float32 on the device
+    rays = cam.generate_rays(m)
     assert np.allclose(np.stack([np.asarray(rays.origin[a]) for a in range(3)], -1),
                        cam.position, atol=1e-6)
     assert rays.width == 13
@@ -74,13 +72,13 @@ def test_rays_match_a_pinhole_built_by_hand(cam):
 
 
 @pytest.mark.parametrize("kind", ["pinhole", "eye"])
-def test_fov_x_is_the_angle_between_the_left_and_right_image_edges(kind):
+def test_fov_x_is_the_angle_between_the_left_and_right_image_edges(kind, m):
     """fov_x_deg = 60 at 16:9: the image's left and right edges lie at ±30° from the axis,
     measured on the rays (an edge is half a pixel beyond the outermost pixel centres), and the
     top and bottom edges at ±atan(tan 30° · 9/16)."""
     W, H = 32, 18
     cam = dict(zip(["pinhole", "eye"], cameras(60.0, W, H, o=(0, 0, 2), t=(0, 0, 0))))[kind]
-    d = device_directions(cam).astype(np.float64)
+    d = device_directions(cam, m).astype(np.float64)
     # direction tangents along right and up, camera axis along -z here
     ax, ay = d[..., 0] / -d[..., 2], d[..., 1] / -d[..., 2]
     pitch = (ax[0, 1:] - ax[0, :-1]).mean()                  # equal steps on the image plane
@@ -106,7 +104,7 @@ def test_project_inverts_generate_on_pixel_centres(cam):
     assert np.isnan(project_points(cam, behind)).all()
 
 
-def test_the_deprecated_fov_keyword_names_its_axis_and_gives_the_same_rays():
+def test_the_deprecated_fov_keyword_names_its_axis_and_gives_the_same_rays(m):
     with pytest.warns(DeprecationWarning, match="vertical"):
         old_p = PinholeCamera(fov_deg=40.0, width=16, height=9)
     new_p = PinholeCamera(fov_y_deg=40.0, width=16, height=9)
@@ -115,7 +113,7 @@ def test_the_deprecated_fov_keyword_names_its_axis_and_gives_the_same_rays():
     new_e = EyeCamera((0.1, 0.0, 1.8), resolution=(16, 9), fov_x_deg=40.0)
     for old, new in ((old_p, new_p), (old_e, new_e)):
         assert old == new
-        assert np.array_equal(device_directions(old), device_directions(new))
+        assert np.array_equal(device_directions(old, m), device_directions(new, m))
         assert np.array_equal(old.directions_numpy(), new.directions_numpy())
     # the same number means a different axis on the two: that is why the names changed
     assert new_p.fov_y_deg == new_e.fov_x_deg == 40.0
@@ -125,7 +123,7 @@ def test_the_deprecated_fov_keyword_names_its_axis_and_gives_the_same_rays():
         PinholeCamera(fov_x_deg=50.0), EyeCamera((0, 0, 2), fov_y_deg=20.0)
 
 
-def test_bad_fov_keywords_are_one_line_errors():
+def test_bad_fov_keywords_are_one_line_errors(m):
     with pytest.raises(LfsimError, match="exactly one"):
         PinholeCamera(fov_x_deg=40.0, fov_y_deg=30.0)
     with pytest.raises(LfsimError, match=r"\(0, 180\)"):
@@ -134,7 +132,7 @@ def test_bad_fov_keywords_are_one_line_errors():
         EyeCamera((0, 0, 2), fov_x_deg=40.0, fov_deg=40.0)
     auto = EyeCamera((0, 0, 2))                               # automatic FOV: resolve first
     with pytest.raises(LfsimError, match="resolved"):
-        auto.generate_rays(backend.array_module())
+        auto.generate_rays(m)
     fixed = auto.resolved(SCREEN)
     assert fixed.fov_x_deg == pytest.approx(auto.auto_fov_deg(SCREEN))
     assert np.array_equal(fixed.directions_numpy(), auto.ray_directions(SCREEN))
