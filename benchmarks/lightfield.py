@@ -13,7 +13,11 @@ temporary store and placed with :meth:`Placement.fit` in the HoloVizio-class dis
 Measured, all for the converged working set (one cache, one cut, one index for all views):
 
 * ``frame_ms``: best and median of ``--repeat`` steady-state frames (working-set update + one
-  kernel over every view's rays, synchronised), plus the stage timings of the best frame;
+  kernel over every view's rays + the per-view stats, synchronised; the images stay on the
+  device), plus the stage timings of the best frame; ``readback_ms``: copying one frame's images
+  to NumPy, which only a caller that writes or inspects them pays;
+* ``dense_in_core`` (``--dense-level L``): the same rays marched through level ``L`` held densely
+  (no octree), its median frame time and its ratio to the octree frame's;
 * per view: samples, leaf visits, rays hitting the volume and its estimated share of the render
   time (its share of samples + leaf visits: one kernel renders all views);
 * ``working_set``: bricks of the shared cut against each projector rendered alone until converged
@@ -45,15 +49,56 @@ def needed_keys(lfr) -> np.ndarray:
     return cut.keys[cut.needs]
 
 
-def steady_frames(lfr, repeat: int) -> list:
+def steady_frames(lfr, repeat: int) -> tuple[list[float], object]:
+    """Frame times (ms) of ``repeat`` frames and the fastest frame (the others are dropped at
+    once: a full light field holds ~1 GB on the device)."""
     import drjit as dr
-    out = []
+    times, best = [], None
     for _ in range(repeat):
         t0 = time.perf_counter()
         lf = lfr.frame()
         dr.sync_thread()
-        out.append(((time.perf_counter() - t0) * 1e3, lf))
-    return out
+        times.append((time.perf_counter() - t0) * 1e3)
+        if times[-1] == min(times):
+            best = lf
+        del lf
+    return times, best
+
+
+def dense_comparison(level: int, lfr, repeat: int) -> dict:
+    """The same rays marched through one store level held densely in core
+    (:func:`~lfsim.renderer.render_reference`: no octree, no empty-space skipping, one level,
+    the renderer's step in that level's voxels, its shading and early termination): the plain
+    march the out-of-core kernel is compared with."""
+    import drjit as dr
+    from lfsim.renderer import DenseVolume, VolumeGeometry, render_reference
+    store, r = lfr.store, lfr.renderer
+    t0 = time.perf_counter()
+    values = np.nan_to_num(store.assemble_level(level), nan=0.0)
+    volume = DenseVolume(values, lfr.module)
+    load_s = time.perf_counter() - t0
+    # a level-L voxel spans 2^L level-0 voxels from the same corner
+    geometry = VolumeGeometry(values.shape, r.geometry.voxel_to_world
+                              @ np.diag([2.0 ** level] * 3 + [1.0]))
+    times, samples = [], 0
+    for k in range(repeat + 1):                   # the first traces and compiles
+        t0 = time.perf_counter()
+        _, s = render_reference(lfr.rays, volume, r.ptf, geometry, r.caster.settings)
+        dr.sync_thread()
+        if k:
+            times.append((time.perf_counter() - t0) * 1e3)
+        samples = s
+    n = int(np.asarray(dr.sum(lfr.module.UInt64(samples)))[0])
+    return {"level": level, "shape_zyx": list(values.shape), "load_s": round(load_s, 2),
+            "frame_ms_median": round(statistics.median(times), 2), "samples": n}
+
+
+def readback_ms(frame) -> float:
+    """Time to copy the frame's images to NumPy (what a caller that writes or inspects them
+    pays once; the frame itself leaves them on the device)."""
+    t0 = time.perf_counter()
+    frame.images
+    return (time.perf_counter() - t0) * 1e3
 
 
 def main() -> None:
@@ -68,6 +113,9 @@ def main() -> None:
     ap.add_argument("--tf", default="moderately_opaque")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--single", default=None, help="views rendered alone, e.g. 0-71 (default all)")
+    ap.add_argument("--dense-level", type=int, default=None,
+                    help="also march the same rays through this store level held densely in a "
+                         "3-D texture (the in-core baseline; e.g. 3 = 512³ of the 4K³ store)")
     ap.add_argument("--backend", default=None)
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
@@ -100,9 +148,12 @@ def main() -> None:
             conv = lfr.converge()
             converge_s = time.perf_counter() - t0
             shared = needed_keys(lfr)
-            runs = steady_frames(lfr, args.repeat)
+            times, best = steady_frames(lfr, args.repeat)
+            copy_ms = readback_ms(best)
+            dense = (None if args.dense_level is None
+                     else dense_comparison(args.dense_level, lfr, args.repeat))
             description = repr(lfr)
-        best_ms, best = min(runs, key=lambda r: r[0])
+        best_ms = min(times)
         summary = best.summary()
         summary.pop("history")
 
@@ -123,8 +174,11 @@ def main() -> None:
         "reduced": not args.full, "renderer": description, "build_s": round(build_s, 2),
         "converge": {"frames": len(conv.frames), "seconds": round(converge_s, 2)},
         "frame_ms": {"best": round(best_ms, 2),
-                     "median": round(statistics.median(r[0] for r in runs), 2),
+                     "median": round(statistics.median(times), 2),
                      "stages_of_best": summary["total"]["timings_ms"]},
+        "readback_ms": round(copy_ms, 2),
+        "dense_in_core": dense and {**dense, "over_octree_median": round(
+            dense["frame_ms_median"] / statistics.median(times), 3)},
         "total": {k: summary["total"][k] for k in ("working_set_bricks", "visible_bricks", "nodes",
                                                    "bits_per_node", "resident", "cache_bytes",
                                                    "samples", "leaves")},

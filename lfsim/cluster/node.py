@@ -39,8 +39,7 @@ def _open(setup, rank: int):
 def total_work(lf) -> float:
     """Samples + leaf visits over every view and every renderer frame of this displayed frame
     (a converging node renders several, each tracing all its views): the node's work."""
-    return float(sum(np.asarray(f.output.samples, np.int64).sum()
-                     + np.asarray(f.output.leaves, np.int64).sum() for f in lf.frames))
+    return float(sum(sum(f.totals()) for f in lf.frames))
 
 
 def _stats(rank: int, state: FrameState, lf, busy_ms: float, cpu_ms: float) -> NodeStats:

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import drjit as dr
 import numpy as np
@@ -147,19 +147,48 @@ def parse_views(text: str, count: int) -> list[int]:
 class LightFieldFrame:
     """One light field: every owned projector's image and what it cost.
 
-    images : (n_views, H, W, 4) float32, premultiplied linear RGBA, rows top first.
+    images : (n_views, H, W, 4) float32, premultiplied linear RGBA, rows top first, read back
+        from the device on first access (34.6 MPixel are 553 MB: a frame that is only measured,
+        or handed to the observer with :meth:`projector_images`, never copies them).
     views : projector index of each image. resolution : ``(W, H)``.
     frames : the renderer's :class:`~lfsim.renderer.renderer.Frame` of every frame rendered (the
-        images are the last one's). per_view : one dict per view (see :meth:`per_view_stats`).
+        images are the last one's; the earlier ones keep only their totals). per_view : one dict
+        per view (see :func:`per_view_stats`).
     overlay_ms : time to trace the overlay and the meshes (0 without them).
     """
 
-    images: np.ndarray
     views: list[int]
     resolution: tuple[int, int]
     frames: list[Frame]
     per_view: list[dict]
     overlay_ms: float = 0.0
+    rgba: object = field(default=None, repr=False)      # the device image, lanes view by view
+    _images: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def images(self) -> np.ndarray:
+        if self._images is None:
+            nx, ny = self.resolution
+            n = len(self.views)
+            self._images = np.ascontiguousarray(
+                _rgba_numpy(self.rgba).reshape(n, ny, nx, 4), np.float32)
+        return self._images
+
+    def projector_images(self, display: Display):
+        """The images as the observer takes them (:class:`~lfsim.observer.ProjectorImages`),
+        made on the device from the frame's colour (no read-back, no upload); every projector of
+        ``display`` must be one of the frame's views, in order."""
+        from ..observer import ProjectorImages
+        if self.views != list(range(display.projector_count)):
+            raise LfsimError(f"projector_images: the frame holds views {_ranges(self.views)}, "
+                             f"the display has {display.projector_count} projectors; render all")
+        nx, ny = self.resolution
+        if self._images is not None or self.rgba is None:     # composited on the host
+            from ..observer import prepare_images
+            return prepare_images(self.images[..., :3], display)
+        m = backend.module_of(self.rgba.x)
+        texels = dr.ravel(m.Array3f(self.rgba.x, self.rgba.y, self.rgba.z), order="F")
+        return ProjectorImages(texels=texels, shape=(len(self.views), ny, nx, 3))
 
     @property
     def in_view(self) -> bool:
@@ -178,10 +207,37 @@ class LightFieldFrame:
                 "history": [f.summary() for f in self.frames]}
 
 
+def _rgba_numpy(rgba) -> np.ndarray:
+    """``(lanes, 4)`` float32 from a Dr.Jit ``Array4f`` (one read-back)."""
+    return np.asarray(dr.ravel(rgba, order="F"), np.float32).reshape(-1, 4)
+
+
 def per_view_stats(frame: Frame, views: list[int], n_pixels: int) -> list[dict]:
     """Samples, leaf visits and rays hitting the volume of each view, from the kernel's per-lane
-    counters (lanes view by view); ``time_share`` estimates the view's share of the render time
-    by its share of samples + leaf visits, ``render_ms`` that share of the frame's render time."""
+    counters (lanes view by view), summed per view on the device (3 numbers per view come back,
+    not 2 per lane); ``time_share`` estimates the view's share of the render time by its share
+    of samples + leaf visits, ``render_ms`` that share of the frame's render time."""
+    out = frame.output
+    m = backend.module_of(out.samples)
+    samples = dr.block_sum(m.UInt64(out.samples), n_pixels)
+    leaves = dr.block_sum(m.UInt64(out.leaves), n_pixels)
+    hitting = dr.block_sum(m.UInt32(out.leaves > 0), n_pixels)
+    dr.eval(samples, leaves, hitting)
+    samples, leaves, hitting = (np.asarray(a, np.int64) for a in (samples, leaves, hitting))
+    mean = samples / n_pixels
+    work = samples + leaves
+    total = max(int(work.sum()), 1)
+    render_ms = frame.timings_ms.get("render", 0.0)
+    return [{"view": int(v), "samples": int(samples[k]), "leaves": int(leaves[k]),
+             "rays_hitting_volume": int(hitting[k]),
+             "samples_per_ray": round(float(mean[k]), 3),
+             "time_share": round(work[k] / total, 5),
+             "render_ms": round(render_ms * work[k] / total, 3)}
+            for k, v in enumerate(views)]
+
+
+def per_view_stats_reference(frame: Frame, views: list[int], n_pixels: int) -> list[dict]:
+    """:func:`per_view_stats` from the counters read back to NumPy (the slow oracle)."""
     out = frame.output
     samples = np.asarray(out.samples, np.int64).reshape(len(views), n_pixels)
     leaves = np.asarray(out.leaves, np.int64).reshape(len(views), n_pixels)
@@ -365,17 +421,21 @@ class LightFieldRenderer:
 
     def _record(self, frames: list[Frame]) -> LightFieldFrame:
         nx, ny = self.batch.resolution
-        images = frames[-1].output.image(nx, ny * len(self.views)).reshape(len(self.views), ny,
-                                                                            nx, 4)
-        if self.meshes:
-            images = compose_meshes(images, *self._meshes_hits().images(len(self.views), (nx, ny)))
-        if self.overlay is not None:
-            over = self._hits().to_images(len(self.views), (nx, ny))
-            images = composite_overlay(images, over, depth_test=self.overlay_depth)
-        return LightFieldFrame(images=np.ascontiguousarray(images, np.float32),
-                               views=list(self.views), resolution=(nx, ny), frames=frames,
-                               per_view=per_view_stats(frames[-1], self.views, self.n_pixels),
-                               overlay_ms=self.overlay_ms)
+        last = frames[-1]
+        record = LightFieldFrame(views=list(self.views), resolution=(nx, ny), frames=frames,
+                                 per_view=per_view_stats(last, self.views, self.n_pixels),
+                                 overlay_ms=self.overlay_ms, rgba=last.output.rgba)
+        if self.meshes or self.overlay is not None:      # composited on the host, read back now
+            images = record.images
+            if self.meshes:
+                images = compose_meshes(images, *self._meshes_hits().images(len(self.views),
+                                                                            (nx, ny)))
+            if self.overlay is not None:
+                over = self._hits().to_images(len(self.views), (nx, ny))
+                images = composite_overlay(images, over, depth_test=self.overlay_depth)
+            record._images, record.rgba = np.ascontiguousarray(images, np.float32), None
+            record.overlay_ms = self.overlay_ms
+        return record
 
 
 def render_lightfield(store, display: Display, tf: TransferFunction, *,

@@ -51,6 +51,18 @@ class ProjectorImages:
         n, ny, nx, _ = self.shape
         return f"ProjectorImages({n} x {nx}x{ny} RGB)"
 
+    def numpy(self) -> np.ndarray:
+        """The images read back, ``(N, n_y, n_x, 3)`` float32."""
+        return np.asarray(self.texels, np.float32).reshape(self.shape)
+
+    def white(self) -> "ProjectorImages":
+        """All-ones images of the same shape, made on the device (the flat-field prediction of
+        :func:`~.quality.perceived_views`; nothing is uploaded)."""
+        import drjit as dr
+        texels = dr.full(type(self.texels), 1.0, dr.width(self.texels))
+        dr.eval(texels)
+        return ProjectorImages(texels=texels, shape=self.shape)
+
 
 def prepare_images(images, display, module=None) -> ProjectorImages:
     """Validate and upload ``images`` (N, n_y, n_x[, C]) once; pass the result to

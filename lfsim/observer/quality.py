@@ -43,6 +43,7 @@ import numpy as np
 
 from .._params import number
 from ..errors import LfsimError
+from .analytic import ProjectorImages
 from .eye import EyeCamera
 from .ideal import screen_mask
 from .metrics import FLIP_DEFAULT_PPD, flip, pixels_per_degree, psnr, ssim
@@ -59,19 +60,28 @@ def perceived_views(display, images, cameras: Sequence[EyeCamera], *, method: st
     """The predicted view of each eye in the units of the projector images, ``(K, H, W, 3)``.
 
     ``images`` are the projector images (``(N, n_y, n_x[, C])``, RGB or premultiplied RGBA over
-    black: alpha is dropped); ``method`` picks the analytic predictor or the Mitsuba scene
-    (``spp`` samples per pixel); ``normalise`` is explained in the module docstring. Pixels whose
-    ray misses the screen are 0.
+    black: alpha is dropped), or a :class:`~.analytic.ProjectorImages` already on the device
+    (e.g. :meth:`~lfsim.display_model.LightFieldFrame.projector_images`: no read-back, no
+    upload); ``method`` picks the analytic predictor or the Mitsuba scene (``spp`` samples per
+    pixel); ``normalise`` is explained in the module docstring. Pixels whose ray misses the
+    screen are 0.
     """
     if method not in METHODS:
         raise LfsimError(f"method must be one of {', '.join(METHODS)} (got {method!r})")
     if normalise not in NORMALISE:
         raise LfsimError(f"normalise must be one of {', '.join(NORMALISE)} (got {normalise!r})")
-    a = np.asarray(images)
-    rgb = a[..., :3] if a.ndim == 4 and a.shape[-1] == 4 else a
     cams = list(cameras)
-    # white at the images' own resolution: Mitsuba's projector emitter takes its aspect from it
-    white = np.ones(np.shape(rgb)[:3] + (3,), np.float32)
+    if isinstance(images, ProjectorImages):       # already on the device (LightFieldFrame)
+        if method == "analytic":
+            rgb, white = images, images.white()
+        else:                                     # Mitsuba builds its emitters from arrays
+            rgb = images.numpy()
+            white = np.ones_like(rgb)
+    else:
+        a = np.asarray(images)
+        rgb = a[..., :3] if a.ndim == 4 and a.shape[-1] == 4 else a
+        # white at the images' own resolution: Mitsuba's projector emitter takes its aspect
+        white = np.ones(np.shape(rgb)[:3] + (3,), np.float32)
     pred = _predict(display, rgb, cams, method, diffuser, spp)
     ref = _predict(display, white, cams, method, diffuser, spp)[..., 1]
     out = np.zeros_like(pred)

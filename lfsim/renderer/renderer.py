@@ -36,10 +36,29 @@ from .octree.working_set import FrameStats, WorkingSet, WorkingSetSettings
 class Frame:
     """One rendered frame: the ray caster's output, the working set's stats, stage timings (ms)."""
 
-    output: RenderOutput
+    output: RenderOutput | None     # None once released (:meth:`release`): the totals stay
     stats: FrameStats
     timings_ms: dict = field(default_factory=dict)
     stale: bool = False      # overlap: the update saw an older tree's visibility (not settled)
+    _totals: tuple[int, int] | None = field(default=None, repr=False)
+
+    def totals(self) -> tuple[int, int]:
+        """``(samples, leaf visits)`` over every lane, summed on the device."""
+        if self._totals is None:
+            o = self.output
+            m = backend.module_of(o.samples)
+            s, n = dr.sum(m.UInt64(o.samples)), dr.sum(m.UInt64(o.leaves))
+            dr.eval(s, n)
+            self._totals = (int(s[0]), int(n[0]))
+        return self._totals
+
+    def release(self) -> None:
+        """Drop the per-lane output (the image, counters, visibility: 28 bytes a ray, ~1 GB for
+        the 34.6-MPixel light field), keeping :meth:`totals`; converging keeps only the last
+        frame's."""
+        if self.output is not None:
+            self.totals()
+            self.output = None
 
     @property
     def settled(self) -> bool:
@@ -187,9 +206,12 @@ class VolumeRenderer:
     def converge(self, rays: Rays, views: list[View], *, max_frames: int = 100,
                  timeout: float = 30.0, t_max=None, on_frame=None) -> list[Frame]:
         """Render frames until the cut stops changing and nothing is left to load;
-        ``on_frame(frame)`` after each (a progress bar)."""
+        ``on_frame(frame)`` after each (a progress bar). Every frame but the last is
+        released (:meth:`Frame.release`) once the next one starts."""
         frames = []
         for _ in range(max_frames):
+            if frames:
+                frames[-1].release()
             frames.append(self.frame(rays, views, t_max=t_max))
             if on_frame is not None:
                 on_frame(frames[-1])

@@ -36,8 +36,9 @@ class MetricContext:
     predicted, ideal : ``(n_observers, n_eyes, H, W, 3)`` perceived (flat-normalised,
     :func:`lfsim.observer.quality.perceived_views`) and ideal views (through the pupil when the
     eyes have one). eyes, cameras : per observer, its :class:`~lfsim.observer.eye.Eye` s and their
-    centre pinholes. images : projector images ``(N, H, W, 4)``. scratch : shared by the metrics
-    of one task (e.g. a breakdown computed once).
+    centre pinholes. frame : the :class:`~lfsim.display_model.LightFieldFrame` (its
+    ``images``, ``(N, H, W, 4)``, are read back from the device only by a metric that asks,
+    :attr:`images`). scratch : shared by the metrics of one task (e.g. a breakdown computed once).
     """
 
     spec: Any
@@ -47,7 +48,7 @@ class MetricContext:
     tf: Any
     store: Any
     renderer: Any
-    images: np.ndarray
+    frame: Any
     diffuser: Any
     observers: Any
     eyes: list
@@ -55,6 +56,11 @@ class MetricContext:
     predicted: np.ndarray
     ideal: np.ndarray
     scratch: dict = field(default_factory=dict)
+
+    @property
+    def images(self) -> np.ndarray:
+        """The projector images ``(N, H, W, 4)`` (read back on first use)."""
+        return self.frame.images
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -58,7 +58,7 @@ def run_task(spec, index: int, backend_name: str) -> TaskResult:
     t1 = time.perf_counter()
     frame = lf.converge(max_frames=spec.render.max_frames, timeout=spec.render.timeout)
     render_seconds = time.perf_counter() - t1
-    images = frame.images
+    images = frame.projector_images(display)          # stays on the device
     diffuser = spec.diffuser_for(config, display)
     screen = display.screen_size
     eyes = spec.observers.eyes(screen)
@@ -69,7 +69,7 @@ def run_task(spec, index: int, backend_name: str) -> TaskResult:
     ideal = eye_views(flat, lambda cams: ideal_views(lf.renderer, cams, screen), screen)
     shape = (n_obs, n_eye) + predicted.shape[1:]
     ctx = MetricContext(spec=spec, config=config, display=display, placement=lf.placement, tf=tf,
-                        store=lf.store, renderer=lf, images=images, diffuser=diffuser,
+                        store=lf.store, renderer=lf, frame=frame, diffuser=diffuser,
                         observers=spec.observers, eyes=eyes,
                         cameras=[[e.camera for e in row] for row in eyes],
                         predicted=predicted.reshape(shape), ideal=ideal.reshape(shape))
