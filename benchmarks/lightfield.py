@@ -97,7 +97,7 @@ def readback_ms(frame) -> float:
     """Time to copy the frame's images to NumPy (what a caller that writes or inspects them
     pays once; the frame itself leaves them on the device)."""
     t0 = time.perf_counter()
-    frame.images
+    _ = frame.images
     return (time.perf_counter() - t0) * 1e3
 
 

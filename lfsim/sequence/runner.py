@@ -6,12 +6,12 @@ Per displayed frame (the stages)::
                  ──► ONE renderer.frame(): the working set refines once, the loader keeps
                      reading in its thread (frames never wait for the disk)
                  ──► optional quincunx reconstruction (1 of 4 sub-frames rendered, SPEC §5)
-                 ──► image on the host ──► stats line; PNG / video frame
+                 ──► the shown view on the host ──► stats line; PNG / video frame
     every k-th frame: PSNR against a converged render of the same poses (a second renderer with
     its own working set, so the interactive one is not disturbed; not counted in the timings)
 
 Timings per frame (ms): ``frame_ms`` the displayed frame's own work (poses, working set, kernel,
-reconstruction, read-back of the image); ``interval_ms`` wall time since the last frame ended
+reconstruction; the images stay on the device, :class:`FrameImages`); ``interval_ms`` wall time since the last frame ended
 including writing PNG/video and the reference render (the frame-to-frame time of this run);
 ``render_ms`` the ray-casting kernel's (from the renderer's stage timings). RSS is the process's
 resident set (``/proc/self/statm``), peak RSS from ``getrusage``.
@@ -243,11 +243,12 @@ class SequenceRun:
         n = self.view.n_images
         if self.recon is None:
             frame = r.frame(rays, views)
-            return frame.output.image(w, h * n).reshape(n, h, w, 4), frame
+            rgba = frame.output.rgba
+            return FrameImages((rgba.x, rgba.y, rgba.z, rgba.w), n, h, w), frame
         k = i % 4
         frame = r.frame(self._sub_rays(rays, k), views)
         image = self.recon.step(k, frame.output.rgba)
-        return np.stack([np.asarray(c, np.float32) for c in image], -1).reshape(n, h, w, 4), frame
+        return FrameImages(tuple(image), n, h, w), frame
 
     def _sub_rays(self, rays, k: int):
         """Sub-frame ``k`` of ``rays``; the light field's rays are fixed, so its four sub-frames
@@ -296,12 +297,13 @@ class SequenceRun:
         e, display = self.spec.eye, self.spec.display
         cam = EyeCamera(self.states[i].eye, resolution=(e["width"], e["height"]),
                         fov_x_deg=e["fov_deg"])
-        predicted = perceived_views(display, images, [cam])[0]
+        predicted = perceived_views(display, images.projector_images(), [cam])[0]
         ideal = ideal_views(self._synced_reference(), [cam], display.screen_size)[0]
         return predicted, ideal
 
     def frames(self):
-        """Yield ``(i, images, stats, shown)`` for every frame: stats one JSON-able dict, shown
+        """Yield ``(i, images, stats, shown)`` for every frame: images a :class:`FrameImages`,
+        stats one JSON-able dict, shown
         the ``(H, W, 3)`` image to look at (desktop: the image; light field: the middle view, or
         with an eye the predicted view beside the ideal one)."""
         every = self.spec.psnr_every
@@ -309,6 +311,7 @@ class SequenceRun:
         for i in range(len(self.states)):
             t0 = time.perf_counter()
             images, frame = self.render(i)
+            dr.sync_thread()                       # the reconstruction's kernel is in the time
             t1 = time.perf_counter()
             s = frame.stats
             stats = {"frame": i, "time_s": round(self.states[i].time, 6),
@@ -316,14 +319,15 @@ class SequenceRun:
                      "frame_ms": round((t1 - t0) * 1e3, 3),
                      "render_ms": round(frame.timings_ms.get("render", float("nan")), 3),
                      "working_set_ms": round(frame.timings_ms.get("working_set", float("nan")), 3),
+                     "working_set_stages_ms": {k: round(v, 3) for k, v in s.timings_ms.items()},
                      "bricks": {"requested": s.requested, "loaded": s.loaded, "missing": s.holes,
                                 "pending": s.pending, "resident": s.resident,
                                 "working_set": s.working_set_bricks},
                      "rss_mb": round(rss_bytes() / 2**20, 2)}
             if every and i % every == 0:
                 ref = self.converged(i)
-                stats["psnr_db"] = psnr(images, ref)
-            shown = images[len(images) // 2][..., :3]
+                stats["psnr_db"] = psnr(images.numpy(), ref)
+            shown = images.view(images.count // 2)[..., :3]
             if self.states[i].eye is not None:
                 predicted, ideal = self.eye_views(i, images)
                 stats["eye"] = {"position": [round(c, 6) for c in self.states[i].eye],
@@ -334,6 +338,46 @@ class SequenceRun:
             stats["interval_ms"] = round((time.perf_counter() - last_end) * 1e3, 3) \
                 if i else round((t2 - t0) * 1e3, 3)
             last_end = time.perf_counter()
+
+
+class FrameImages:
+    """A displayed frame's images, left on the device: ``count`` views of ``height`` x
+    ``width`` premultiplied RGBA (four Dr.Jit Floats, lanes view by view, rows top first).
+
+    What is shown reads back one view (:meth:`view`); the whole stack (:meth:`numpy`, 553 MB
+    for the full light field) only for a PSNR sample or a caller that keeps it; an eye's
+    prediction takes the colour on the device (:meth:`projector_images`).
+    """
+
+    def __init__(self, channels, count: int, height: int, width: int):
+        self.channels, self.count, self.height, self.width = channels, count, height, width
+        self._numpy = None
+
+    def numpy(self) -> np.ndarray:
+        """``(count, height, width, 4)`` float32."""
+        if self._numpy is None:
+            self._numpy = np.stack([np.asarray(c, np.float32) for c in self.channels],
+                                   -1).reshape(self.count, self.height, self.width, 4)
+        return self._numpy
+
+    def view(self, k: int) -> np.ndarray:
+        """View ``k``, ``(height, width, 4)`` float32 (only its lanes are read back)."""
+        if self._numpy is not None or self.count == 1:
+            return self.numpy()[k]
+        m = backend.module_of(self.channels[0])
+        n = self.height * self.width
+        at = dr.arange(m.UInt32, n) + dr.opaque(m.UInt32, k * n)
+        part = [dr.gather(m.Float, c, at) for c in self.channels]
+        dr.eval(part)
+        return np.stack([np.asarray(c, np.float32) for c in part], -1).reshape(
+            self.height, self.width, 4)
+
+    def projector_images(self):
+        """The colour as the observer takes it (:class:`~lfsim.observer.ProjectorImages`)."""
+        from ..observer import ProjectorImages
+        m = backend.module_of(self.channels[0])
+        texels = dr.ravel(m.Array3f(*self.channels[:3]), order="F")
+        return ProjectorImages(texels=texels, shape=(self.count, self.height, self.width, 3))
 
 
 def psnr(image: np.ndarray, reference: np.ndarray) -> float | None:
