@@ -64,7 +64,7 @@ def render(path: Path, size, vpp: float, on_missing: str, read_log: list | None 
             return plain(level, indices, **kw)
         store.read_bricks = logged
     m = backend.array_module()
-    cam = PinholeCamera(position=(0.0, 0.3, 2.0), target=(0, 0, 0), up=(0, 1, 0), fov_deg=30,
+    cam = PinholeCamera(position=(0.0, 0.3, 2.0), target=(0, 0, 0), up=(0, 1, 0), fov_y_deg=30,
                         width=size[0], height=size[1])
     ws = WorkingSetSettings(voxels_per_pixel=vpp, on_missing_brick=on_missing)
     # no visibility culling: hidden bricks are refined (and read) too, so more damage is reached

@@ -88,7 +88,7 @@ def main() -> None:
         dr.set_thread_count(args.threads)
     w, h = (int(v) for v in args.size.split("x"))
     camera = PinholeCamera(position=tuple(float(v) for v in args.eye.split(",")), target=(0, 0, 0),
-                           fov_deg=30, width=w, height=h)
+                           fov_y_deg=30, width=w, height=h)
     rays, views = camera.rays(m), [View.of_camera(camera)]
     store = BrickStore(args.store) if args.store else _embryo_store()
     result = {"benchmark": "illustrative", "backend": backend.current(), "size": [w, h],

@@ -93,7 +93,7 @@ def main() -> None:
     m = backend.array_module(args.backend) if args.backend else backend.array_module()
     w, h = (int(v) for v in args.size.split("x"))
     eye = tuple(float(v) for v in args.eye.split(","))
-    camera = PinholeCamera(position=eye, target=(0, 0, 0), fov_deg=30, width=w, height=h)
+    camera = PinholeCamera(position=eye, target=(0, 0, 0), fov_y_deg=30, width=w, height=h)
     stores = args.store or [str(_embryo_store())]
     results = []
     for store in stores:

@@ -79,7 +79,7 @@ def main() -> None:
         index, atlas = full_cut(store, 0, m)
         volume = DenseVolume(np.nan_to_num(store.assemble_level(0), nan=0.0), m)
     geometry = VolumeGeometry.centred(store.layout.shape)
-    cam = PinholeCamera(position=(0.6, 0.5, 1.7), width=args.width, height=args.height, fov_deg=30.0)
+    cam = PinholeCamera(position=(0.6, 0.5, 1.7), width=args.width, height=args.height, fov_y_deg=30.0)
     pixels = args.width * args.height
     cases = []
     for preset in args.presets.split(","):

@@ -145,7 +145,7 @@ def common_fov(display, eyes, resolution) -> float:
 def cameras(eyes, resolution, fov_deg):
     from lfsim.observer import EyeCamera
 
-    return [EyeCamera(tuple(e), resolution=resolution, fov_deg=fov_deg) for e in eyes]
+    return [EyeCamera(tuple(e), resolution=resolution, fov_x_deg=fov_deg) for e in eyes]
 
 
 def observe(display, images, renderer, cams, out: Path) -> list[dict]:
@@ -160,7 +160,7 @@ def observe(display, images, renderer, cams, out: Path) -> list[dict]:
     for k, (cam, p, i) in enumerate(zip(cams, seen, ideal)):
         m = eye_metrics(p, i, cam, display.screen_size)
         maps = write_error_maps(out, f"eye_{k:02d}", p, i, ppd=m["flip_ppd"])
-        records.append({"eye": list(cam.position), **m, "fov_deg": cam.fov_deg,
+        records.append({"eye": list(cam.position), **m, "fov_deg": cam.fov_x_deg,
                         "files": sorted(q.name for q in maps.values())})
     plot_eyes(seen, ideal, records, out / "eyes.png")
     return records

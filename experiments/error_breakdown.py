@@ -76,7 +76,7 @@ def breakdown_for(store, count: int, tf, proj_res, eye_res, n_eyes: int,
     display = Display.design(count, phi_deg=phi_deg)
     eyes = eye_row(display, n_eyes)
     fov = max(EyeCamera(e, resolution=eye_res).auto_fov_deg(display.screen_size) for e in eyes)
-    cams = [EyeCamera(e, resolution=eye_res, fov_deg=fov) for e in eyes]
+    cams = [EyeCamera(e, resolution=eye_res, fov_x_deg=fov) for e in eyes]
     t0 = time.perf_counter()
     with LightFieldRenderer(store, display, tf, resolution=proj_res) as lf:
         images = lf.converge().images

@@ -243,8 +243,8 @@ def _one_batch(cameras, display) -> list[EyeCamera]:
     cams = list(cameras)
     fovs = [c.fov_for(display.screen_size) for c in cams]
     if not cams or len({c.resolution for c in cams}) != 1 or max(fovs) - min(fovs) > 1e-9:
-        raise LfsimError("the eyes of one breakdown must share resolution and fov_deg; give "
-                         "fov_deg explicitly or split the batch")
+        raise LfsimError("the eyes of one breakdown must share resolution and fov_x_deg; give "
+                         "fov_x_deg explicitly or split the batch")
     return cams
 
 

@@ -210,7 +210,7 @@ class EyeCamera:
         z = rel @ fwd
         if np.any(z <= 0):
             raise LfsimError("the screen is not entirely in front of the eye; look at the screen "
-                             "centre or give fov_deg")
+                             "centre or give fov_x_deg")
         return float(np.abs(rel @ left / z).max()), float(np.abs(rel @ up / z).max())
 
     def auto_fov_deg(self, screen_size: tuple[float, float], margin: float = 1.05) -> float:
@@ -239,11 +239,11 @@ class EyeCamera:
         """
         if not (isinstance(arcmin_per_pixel, (int, float)) and 0.05 <= arcmin_per_pixel <= 60):
             raise LfsimError(f"arcmin_per_pixel must be in [0.05, 60] (got {arcmin_per_pixel!r})")
-        fov_deg = deprecated_fov(fov_deg, "x", "EyeCamera.at_acuity", fov_x_deg=fov_x_deg)
+        fov_x_deg = deprecated_fov(fov_deg, "x", "EyeCamera.at_acuity", fov_x_deg=fov_x_deg)
         theta = math.radians(arcmin_per_pixel / 60.0)
-        probe = cls(position, target=target, fov_x_deg=fov_deg)
+        probe = cls(position, target=target, fov_x_deg=fov_x_deg)
         tx, ty = probe.screen_tangents(screen_size)
-        tx = math.tan(math.radians(fov_deg) / 2) if fov_deg is not None else tx * margin
+        tx = math.tan(math.radians(fov_x_deg) / 2) if fov_x_deg is not None else tx * margin
         W, H = math.ceil(2 * tx / theta - 1e-9), math.ceil(2 * ty * margin / theta - 1e-9)
         return cls(position, resolution=(W, H),
                    fov_x_deg=math.degrees(2 * math.atan(W * theta / 2)), target=target,

@@ -30,7 +30,7 @@ from lfsim.store.build import BuildParams, preprocess
 from lfsim.store.reader import BrickStore
 from lfsim.volume.raw import NpySource
 
-CAMERA = PinholeCamera(position=(0.0, 0.0, 2.0), fov_deg=30.0, width=48, height=32)
+CAMERA = PinholeCamera(position=(0.0, 0.0, 2.0), fov_y_deg=30.0, width=48, height=32)
 GREEN = (0.1, 0.9, 0.2)
 AMBIENT = 0.3                                                 # MeshSet's default shading floor
 

@@ -58,7 +58,7 @@ def test_eye_in_line_with_a_beam_sees_that_projectors_pixel(mitsuba, small, smal
     eye = x + beam * (1.5 / beam[2])
     diff = Diffuser(horizontal_fwhm_deg=2.0, vertical_fwhm_deg=60.0, profile="box",
                     transmittance=0.8)
-    cam = EyeCamera(tuple(eye), resolution=(5, 5), fov_deg=1.0, target=tuple(x))
+    cam = EyeCamera(tuple(eye), resolution=(5, 5), fov_x_deg=1.0, target=tuple(x))
     # box widths in slope units, from the degrees by hand: 2 tan(1 deg), 2 tan(30 deg)
     w_h, w_v = 2 * np.tan(np.pi / 180), 2 * np.tan(np.pi / 6)
     d_out = eye - x
@@ -81,7 +81,7 @@ def test_single_projector_reproduces_its_image(backend_name):
                            "observer": {"height": 0.0, "distance": 2.0}})
     imgs = gradient_images(d)
     diff = Diffuser(horizontal_fwhm_deg=150.0, vertical_fwhm_deg=150.0, profile="box")
-    cam = EyeCamera((0.0, 0.0, 2.0), resolution=(64, 36), fov_deg=40.0)
+    cam = EyeCamera((0.0, 0.0, 2.0), resolution=(64, 36), fov_x_deg=40.0)
     view = predict_view(d, imgs, cam, diffuser=diff)
     x = _screen_points(cam, d)
     on = (np.abs(x[..., 0]) < 0.8) & (np.abs(x[..., 1]) < 0.45)
@@ -160,7 +160,7 @@ def _lobe_fwhm_deg(display, diffuser, k=35, z=2.0, span_deg=2.5, step_deg=0.005)
     theta0 = np.degrees(np.arctan((0.0 - display.projectors[k].position[0])
                                   / (0.0 - display.projectors[k].position[2])))
     angles = theta0 + np.arange(-span_deg, span_deg + step_deg / 2, step_deg)
-    cams = [EyeCamera((z * np.tan(np.radians(t)), 0.0, z), resolution=(1, 1), fov_deg=0.01,
+    cams = [EyeCamera((z * np.tan(np.radians(t)), 0.0, z), resolution=(1, 1), fov_x_deg=0.01,
                       target=tuple(x)) for t in angles]
     L = predict_views(display, imgs, cams, diffuser=diffuser)[:, 0, 0, 0]
     half = L.max() / 2

@@ -85,7 +85,7 @@ def breakdown(store, display, eyes, eye=EYE, fov=FOV):
     from lfsim.display_model.lightfield import LightFieldRenderer
     from lfsim.renderer.tf.transfer_function import TransferFunction
 
-    cams = [EyeCamera(e, resolution=eye, fov_deg=fov) for e in eyes]
+    cams = [EyeCamera(e, resolution=eye, fov_x_deg=fov) for e in eyes]
     lf = LightFieldRenderer(store, display, TransferFunction.preset("moderately_opaque"),
                             resolution=RES)
     images = lf.converge().images

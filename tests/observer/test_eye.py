@@ -26,7 +26,7 @@ def test_good_eyes_and_shapes():
     with pytest.raises(LfsimError):
         EyeCamera((0, 0, 1.0), resolution=(0, 10))
     with pytest.raises(LfsimError):
-        EyeCamera((0, 0, 1.0), fov_deg=190)
+        EyeCamera((0, 0, 1.0), fov_x_deg=190)
     assert "320x180" in repr(EyeCamera((0, 0, 1.0)))
 
 

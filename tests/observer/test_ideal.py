@@ -22,7 +22,7 @@ def test_screen_mask_matches_the_predictor_aperture(backend_name, small):
     display = ci_display()
     for eye, covered in [((0.0, 0.1, 1.5), True), ((-0.3, 0.1, 2.0), True),
                          ((0.5, -0.2, 0.9), False)]:
-        cam = EyeCamera(eye, resolution=(40, 24), fov_deg=75.0)
+        cam = EyeCamera(eye, resolution=(40, 24), fov_x_deg=75.0)
         white = predict_views(display, np.ones((display.projector_count, 2, 2, 3)), [cam])[0]
         lit, mask = white[..., 0] > 0, screen_mask(cam, display.screen_size)
         assert 0.2 < mask.mean() < 1.0                      # both inside and outside pixels
@@ -35,7 +35,7 @@ def test_eye_rays_are_the_cameras_rays(backend_name):
     from lfsim import backend
 
     m = backend.array_module()
-    cams = [EyeCamera((x, 0.1, 1.5), resolution=(8, 5), fov_deg=60.0) for x in (-0.2, 0.3)]
+    cams = [EyeCamera((x, 0.1, 1.5), resolution=(8, 5), fov_x_deg=60.0) for x in (-0.2, 0.3)]
     rays, views = eye_rays(cams, (1.6, 0.9), m)
     d = np.stack([np.asarray(rays.direction[a]) for a in range(3)], -1)
     o = np.stack([np.asarray(rays.origin[a]) for a in range(3)], -1)
@@ -84,7 +84,7 @@ def test_bright_cube_lands_on_the_same_pixel(cube_store, h, aligned):
                             resolution=(160, 90)) as lf:
         images = lf.converge().images
         eyes = [tuple(display.observer), tuple(display.observer + [0.4, 0.0, 0.0])]
-        cams = [EyeCamera(e, resolution=(96, 54), fov_deg=70.0) for e in eyes]
+        cams = [EyeCamera(e, resolution=(96, 54), fov_x_deg=70.0) for e in eyes]
         ideal = ideal_views(lf.renderer, cams, display.screen_size)
     seen = perceived_views(display, images, cams)
     assert ideal.max() > 0.5 and seen.max() > 0.5

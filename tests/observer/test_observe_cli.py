@@ -153,7 +153,7 @@ def test_quality_check_and_the_cli_agree(chain, small):
     from lfsim.observer import EyeCamera, quality_check
 
     out = chain / "one"
-    cam = EyeCamera((0.05, 0.1, 2.0), resolution=(48, 27), fov_deg=40.0)
+    cam = EyeCamera((0.05, 0.1, 2.0), resolution=(48, 27), fov_x_deg=40.0)
     report = quality_check(_exr_rgb(out / "eye_00_predicted.exr"), _exr_rgb(out / "eye_00_ideal.exr"),
                            camera=cam, screen_size=small.screen_size, with_flip=True)
     e = _eye0(out)

@@ -60,7 +60,7 @@ def test_circle_of_confusion(eye_z, focus, point, pupil, fov):
     (a uniform disc of radius R has variance R^2 / 4 per axis), centred on the point's pinhole
     image, with nothing outside the disc."""
     W = 240 if fov < 10 else 400
-    eye = Eye((0.0, 0.0, eye_z), resolution=(W, W), fov_deg=fov, pupil_diameter=pupil,
+    eye = Eye((0.0, 0.0, eye_z), resolution=(W, W), fov_x_deg=fov, pupil_diameter=pupil,
               focus=focus, samples=64)
     z_f = 0.0 if focus == "screen" else focus
     f, d = eye_z - z_f, eye_z - point[2]                           # axial distances (on axis)
@@ -84,7 +84,7 @@ def test_circle_of_confusion(eye_z, focus, point, pupil, fov):
 
 def test_in_focus_points_stay_sharp():
     """Points on the focus plane, at the centre and near the image edge, stay within a pixel."""
-    eye = Eye((0.1, 0.05, 1.2), resolution=(200, 120), fov_deg=60.0, pupil_diameter=0.008,
+    eye = Eye((0.1, 0.05, 1.2), resolution=(200, 120), fov_x_deg=60.0, pupil_diameter=0.008,
               focus="screen")
     left, up, fwd = eye.camera.frame()
     f = eye.focus_distance()
@@ -101,8 +101,8 @@ def test_pinhole_limit_and_batches():
     point = (0.05, 0.02, 0.1)
     assert np.array_equal(eye.view(lambda c: splat_points(c, point), SCREEN),
                           splat_points([eye.camera], point)[0].astype(np.float32))
-    a = Eye((0.0, 0.0, 1.5), resolution=(32, 18), fov_deg=50.0)
-    b = Eye((0.3, 0.0, 2.0), resolution=(32, 18), fov_deg=50.0)
+    a = Eye((0.0, 0.0, 1.5), resolution=(32, 18), fov_x_deg=50.0)
+    b = Eye((0.3, 0.0, 2.0), resolution=(32, 18), fov_x_deg=50.0)
     both = eye_views([a, b], lambda c: splat_points(c, point), SCREEN)
     assert np.allclose(both[1], b.view(lambda c: splat_points(c, point), SCREEN), atol=1e-6)
     with pytest.raises(LfsimError, match="one per camera"):
@@ -127,10 +127,10 @@ def test_eye_pair():
     assert l[0] < r[0] and l[1] == r[1] == 0.1                      # horizontal, left is -x
     # the interocular axis is perpendicular to the line of sight to the target
     assert abs(np.dot(l - r, np.asarray(left.target) - (l + r) / 2)) < 1e-12
-    assert left.fov_deg == right.fov_deg is not None and left.target == right.target
+    assert left.fov_x_deg == right.fov_x_deg is not None and left.target == right.target
     # one FOV, wide enough for both eyes
     for e in (left, right):
-        assert left.fov_deg >= e.camera.auto_fov_deg(SCREEN) - 1e-9
+        assert left.fov_x_deg >= e.camera.auto_fov_deg(SCREEN) - 1e-9
     with pytest.raises(LfsimError):
         EyePair((0, 0, 1.5), ipd=0.0)
 
@@ -147,7 +147,7 @@ def test_acuity_image_size():
     # the screen fills the image but for the margin: 2 tan(half-angle) / 1 arcmin pixels
     theta = math.radians(1 / 60)
     assert W == math.ceil(2 * 1.05 * 0.8 / 2.0 / theta - 1e-9)
-    eye = Eye.at_acuity((0.0, 0.0, 2.0), SCREEN, fov_deg=10.0)
+    eye = Eye.at_acuity((0.0, 0.0, 2.0), SCREEN, fov_x_deg=10.0)
     assert eye.resolution[0] == math.ceil(2 * math.tan(math.radians(5)) / theta - 1e-9)
     with pytest.raises(LfsimError):
         EyeCamera.at_acuity((0, 0, 2.0), SCREEN, arcmin_per_pixel=0.0)
@@ -174,7 +174,7 @@ def test_with_the_analytic_predictor(backend_name):
     images = np.zeros((n, ny, nx, 3), np.float32)
     images[:, 34:38, 62:66] = 1.0                                   # 5 cm square at the centre
     W, fov = 120, 4.0
-    eye = Eye((0.0, 0.0, 1.5), resolution=(W, W), fov_deg=fov, focus=1.0, samples=48)
+    eye = Eye((0.0, 0.0, 1.5), resolution=(W, W), fov_x_deg=fov, focus=1.0, samples=48)
     c_px = 0.004 * abs(1 / 0.5 - 1 / 1.5) * W / (2 * math.tan(math.radians(fov) / 2))
     render = lambda cams: predict_views(display, images, cams)[..., :1]
     _, px, py = moments(render([eye.camera])[0])

@@ -72,7 +72,7 @@ def test_all_projectors_matches_stock_direct(mitsuba, small, small_images):
 
 
 def test_ambient_light(mitsuba, small, small_images):
-    cam = EyeCamera((0.0, 0.1, 1.5), resolution=(32, 18), fov_deg=80.0)
+    cam = EyeCamera((0.0, 0.1, 1.5), resolution=(32, 18), fov_x_deg=80.0)
     dark = render_eye_view(build_scene(small, small_images, cam))
     lit = render_eye_view(build_scene(small, small_images, cam, ambient=0.5,
                                       ambient_reflectance=0.1))
@@ -91,8 +91,8 @@ def test_pupil_averages_nearby_pinholes(mitsuba, small):
     lobe is widened to 10 deg so the small display's 8 projectors blend into a flat field."""
     white = np.ones((small.projector_count, 8, 8), np.float32)
     wide = Diffuser(horizontal_fwhm_deg=10.0)
-    pin = EyeCamera((0.0, 0.0, 1.5), resolution=(24, 14), fov_deg=20.0)
-    eye = EyeCamera((0.0, 0.0, 1.5), resolution=(24, 14), fov_deg=20.0, pupil_diameter=0.004)
+    pin = EyeCamera((0.0, 0.0, 1.5), resolution=(24, 14), fov_x_deg=20.0)
+    eye = EyeCamera((0.0, 0.0, 1.5), resolution=(24, 14), fov_x_deg=20.0, pupil_diameter=0.004)
     a = render_eye_view(build_scene(small, white, pin, diffuser=wide))
     b = render_eye_view(build_scene(small, white, eye, diffuser=wide, spp=64), spp=64)
     assert np.abs(b / a - 1).max() < 0.03

@@ -107,7 +107,7 @@ def test_ray_caster_reads_stay_in_bounds(m, capfd, neghip_store, level):
     tf = PreintegratedTF.bind(TransferFunction.preset("transparent"), value_range=store.value_range)
     images = []
     for position in ((0.0, 0.0, 0.1), (0.5, 0.5, 0.5), (0.0, 0.0, 1.5), (0.9, 0.0, 0.0)):
-        cam = PinholeCamera(position=position, width=16, height=12, fov_deg=90.0)
+        cam = PinholeCamera(position=position, width=16, height=12, fov_y_deg=90.0)
         out = RayCaster().render(cam.rays(m), cut.index, cut.atlas, tf, geometry)
         images.append(np.asarray(out.rgba.w))
     assert "out-of-bounds" not in capfd.readouterr().err

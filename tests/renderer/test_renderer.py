@@ -20,7 +20,7 @@ from lfsim.volume.raw import NpySource
 
 from .._images import assert_images_close
 
-CAMERA = PinholeCamera(position=(0.35, 0.3, 1.5), fov_deg=35, width=96, height=64)
+CAMERA = PinholeCamera(position=(0.35, 0.3, 1.5), fov_y_deg=35, width=96, height=64)
 
 
 @pytest.fixture(scope="module")

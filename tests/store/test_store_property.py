@@ -67,7 +67,7 @@ def render(path: Path) -> np.ndarray:
     from lfsim.renderer.tf.transfer_function import TransferFunction
 
     m = backend.array_module()
-    cam = PinholeCamera(position=(0, 0, 2.2), target=(0, 0, 0), up=(0, 1, 0), fov_deg=30,
+    cam = PinholeCamera(position=(0, 0, 2.2), target=(0, 0, 0), up=(0, 1, 0), fov_y_deg=30,
                         width=24, height=16)
     # The collector must not run while dr.freeze records the frame: freeing an earlier example's
     # Dr.Jit variables then aborts the process (seen here 2 runs in 8; a renderer issue).

@@ -81,7 +81,7 @@ def test_locate_finds_blobs_where_drawn():
     """A synthetic view of two Gaussian spots at known screen points: located to < 0.2 mm."""
     from lfsim.observer import EyeCamera
 
-    cam = EyeCamera((0.1, 0.05, 2.0), resolution=(220, 150), fov_deg=22.0)
+    cam = EyeCamera((0.1, 0.05, 2.0), resolution=(220, 150), fov_x_deg=22.0)
     xy = mp.screen_points(cam, (1.6, 0.9))
     spots = np.array([[-0.2, 0.1], [0.15, -0.08]])
     img = sum(np.exp(-((xy[..., 0] - s[0]) ** 2 + (xy[..., 1] - s[1]) ** 2) / (2 * 0.012 ** 2))

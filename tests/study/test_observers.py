@@ -50,7 +50,7 @@ def test_binocular_eyes_are_ipd_apart_across_the_line_of_sight():
     # the viewer's left eye is on their left: for a viewer facing -z, that is -x
     assert left[0] < right[0]
     eyes = o.eyes((1.6, 0.9))
-    assert [len(r) for r in eyes] == [2] and eyes[0][0].fov_deg == eyes[0][1].fov_deg
+    assert [len(r) for r in eyes] == [2] and eyes[0][0].fov_x_deg == eyes[0][1].fov_x_deg
 
 
 @pytest.mark.parametrize("table, message", [

@@ -119,5 +119,5 @@ def orbit(angle_deg, *, distance=4.0, size=24, fov=8.0, axis="y"):
     (``axis='y'``) — nearly parallel rays, so view-dependent factors are almost constant."""
     a = np.radians(angle_deg)
     pos = (distance * np.sin(a), 0.0, distance * np.cos(a))
-    return PinholeCamera(position=pos, target=(0, 0, 0), up=(0, 1, 0), fov_deg=fov,
+    return PinholeCamera(position=pos, target=(0, 0, 0), up=(0, 1, 0), fov_y_deg=fov,
                          width=size, height=size)

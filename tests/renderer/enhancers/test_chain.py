@@ -31,7 +31,7 @@ def scene(m, neghip_store):
     cut = load_cut(store, full_cut_keys(store.layout, 0), m)
     geometry = VolumeGeometry.centred(store.layout.shape)
     tf = PreintegratedTF.bind(TransferFunction.preset("transparent"), value_range=store.value_range)
-    cam = PinholeCamera(position=(0.3, 0.4, 1.8), width=W, height=H, fov_deg=35)
+    cam = PinholeCamera(position=(0.3, 0.4, 1.8), width=W, height=H, fov_y_deg=35)
 
     def render(chain=(), camera=cam, **settings):
         out = RayCaster(RenderSettings(**settings), enhancers=chain).render(

@@ -41,7 +41,7 @@ def headsq_store(volumes_dir, tmp_path_factory) -> BrickStore:
 
 
 def camera(position=(0.35, 0.45, 1.9), **kw):
-    return PinholeCamera(position=position, width=W, height=H, fov_deg=35.0, **kw)
+    return PinholeCamera(position=position, width=W, height=H, fov_y_deg=35.0, **kw)
 
 
 def image(rgba) -> np.ndarray:
@@ -255,7 +255,7 @@ def test_tiled_lane_order_changes_nothing_but_the_order(m, neghip_store):
     cut = load_cut(neghip_store, full_cut_keys(neghip_store.layout, 0), m)
     geometry = VolumeGeometry.centred(neghip_store.layout.shape)
     tf = bind(neghip_store, "moderately_opaque")
-    rays = PinholeCamera(position=(0.35, 0.45, 1.9), width=45, height=30, fov_deg=35.0).rays(m)
+    rays = PinholeCamera(position=(0.35, 0.45, 1.9), width=45, height=30, fov_y_deg=35.0).rays(m)
     assert rays.width == 45
     t_max = m.Float(np.linspace(1.7, 2.3, 45 * 30).astype(np.float32))
     for kw in ({}, {"t_max": t_max}):
@@ -301,7 +301,7 @@ def test_frozen_frames_follow_every_change(m, neghip_store):
     for k, (name, change) in enumerate(steps):
         change()
         cam = PinholeCamera(position=(0.35, 0.45, 1.9) if k < 2 else (-0.4, 0.3, 1.7),
-                            width=W + 8 if name == "size" else W, height=H, fov_deg=35.0)
+                            width=W + 8 if name == "size" else W, height=H, fov_y_deg=35.0)
         a, b = (c.render(cam.rays(m), cut.index, cut.atlas, tf, geometry) for c in (frozen, traced))
         np.testing.assert_array_equal(image(a.rgba), image(b.rgba), err_msg=name)
         np.testing.assert_array_equal(np.asarray(a.visibility), np.asarray(b.visibility))

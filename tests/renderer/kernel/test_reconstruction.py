@@ -122,7 +122,7 @@ def test_static_area_keeps_temporal_data_changed_area_goes_spatial(m):
 def test_ray_caster_on_sub_frame_rays_reconstructs_the_full_render(m, neghip_store):
     """The ray caster takes a sub-frame's lanes (a w_k-wide image: tiled walk) and gives the same
     pixels as the full render; four sub-frames reconstruct the full render exactly."""
-    cam = PinholeCamera(position=(0.3, 0.25, 1.6), fov_deg=35, width=48, height=32)
+    cam = PinholeCamera(position=(0.3, 0.25, 1.6), fov_y_deg=35, width=48, height=32)
     tf = TransferFunction.preset("moderately_opaque")
     la = Lattice(cam.width, cam.height)
     with VolumeRenderer(neghip_store, tf, working_set=WorkingSetSettings(voxels_per_pixel=4.0),
