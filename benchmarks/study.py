@@ -120,9 +120,12 @@ def loop(toml: Path, part: int = 0, parts: int = 1) -> int:
     name = backend.select()
     spec = load_study(toml)
     ks = range(part, len(spec.configurations()), parts)
+    spent: dict = {}
     for k in ks:
-        run_task(spec, k, name)
+        for stage, sec in run_task(spec, k, name).phases.items():
+            spent[stage] = spent.get(stage, 0.0) + sec
     close_renderers()
+    print(json.dumps({k: round(v, 3) for k, v in spent.items()}))   # the task stages' seconds
     return len(ks)
 
 
@@ -159,6 +162,9 @@ def phases(toml: Path) -> None:
     print(json.dumps({k: round(sum(v), 3) for k, v in spent.items()}))
 
 
+TASK_STAGES: list = []      # per "loop" run: seconds of each task stage summed over the tasks
+
+
 def _child(mode: str, toml: Path, out: Path) -> float:
     """Wall seconds of one mode in a fresh process (a study writes into ``out / mode``)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -180,8 +186,11 @@ def _child(mode: str, toml: Path, out: Path) -> float:
     else:
         cmd = [sys.executable, __file__, "--child", mode, "--toml", str(toml)]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    done = subprocess.run(cmd, check=True, cwd=REPO, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if mode == "loop":
+        TASK_STAGES.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    return wall
 
 
 def main() -> None:
@@ -245,6 +254,8 @@ def main() -> None:
         "configurations_per_min": {m: round(60 * n / t, 2) for m, t in wall.items()},
         "sum_task_seconds": {m: round(t, 2) for m, t in tasks_s.items()},
         "layer_phases_s": layer,
+        # where a configuration's time goes (the loop round with the smallest total)
+        "task_stages_s": min(TASK_STAGES, key=lambda d: sum(d.values())) if TASK_STAGES else None,
         # the parent's own steps; the cluster starts in a thread while the template is written
         "layer_own_s": round(max(layer["_client"], layer["_write_template"])
                              + layer["write_results"] + layer["_write_csv"], 3),

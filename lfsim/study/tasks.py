@@ -39,6 +39,9 @@ class TaskResult:
     frames: int
     render_seconds: float
     task_seconds: float
+    #: seconds per stage: retarget (renderer set to the configuration), converge, predicted
+    #: (the eyes' perceived views), ideal, metrics
+    phases: dict | None = None
 
 
 def run_task(spec, index: int, backend_name: str) -> TaskResult:
@@ -57,7 +60,8 @@ def run_task(spec, index: int, backend_name: str) -> TaskResult:
     lf = _renderer(spec, config, display, tf)
     t1 = time.perf_counter()
     frame = lf.converge(max_frames=spec.render.max_frames, timeout=spec.render.timeout)
-    render_seconds = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    render_seconds = t2 - t1
     images = frame.projector_images(display)          # stays on the device
     diffuser = spec.diffuser_for(config, display)
     screen = display.screen_size
@@ -66,7 +70,9 @@ def run_task(spec, index: int, backend_name: str) -> TaskResult:
     n_obs, n_eye = len(eyes), len(eyes[0])
     predicted = eye_views(flat, lambda cams: perceived_views(display, images, cams,
                                                              diffuser=diffuser), screen)
+    t3 = time.perf_counter()
     ideal = eye_views(flat, lambda cams: ideal_views(lf.renderer, cams, screen), screen)
+    t4 = time.perf_counter()
     shape = (n_obs, n_eye) + predicted.shape[1:]
     ctx = MetricContext(spec=spec, config=config, display=display, placement=lf.placement, tf=tf,
                         store=lf.store, renderer=lf, frame=frame, diffuser=diffuser,
@@ -74,8 +80,10 @@ def run_task(spec, index: int, backend_name: str) -> TaskResult:
                         cameras=[[e.camera for e in row] for row in eyes],
                         predicted=predicted.reshape(shape), ideal=ideal.reshape(shape))
     values = evaluate(spec.metrics, ctx)
-    return TaskResult(index, values, len(frame.frames), render_seconds,
-                      time.perf_counter() - t0)
+    t5 = time.perf_counter()
+    phases = {"retarget": t1 - t0, "converge": t2 - t1, "predicted": t3 - t2, "ideal": t4 - t3,
+              "metrics": t5 - t4}
+    return TaskResult(index, values, len(frame.frames), render_seconds, t5 - t0, phases)
 
 
 def _prepare(spec, backend_name: str) -> None:
