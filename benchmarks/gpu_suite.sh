@@ -50,7 +50,8 @@ for s in $stages; do
     kernel)
       stage render_kernel 200 $py benchmarks/render_kernel.py ;;
     lightfield)
-      stage lightfield 300 $py benchmarks/lightfield.py --store $zoom --full --single 0,35,71 ;;
+      stage lightfield 300 $py benchmarks/lightfield.py --store $zoom --full --single 0,35,71 \
+        --repeat 10 --dense-level 3 ;;
     observer)
       stage observer 200 $py benchmarks/observer.py --repeats 10 --batch 16 ;;
     illustrative)
@@ -71,7 +72,8 @@ for s in $stages; do
         --lf-size 800x600 --lf-views all --frames 120 --rss-frames 0 ;;
     tests)    # the CUDA run of the kernel tests (pytest wheels in .whl, small volumes in .gpu)
       LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
-        stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer ;;
+        stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer \
+          tests/display_model tests/sequence ;;
     *) echo "unknown stage $s" >&2 ;;
   esac
 done
