@@ -85,11 +85,19 @@ def run(doc: dict, store: Path) -> dict:
             "fps_frame_to_frame": round(1e3 / frame_ms, 2),
             "median_render_ms": round(statistics.median(s["render_ms"] for s in warm), 3),
             "median_working_set_ms": round(statistics.median(s["working_set_ms"] for s in warm), 3),
+            "working_set_stages_ms": _stage_medians(warm),
             "psnr_vs_converged_db": {"median": round(statistics.median(finite), 2) if finite
                                      else None, "min": min(finite) if finite else None,
                                      "identical_frames": psnr.count(None), "sampled": len(psnr)},
             "bricks_loaded": summary["bricks_loaded"], "max_missing": summary["max_missing"],
             "peak_rss_mb": summary["peak_rss_mb"]}
+
+
+def _stage_medians(lines: list[dict]) -> dict:
+    """Median ms of each working-set stage (visibility, upload, cut, pin, request, index)."""
+    stages = [s.get("working_set_stages_ms", {}) for s in lines]
+    names = dict.fromkeys(k for st in stages for k in st)
+    return {k: round(statistics.median(st.get(k, 0.0) for st in stages), 3) for k in names}
 
 
 def compare(doc_of, store) -> dict:

@@ -300,6 +300,7 @@ class Cut:
         self.needs = self.empty = self.hollow = None   # per node of the tree, after a step
         self.mask = None                               # the TF mask of the last step
         self.histograms = OwnHistograms()              # of the bricks read (record_bricks)
+        self._lossy_last = None                        # (mask, version, keys, order, lossy)
         self._build()
         self._seen = np.zeros(1, np.int64)             # per node: last frame it was visible
 
@@ -315,7 +316,24 @@ class Cut:
         self.keys, self.child, self.parent = layout_tree(self.inner, self.table)
         # A converged cut keeps its tree for many frames: what only depends on the tree (and the
         # mask, the views and the geometry) is computed once per tree, see _shape/_of_mask/_lod.
+        # What depends on a node's key alone is carried over to the next tree by key instead
+        # (the classification in step, lossy nodes in _lossy_tree): a moving view changes a
+        # few nodes of the tree per frame, and recomputing every node made the update in motion
+        # cost several times the still one (issue 17).
         self._memo_shape = self._memo_mask = self._memo_lod = self._memo_lossy = None
+        self._memo_order = self._memo_flat = None
+
+    def _order(self) -> np.ndarray:
+        """``argsort(self.keys)``, once per tree (to find keys in it, :func:`find_keys`)."""
+        if self._memo_order is None:
+            self._memo_order = np.argsort(self.keys)
+        return self._memo_order
+
+    def _flat(self) -> np.ndarray:
+        """:meth:`NodeTable.flat` index of every node of the tree, once per tree."""
+        if self._memo_flat is None:
+            self._memo_flat = self.table.flat(self.keys)[0]
+        return self._memo_flat
 
     def _shape(self):
         """Node indices of the tree: ``(leafy, their (n, 8) children, leaves of level >= 1)``;
@@ -420,11 +438,34 @@ class Cut:
         return out
 
     def _lossy_tree(self, mask: int) -> np.ndarray:
-        """:meth:`lossy` per node of the tree, once per tree, mask and histograms."""
+        """:meth:`lossy` per node of the tree, once per tree, mask and histograms.
+
+        A node's answer depends on its key, the mask and the histograms of itself and its
+        children alone, so it is carried over by key from the last tree it was computed for;
+        only nodes new to the tree, and those whose own or a child's histogram was added since
+        (:meth:`.own_data.OwnHistograms.added_since`), are computed again.
+        """
         key = (mask, self.histograms.version)
         if self._memo_lossy is None or self._memo_lossy[0] != key:
-            self._memo_lossy = (key, self.lossy(self.keys, mask))
+            self._memo_lossy = (key, self._lossy_carried(mask))
         return self._memo_lossy[1]
+
+    def _lossy_carried(self, mask: int) -> np.ndarray:
+        keys, last = self.keys, self._lossy_last
+        added = None if last is None or last[0] != mask else self.histograms.added_since(last[1])
+        if added is None:
+            out = self.lossy(keys, mask)
+        else:
+            at, found = find_keys(last[2], keys, order=last[3])
+            out = found & last[4][at]
+            stale = ~found
+            if len(added):                  # the added nodes and their parents changed
+                stale |= _member(np.union1d(added, parent_of(added)), keys)
+            todo = np.flatnonzero(stale)
+            if len(todo):
+                out[todo] = self.lossy(keys[todo], mask)
+        self._lossy_last = (mask, self.histograms.version, keys, self._order(), out)
+        return out
 
     def _firm(self, hollow: np.ndarray, mask: int) -> tuple[np.ndarray, np.ndarray]:
         """``(firm, inherit)``, bool per node of the tree: *firm* nodes are at least one level
@@ -455,6 +496,22 @@ class Cut:
             scale = np.where(skip | const, 0.0, self.table.scale[flat]).astype(np.float32)
             return slot, offset, scale
         return brick_of
+
+    def index_bricks(self, slot_of) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(slot, offset, scale)`` of every node of the tree after the last step: what
+        :meth:`brick_of` gives for ``self.keys`` under the step's mask (its slow reference), from
+        the classification the step carried over by key instead of classifying every node
+        again; ``slot_of`` is asked for the nodes that need a brick alone."""
+        needs, skip = self.needs, self.empty | self.hollow
+        flat = self._flat()
+        slot = np.where(skip, NONE, 0).astype(np.uint32)
+        slot[needs] = slot_of(self.keys[needs])
+        if (slot[needs] == NONE).any():
+            raise RuntimeError("cut holds a node whose brick is not resident (a bug)")
+        const = ~skip & (self.table.flags[flat] == CONSTANT)
+        offset = np.where(skip, 0.0, self.table.offset[flat]).astype(np.float32)
+        scale = np.where(skip | const, 0.0, self.table.scale[flat]).astype(np.float32)
+        return slot, offset, scale
 
     # -- one frame ------------------------------------------------------------------------
     def step(self, views, mask: int, visible, resident, *, capacity: int) -> StepResult:
@@ -530,9 +587,10 @@ class Cut:
 
         # -- the new tree (unchanged: keep the layout and everything derived from it) ------------
         if len(missing) or len(drop) or split:
+            old_order = self._order()
             self.inner = np.sort(np.concatenate([keys[inner], keys[cand[ready]]]))
             self._build()
-            old, kept = find_keys(keys, self.keys)                         # node in the old tree
+            old, kept = find_keys(keys, self.keys, order=old_order)        # node in the old tree
             self._seen = np.where(kept, last_seen[old], self.frame + 1)    # new: seen "now"
             visible = kept & visible[old]
             needs, empty, hollow = needs[old], empty[old], hollow[old]     # per key: carried,
@@ -579,13 +637,14 @@ def _at_least_one(c: np.ndarray, firm: np.ndarray) -> np.ndarray:
     return np.where(firm, np.maximum(c, 1.0), c)
 
 
-def find_keys(keys: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def find_keys(keys: np.ndarray, wanted: np.ndarray, *,
+              order: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(index, found)``: where each ``wanted`` key sits in ``keys`` (unique, any order), and
     whether it is there at all (index 0 where not) — to carry per-node data from one tree to
-    the next by key."""
+    the next by key. ``order``: ``argsort(keys)`` if at hand."""
     if len(keys) == 0:
         return np.zeros(len(wanted), np.int64), np.zeros(len(wanted), bool)
-    order = np.argsort(keys)
+    order = np.argsort(keys) if order is None else order
     at = order[np.minimum(np.searchsorted(keys[order], wanted), len(keys) - 1)]
     found = keys[at] == wanted
     return np.where(found, at, 0), found

@@ -101,19 +101,33 @@ def mask_bits(mask: int) -> np.ndarray:
 
 class OwnHistograms:
     """The :func:`brick_histograms` of every brick read so far, by node key, and their visible
-    counts under a transfer-function mask (kept per mask until bricks are added).
+    counts under a transfer-function mask (kept per mask, updated for the bricks added).
 
-    ``version`` counts additions, so that what is derived from them can be memoised.
+    ``version`` counts additions, so that what is derived from them can be memoised;
+    :meth:`added_since` names the keys whose rows changed since a version, so that it can be
+    updated for those alone. Rows are appended to a buffer that grows by doubling and are found
+    through the sorted ``keys``: an addition costs its own rows and an insertion into the key
+    index, not a re-sort and copy of every row read so far (a moving view adds bricks every frame).
     """
+
+    LOG = 16                                                  # additions :meth:`added_since` knows
 
     def __init__(self):
         self.keys = np.zeros(0, np.uint32)                    # sorted
-        self.rows = np.zeros((0, OCCUPANCY_BINS), np.int64)
+        self._row_of = np.zeros(0, np.int64)                  # row of each key in the buffer
+        self._buffer = np.zeros((0, OCCUPANCY_BINS), np.int64)
+        self._n = 0                                           # rows used
         self.version = 0
-        self._visible = None                                  # (mask, counts per key)
+        self._visible = None                                  # (mask, counts per buffer row)
+        self._log: list[tuple[int, np.ndarray]] = []          # (version, keys added)
 
     def __len__(self) -> int:
         return len(self.keys)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """int64 (n, 64): the histogram of each of ``keys``, in their order."""
+        return self._buffer[self._row_of]
 
     def add(self, keys, histograms) -> None:
         keys = np.asarray(keys, np.uint32)
@@ -121,12 +135,44 @@ class OwnHistograms:
             return
         keys, last = np.unique(keys[::-1], return_index=True)   # the last of repeated keys
         rows = np.asarray(histograms, np.int64)[::-1][last]
-        old = ~np.isin(self.keys, keys)
-        all_keys = np.concatenate([self.keys[old], keys])
-        order = np.argsort(all_keys, kind="stable")
-        self.keys, self.rows = all_keys[order], np.concatenate([self.rows[old], rows])[order]
+        pos = np.searchsorted(self.keys, keys)
+        known = np.zeros(len(keys), bool)
+        if len(self.keys):
+            known = self.keys[np.minimum(pos, len(self.keys) - 1)] == keys
+        fresh = ~known
+        at = np.empty(len(keys), np.int64)
+        at[known] = self._row_of[pos[known]]                   # a re-read replaces its row
+        at[fresh] = self._n + np.arange(int(fresh.sum()))
+        self._grow(self._n + int(fresh.sum()))
+        self._buffer[at] = rows
+        self._n += int(fresh.sum())
+        self.keys = np.insert(self.keys, pos[fresh], keys[fresh])
+        self._row_of = np.insert(self._row_of, pos[fresh], at[fresh])
+        if self._visible is not None:                          # the counts of these rows only
+            self._visible[1][at] = rows[:, mask_bits(self._visible[0])].sum(axis=1)
         self.version += 1
-        self._visible = None
+        self._log = [*self._log[-(self.LOG - 1):], (self.version, keys)]
+
+    def _grow(self, n: int) -> None:
+        if n <= len(self._buffer):
+            return
+        size = max(n, 2 * len(self._buffer), 64)
+        buffer = np.zeros((size, OCCUPANCY_BINS), np.int64)
+        buffer[:self._n] = self._buffer[:self._n]
+        self._buffer = buffer
+        if self._visible is not None:
+            counts = np.zeros(size)
+            counts[:self._n] = self._visible[1][:self._n]
+            self._visible = (self._visible[0], counts)
+
+    def added_since(self, version: int) -> np.ndarray | None:
+        """Sorted unique keys whose rows were added or replaced after ``version``; ``None`` when
+        that is too long ago to tell (more than :attr:`LOG` additions)."""
+        if version == self.version:
+            return np.zeros(0, np.uint32)
+        if version > self.version or not self._log or self._log[0][0] > version + 1:
+            return None
+        return np.unique(np.concatenate([k for v, k in self._log if v > version]))
 
     def visible(self, keys, mask: int) -> np.ndarray:
         """float64 (n,): own interior voxels of each node in bins ``mask`` shows; NaN where the
@@ -135,6 +181,8 @@ class OwnHistograms:
         if not len(self.keys):
             return np.full(len(keys), np.nan)
         if self._visible is None or self._visible[0] != mask:
-            self._visible = (mask, self.rows[:, mask_bits(mask)].sum(axis=1).astype(np.float64))
+            counts = np.zeros(len(self._buffer))
+            counts[:self._n] = self._buffer[:self._n][:, mask_bits(mask)].sum(axis=1)
+            self._visible = (mask, counts)
         at = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        return np.where(self.keys[at] == keys, self._visible[1][at], np.nan)
+        return np.where(self.keys[at] == keys, self._visible[1][self._row_of[at]], np.nan)

@@ -31,7 +31,7 @@ from .cache import DEFAULT_BUDGET_BYTES, DEFAULT_UPLOAD_BUDGET, BrickCache
 from .cut import Cut
 from .loader import BrickLoader
 from ..rays import VolumeGeometry
-from .spatial_index import NONE, IndexArrays, SpatialIndex, face_neighbours, unpack_keys
+from .spatial_index import NONE, IndexArrays, SpatialIndex, face_neighbours
 from ..tf.tf_emptiness import tf_mask
 from ..tf.transfer_function import TransferFunction
 from .visibility import PullUp
@@ -211,7 +211,7 @@ class WorkingSet:
         lap("request")
         # Same tree, same slots, same transfer function: the uploaded index is still exact.
         if self.index is None or step.changed or len(keys) or mask != self._index_mask:
-            self.arrays = self._arrays(mask)
+            self.arrays = self._arrays()
             lay = self.store.layout
             self.index = SpatialIndex.upload(self.arrays, self.module, brick=lay.brick,
                                              apron=lay.apron, levels=lay.levels, shape_zyx=lay.shape)
@@ -229,11 +229,11 @@ class WorkingSet:
             failed_bricks=self.loader.stats.failed)
         return self.index, stats
 
-    def _arrays(self, mask: int) -> IndexArrays:
+    def _arrays(self) -> IndexArrays:
         """The index of the cut: :func:`.spatial_index.build_index` on the tree the cut already
-        laid out (no second layout)."""
+        laid out (no second layout), from the classification the cut carries over by key."""
         cut = self.cut
-        slot, offset, scale = cut.brick_of(self.cache.lookup, mask)(*unpack_keys(cut.keys))
+        slot, offset, scale = cut.index_bricks(self.cache.lookup)
         slot = np.where(cut.unblended(), NONE, slot).astype(np.uint32)   # drawn from children only
         return IndexArrays(child=cut.child, parent=cut.parent, key=cut.keys,
                            neighbour=face_neighbours(cut.keys, cut.table.grids, cut.child),
