@@ -63,7 +63,7 @@ for s in $stages; do
           tests/observer/test_scene.py tests/observer/test_analytic.py tests/observer/test_fov.py \
           tests/observer/test_diffuser.py tests/display_model/test_coverage.py \
           tests/display_model/test_rays.py tests/display_model/test_projectors.py tests/test_backend.py
-      stage mirror_split 200 $py benchmarks/mirror_split.py --backend cuda --size 800x600 \
+      stage mirror_split 200 $py benchmarks/mirror_split.py --backend cuda --volume headsq --size 800x600 \
         --image 800x600 --eye 1920x1080 --mitsuba-eye 1920x1080 --repeats 10 ;;
     study)    # issue 13: configurations per minute at the display's full size (target >= 20/min)
       stage study_full ${STUDY_LIMIT:-400} $py benchmarks/study.py --size full --modes loop,study-1 --repeats 1 ;;

@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-VOLUMES = REPO.parent / "shared" / "data" / "volumes"
+# the shared real volumes (LFSIM_SHARED_VOLUMES: a copy elsewhere, e.g. on a GPU machine)
+VOLUMES = Path(os.environ.get("LFSIM_SHARED_VOLUMES", REPO.parent / "shared" / "data" / "volumes"))
 
 
 def needed_keys(lfr) -> np.ndarray:
