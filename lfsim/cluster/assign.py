@@ -24,7 +24,11 @@ as a run reaches ``T/k`` gives at most ``k`` runs each below ``T/k + c_max``. He
 can stay up to 1.25 above the mean, the price of contiguity; the DP finds the best cut.
 With node speeds ``s_j`` (time per unit cost, :func:`dynamic`'s ``speeds``) the same greedy
 argument, cutting node ``j``'s run once its time reaches ``τ = T / Σ_j (1/s_j)`` (the time at
-which all nodes would finish together), gives ``max ≤ τ + s_max c_max``.
+which all nodes would finish together), gives ``max ≤ τ + s_max c_max``. With a fixed part
+``a_j`` per node as well (``offsets``: node time ``a_j + s_j Σ c``, the affine model of
+:mod:`.planner`) ``τ`` solves ``Σ_j (τ − a_j) / s_j = T`` (with ``τ ≥ max a_j``: every node
+renders at least one view, so it pays its fixed part whatever it is given), and the same
+``max ≤ τ + s_max c_max`` holds.
 
 The re-planning loop over frames (costs and speeds measured by the nodes, smoothed, with a
 gain threshold against noise) is :class:`.planner.Planner`.
@@ -78,18 +82,30 @@ def _speeds(speeds, k: int) -> np.ndarray:
     return s
 
 
-def dynamic(costs, n_nodes: int, speeds=None) -> Assignment:
+def _offsets(offsets, k: int) -> np.ndarray:
+    if offsets is None:
+        return np.zeros(k)
+    a = np.asarray(offsets, dtype=np.float64)
+    if a.shape != (k,) or not np.isfinite(a).all() or (a < 0).any():
+        raise LfsimError(f"node offsets must be {k} finite values >= 0 (fixed time per frame)")
+    return a
+
+
+def dynamic(costs, n_nodes: int, speeds=None, offsets=None) -> Assignment:
     """The contiguous partition of ``costs`` (one per view, any unit, ≥ 0) into ``n_nodes``
     non-empty runs, run ``j`` on node ``j``, whose largest node time is smallest (exact:
     ``O(k N²)`` dynamic programming over prefix sums; N = 72, k = 18 is 10⁵ steps).
 
     speeds : time per unit of cost of each node, shape ``(n_nodes,)`` (default all 1: node time
-    is the sum of its views' costs). Node ``j``'s time is ``speeds[j] × Σ costs`` of its run, so a
-    node that measured slow (busier cores, a colder cache) is given a shorter run."""
+    is the sum of its views' costs). offsets : each node's fixed time per frame, shape
+    ``(n_nodes,)``, ≥ 0 (default 0). Node ``j``'s time is ``offsets[j] + speeds[j] × Σ costs``
+    of its run, so a node that measured slow (busier cores, a colder cache) is given a shorter
+    run, and a node with a larger fixed part (one it pays whatever views it has) a shorter one
+    still. The recursion is the same for any per-node time that grows with the run's cost."""
     c = _costs(costs)
     n, k = len(c), int(n_nodes)
     _check(n, k)
-    speed = _speeds(speeds, k)
+    speed, fixed = _speeds(speeds, k), _offsets(offsets, k)
     prefix = np.concatenate([[0.0], np.cumsum(c)])
     # best[j][i]: smallest max node time of views [0, i) on nodes 0..j-1; cut[j][i]: where the
     # last run starts
@@ -99,7 +115,8 @@ def dynamic(costs, n_nodes: int, speeds=None) -> Assignment:
     for j in range(1, k + 1):
         for i in range(j, n - (k - j) + 1):
             s = np.arange(j - 1, i)                            # last run is views [s, i)
-            cand = np.maximum(best[j - 1, s], speed[j - 1] * (prefix[i] - prefix[s]))
+            cand = np.maximum(best[j - 1, s],
+                              fixed[j - 1] + speed[j - 1] * (prefix[i] - prefix[s]))
             m = int(np.argmin(cand))
             best[j, i], cut[j, i] = cand[m], s[m]
     runs, i = [], n
@@ -110,11 +127,12 @@ def dynamic(costs, n_nodes: int, speeds=None) -> Assignment:
     return runs[::-1]
 
 
-def node_loads(assignment: Assignment, costs, speeds=None) -> np.ndarray:
-    """Each node's time: ``speeds[j] ×`` the sum of ``costs`` over its views (speeds default
-    to 1), shape ``(n_nodes,)``."""
-    c = np.asarray(costs, dtype=np.float64)
-    return _speeds(speeds, len(assignment)) * np.array([c[views].sum() for views in assignment])
+def node_loads(assignment: Assignment, costs, speeds=None, offsets=None) -> np.ndarray:
+    """Each node's time: ``offsets[j] + speeds[j] ×`` the sum of ``costs`` over its views
+    (speeds default to 1, offsets to 0), shape ``(n_nodes,)``."""
+    c, k = np.asarray(costs, dtype=np.float64), len(assignment)
+    return _offsets(offsets, k) + _speeds(speeds, k) * np.array([c[views].sum()
+                                                                for views in assignment])
 
 
 def imbalance(loads) -> float:
@@ -132,16 +150,18 @@ def check_assignment(assignment: Assignment, n_views: int) -> None:
                          "exactly one node (and every node at least one)")
 
 
-def rebalance(current: Assignment, costs, speeds=None, *, gain: float = 0.05) -> Assignment:
+def rebalance(current: Assignment, costs, speeds=None, *, gain: float = 0.05,
+              offsets=None) -> Assignment:
     """The dynamic strategy's step: the min-max contiguous partition of the measured ``costs``
-    on nodes of the measured ``speeds`` (:func:`dynamic`), adopted only if its predicted
+    on nodes of the measured ``speeds`` and fixed parts ``offsets`` (:func:`dynamic`; node time
+    ``offsets[j] + speeds[j] × Σ costs``), adopted only if its predicted
     ``max/avg`` node time is below ``current``'s by more than ``gain`` (hysteresis). Moving views
     costs the nodes new rays, a cut refined for other views and, on LLVM, a kernel compiled for a
     ray count not seen before (:mod:`.planner`), so measurement noise must not move them every
     frame."""
-    proposal = dynamic(costs, len(current), speeds)
-    now = imbalance(node_loads(current, costs, speeds))
-    new = imbalance(node_loads(proposal, costs, speeds))
+    proposal = dynamic(costs, len(current), speeds, offsets)
+    now = imbalance(node_loads(current, costs, speeds, offsets))
+    new = imbalance(node_loads(proposal, costs, speeds, offsets))
     return proposal if new < now - gain else current
 
 

@@ -1,57 +1,79 @@
 """The front end's re-planning loop (SPEC §5 "Cluster"): from each frame's per-node reports to
 the next frame's assignment. Pure (no MPI): :func:`lfsim.cluster.run.sequence` drives it.
 
-The dynamic strategy models ``node time = speed × Σ view costs``:
+The dynamic strategy models each node's frame as an affine function of the cost of its views,
+
+    ``time_j = a_j + s_j × C_j``,   ``C_j = Σ_{v ∈ node j} cost_v``,
 
 * per-view cost (:func:`view_costs`): samples + leaf visits of each view in one trace (the
   node's last renderer frame; + one per pixel), counted by the kernel per lane. A node traces
   all its views in one launch, so no per-view *time* exists; the counts are its time proxy, and
   they belong to the view and the pose, not to the node, so they move with a view to its new
-  node.
-* per-node speed (:func:`node_speeds`): the node's measured time (``busy``: wall, what the
-  frame waits for; ``cpu``: its process's CPU time, the node's load where ranks share cores and
-  wall time is the scheduler's; ``work``: none, all nodes alike) over its summed cost. It folds
-  in what the counts miss: cut updates and brick loads, a converging node's extra renderer
-  frames (a cut refining over several frames reads as a node slow for a frame, which the
-  hysteresis below filters, not as views grown costly), a slower or busier host. At a fixed
-  assignment the prediction ``speed × cost`` *is* the measured time, so a re-plan that no
-  longer moves anything has balanced the measured time itself, not a model of it.
+  node. Counts are exact (no noise); their EMA (weight ``smoothing``) only damps a cut that
+  refines back and forth.
+* per-node fixed part ``a_j`` (ms): what a frame costs the node whatever views it has — the
+  working-set update, kernel launch and thread start-up, gathering its stats, its share of the
+  exchange. Moving views cannot equalise it, so a model without it (``a = 0``, ``model =
+  'proportional'``) reads it as speed: it overrates how much a view costs the node, moves too few
+  views off a slow node, and stops short once the remaining predicted gain is inside the
+  hysteresis.
+* per-node speed ``s_j`` (ms per unit of cost): folds in what the counts miss — brick loads, a
+  converging node's extra renderer frames, a slower or busier host.
 
-Both are exponential moving averages over frames, weight ``smoothing`` for costs (they move with
-the model) and ``speed_smoothing`` for speeds (a property of the node: on this shared CPU one
-node frame's time scatters by ≈ 17 % around a fit to its work, its speed does not), so one
-noisy frame does not move views. Speeds start from the pooled speed of all nodes (the prior that
-nodes are alike) and move to a node's own as its frames accumulate. A node's first frame
-(kernels compiled, its cut built from the root) and a frame in which its views changed do not
-update its speed: that time holds one-off costs which would read as a slow node and send the
-views straight back.
+Both are fitted per node (:func:`fit_affine`) to its last ``window`` frames, weighted by
+``(1 − speed_smoothing)^age`` (they are properties of the node, the costs change with the pose).
+A node's first frame (kernels compiled, its cut built from the root) and a frame in which its
+views changed (the move's one-off price, below) are left out: that time would read as a slow
+node and send the views straight back.
+
+The two parameters are separable only where the node's cost varied over the window (the model
+turned or zoomed, or views moved). Where it did not, every line through the mean point
+``(C̄, t̄)`` fits equally well; a ridge toward ``a = 0`` then picks the proportional line,
+``s = t̄ / C̄``. That fallback is safe: at the node's current cost the prediction *is* the
+measured time, and the slope it implies errs on the side of moving too few views, never on
+overshooting (which would oscillate). In relative units (``x = C/C̄``, ``y = t/t̄``, ``α = a/t̄``)
+the ridge is ``σ² α²``, the prior ``α ~ N(0, 1)`` weighed against data of relative noise ``σ``
+(Bayesian linear regression's posterior mode): the data take over as soon as the spread of ``C``
+stands out of the noise, and noise-free data are fitted exactly. ``α`` is kept in
+``[0, FIXED_MAX × min y]`` (a node's time is never below its fixed part).
 
 Moving views has a price, measured here: the frame after a move takes longer than predicted (new
-rays and a new recording of the frozen kernel for a ray count that node has not rendered before —
-no compilation since the tile order's row count became an opaque input, where it once cost
-0.2–0.3 s CPU; the node's culled cut refining for what it had not seen). A re-plan is adopted only if
+rays and a new recording of the frozen kernel for a ray count that node has not rendered before;
+the node's culled cut refining for what it had not seen). A re-plan is adopted only if
 (:meth:`Planner.next`) its predicted max/avg is lower by more than the hysteresis *and* the time
 it saves per frame, over ``payback`` frames, exceeds the last measured price of a move (none
 measured yet: one frame's time, the order of new rays and a cut refining; the first move made
 teaches the real price). Costs lag the rotating model by a frame.
 
-The hysteresis is ``gain`` or, if larger, what the measured noise allows: each frame's relative
-residual ``r_j = t_j / (speed_j cost_j) − 1`` of the nodes that kept their views gives the noise
-``σ`` (an EMA of ``r²``, weight ``speed_smoothing``); an EMA of weight ``b`` keeps
-``σ √(b / (2 − b))`` of it in the speed estimate, so a predicted drop of max/avg below ``z`` times
-that (``z = 2``) is not told apart from noise. On this shared CPU ``σ`` ≈ 0.15–0.2, which puts
-the hysteresis near 0.15: identical nodes are left alone, a node twice as slow is not.
+The hysteresis is ``gain`` or, if larger, what the measured noise allows. ``σ`` (relative, one
+node frame) is pooled over the nodes' fit residuals ``t / (a + s C) − 1`` (residuals of the
+node's own fit, so a speed not yet learnt is not read as noise), with ``NOISE_PRIOR_DOF`` prior
+degrees of freedom at ``NOISE_PRIOR``. A node's prediction at its last cost has a relative
+standard error ``σ × se_j`` (:func:`prediction_se`: ``1 / √n_eff``, ``n_eff = (Σw)² / Σw²``, at
+the window's mean cost, more where the model has zoomed away from it); the predicted drop of
+max/avg must beat ``z σ max_j se_j``, ``z`` the one-sided ``1 − NOISE_ALPHA / k`` normal quantile
+for ``k`` nodes (the largest of ``k`` errors is what a false move chases: Bonferroni). The
+defaults (``speed_smoothing`` 0.15 over a 24-frame window: ``n_eff`` ≈ 12) were chosen in a
+simulation of this shared CPU (``σ`` ≈ 0.15, 4 identical nodes, 40 frames: 1 run in 40 moved a
+view; a node twice as slow reached max/avg ≤ 1.10 in every run; ``test_planner_affine``):
+the hysteresis is then near 0.1. Before any node's time is measured (the nodes assumed alike,
+the costs alone) the hysteresis is ``gain``: the counts carry no timing noise.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import norm
 
 from ..errors import LfsimError
 from . import assign
 
 TIME_SOURCES = ("busy", "cpu", "work")
-NOISE_Z = 2.0           # how many standard errors of the speed estimate a predicted gain must beat
+MODELS = ("affine", "proportional")
+NOISE_ALPHA = 0.05      # chance per look that pure noise passes the hysteresis (all nodes together)
+NOISE_PRIOR = 0.15      # relative noise of one node frame assumed before any is measured
+NOISE_PRIOR_DOF = 2.0   # ... worth this many residuals
+FIXED_MAX = 0.9         # the largest fixed part, as a fraction of a node's fastest frame
 
 
 def view_costs(stats, n_views: int, pixels: int) -> np.ndarray:
@@ -64,65 +86,153 @@ def view_costs(stats, n_views: int, pixels: int) -> np.ndarray:
     return c
 
 
-def node_speeds(stats, costs: np.ndarray, time: str) -> np.ndarray:
-    """Each node's measured time per unit of :func:`view_costs`, shape ``(n_nodes,)``: its
-    ``busy_ms`` or ``cpu_ms`` over the sum of its views' costs (ms per unit); ``time='work'``
-    gives all 1 (nodes assumed alike, time ∝ cost)."""
+def node_times(stats, costs: np.ndarray, time: str) -> tuple[np.ndarray, np.ndarray]:
+    """Each node's summed view cost ``C_j`` (:func:`view_costs` units) and measured time
+    (``busy_ms`` or ``cpu_ms``; ``time='work'``: ``C_j`` itself, nodes alike), both shape
+    ``(n_nodes,)``."""
+    c = np.array([costs[list(s.views)].sum() for s in stats])
     if time == "work":
-        return np.ones(len(stats))
-    t = np.array([getattr(s, f"{time}_ms") for s in stats], dtype=np.float64)
-    w = np.array([costs[list(s.views)].sum() for s in stats])
-    return np.maximum(t, 1e-3) / np.maximum(w, 1.0)
+        return c, c.copy()
+    return c, np.array([max(getattr(s, f"{time}_ms"), 1e-3) for s in stats], dtype=np.float64)
+
+
+def node_speeds(stats, costs: np.ndarray, time: str) -> np.ndarray:
+    """Each node's measured time per unit of :func:`view_costs` (the proportional model's
+    one-frame speed), shape ``(n_nodes,)``: ms per unit; ``time='work'`` gives all 1."""
+    c, t = node_times(stats, costs, time)
+    return t / np.maximum(c, 1.0)
+
+
+def fit_affine(cost, time, weights=None, *, ridge: float = 0.0,
+               fixed_max: float = FIXED_MAX) -> tuple[float, float]:
+    """Weighted least squares of ``time = a + s × cost`` over one node's frames, returning
+    ``(a, s)`` (units of ``time``, and of ``time`` per unit of ``cost``).
+
+    cost, time : shape ``(n,)``, > 0. weights : shape ``(n,)``, ≥ 0 (default 1). ridge : ``ρ``
+    of the penalty ``ρ α²`` on the relative fixed part ``α = a / t̄`` (module docstring; 0: plain
+    least squares, where ``cost`` varies). fixed_max : ``α`` is kept in ``[0, fixed_max × min
+    t / t̄]`` (0: the proportional model, ``s = Σ w C t / Σ w C²``).
+
+    In ``x = C / C̄``, ``y = t / t̄`` (weighted means) the normal equations of
+    ``Σ w (y − α − β x)² + ρ α²`` are ``[[Σw + ρ, Σwx], [Σwx, Σwx²]] (α, β) = (Σwy, Σwxy)``; if
+    ``α`` falls outside its range it is clamped and ``β`` refitted, ``β = Σ w x (y − α) / Σ w x²``
+    (the convex problem's optimum on that edge)."""
+    C, T = np.asarray(cost, dtype=np.float64), np.asarray(time, dtype=np.float64)
+    w = np.ones_like(C) if weights is None else np.asarray(weights, dtype=np.float64)
+    cm, tm = np.average(C, weights=w), np.average(T, weights=w)
+    x, y = C / cm, T / tm
+    sw, sx, sxx = w.sum(), (w * x).sum(), (w * x * x).sum()
+    normal = np.array([[sw + max(ridge, 1e-12), sx], [sx, sxx]])
+    alpha = float(np.linalg.solve(normal, [(w * y).sum(), (w * x * y).sum()])[0])
+    alpha = min(max(alpha, 0.0), fixed_max * float(y.min()))
+    beta = float((w * x * (y - alpha)).sum() / sxx)
+    return alpha * tm, beta * tm / cm
+
+
+def prediction_se(cost, weights, *, ridge: float = 0.0, free_fixed: bool = True,
+                  at: float | None = None) -> float:
+    """Standard error of :func:`fit_affine`'s prediction at cost ``at`` (default: the last
+    frame's), relative to the time and in units of the relative noise ``σ`` of one frame.
+
+    For weighted least squares with weights ``W`` that are not inverse variances (equal noise,
+    older frames discounted) the parameters' covariance is the sandwich
+    ``σ² A⁻¹ (Xᵀ W² X) A⁻¹``, ``A = Xᵀ W X`` (+ the ridge on ``α``), ``X = [1, x]`` in relative
+    cost ``x = C / C̄`` (``[x]`` alone where the fixed part sits on a bound: the proportional
+    line); the prediction at ``x₀`` has variance ``x₀ᵀ cov x₀``. At ``x₀ = 1`` without the ridge
+    it is ``σ² Σw² / (Σw)² = σ² / n_eff``; away from the window's mean cost (the model zoomed
+    since) it grows, as an extrapolation should."""
+    C = np.asarray(cost, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    cm = np.average(C, weights=w)
+    x, x0 = C / cm, (C[-1] if at is None else float(at)) / cm
+    X, v = (np.stack([np.ones_like(x), x], 1), np.array([1.0, x0])) if free_fixed else \
+        (x[:, None], np.array([x0]))
+    A = X.T @ (w[:, None] * X)
+    if free_fixed:
+        A[0, 0] += max(ridge, 1e-12)
+    Ainv = np.linalg.inv(A)
+    cov = Ainv @ (X.T @ ((w * w)[:, None] * X)) @ Ainv
+    return float(np.sqrt(v @ cov @ v))
+
+
+def noise_z(n_nodes: int) -> float:
+    """How many standard errors a predicted gain must beat: the ``1 − NOISE_ALPHA / k`` normal
+    quantile (k = 2: 2.58, 4: 2.81, 18: 3.26)."""
+    return float(norm.ppf(1.0 - NOISE_ALPHA / max(int(n_nodes), 1)))
 
 
 class Planner:
     """Per frame: :meth:`next` gives the assignment, :meth:`observe` takes the frame's
     NodeStats (in node order). ``block`` and ``interleaved`` never change; ``dynamic`` starts as
-    ``block`` and re-plans from the smoothed costs and speeds.
+    ``block`` and re-plans from the smoothed costs and each node's fitted ``a_j + s_j C``.
 
     pixels : pixels per view (the cost floor). time : one of :data:`TIME_SOURCES`.
-    smoothing, speed_smoothing : EMA weights of the newest frame for costs and speeds, in
-    (0, 1]. gain : the least hysteresis, a predicted drop of max/avg (:attr:`hysteresis`).
-    payback : frames within which a move must save its measured price (``None``: moves are
-    free)."""
+    smoothing : EMA weight of the newest frame's per-view costs, in (0, 1]. speed_smoothing :
+    weight of the newest frame in a node's fit, in (0, 1] (older frames ``(1 − w)^age``).
+    window : frames of each node's fit. model : ``affine`` (``a_j + s_j C``) or
+    ``proportional`` (``a_j = 0``, the model before the fixed part was fitted). gain : the least
+    hysteresis, a predicted drop of max/avg (:attr:`hysteresis`). payback : frames within which a
+    move must save its measured price (``None``: moves are free)."""
 
     def __init__(self, strategy: str, n_views: int, n_nodes: int, *, pixels: int = 0,
-                 time: str = "busy", smoothing: float = 0.5, speed_smoothing: float = 0.3,
-                 gain: float = 0.05, payback: float | None = 24):
+                 time: str = "busy", smoothing: float = 0.5, speed_smoothing: float = 0.15,
+                 gain: float = 0.05, payback: float | None = 24, window: int = 24,
+                 model: str = "affine"):
         if time not in TIME_SOURCES:
             raise LfsimError(f"time {time!r} is not one of {', '.join(TIME_SOURCES)}")
+        if model not in MODELS:
+            raise LfsimError(f"model {model!r} is not one of {', '.join(MODELS)}")
         for name, w in (("smoothing", smoothing), ("speed_smoothing", speed_smoothing)):
             if not 0 < w <= 1:
                 raise LfsimError(f"{name} {w:g} must be in (0, 1]")
+        if int(window) < 1:
+            raise LfsimError(f"window {window} must be at least 1 frame")
         self.strategy, self.n_views, self.n_nodes = strategy, int(n_views), int(n_nodes)
         self.pixels, self.time, self.gain, self.payback = int(pixels), time, gain, payback
         self.smoothing, self.speed_smoothing = smoothing, speed_smoothing
-        self.costs = self.speeds = None
+        self.window, self.model = int(window), model
+        self.costs = None                           # per-view cost EMA, (n_views,)
+        self.speeds = self.offsets = None           # fitted s_j, a_j, (n_nodes,) each
+        self.history = [[] for _ in range(self.n_nodes)]   # per node: (C, t) of clean frames
+        self.noise2 = NOISE_PRIOR ** 2              # pooled relative residual variance
+        self.se = np.inf                            # largest prediction_se over the nodes
         self.seen = 0                               # frames observed
         self.price = 0.0                            # price of a move (time units; see observe)
         self.price_measured = False
-        self.noise2 = 0.0                           # EMA of the squared relative residual
         self.assignment = assign.plan(strategy, self.n_views, self.n_nodes)
         self.changed = [False] * self.n_nodes       # which nodes' views changed in `next`
         self.moved = 0                              # views that changed node in `next`
 
-    def _speeds(self) -> np.ndarray:
-        return np.ones(self.n_nodes) if self.speeds is None else self.speeds
+    def __repr__(self) -> str:
+        return (f"Planner({self.strategy!r}, {self.n_views}, {self.n_nodes}, pixels={self.pixels},"
+                f" time={self.time!r}, smoothing={self.smoothing}, speed_smoothing="
+                f"{self.speed_smoothing}, gain={self.gain}, payback={self.payback}, window="
+                f"{self.window}, model={self.model!r})")
+
+    def node_model(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(speeds, offsets)``, shape ``(n_nodes,)`` each: the fitted ``s_j`` and ``a_j``, or
+        all 1 and 0 (nodes alike, time ∝ cost) before any node time is measured."""
+        if self.speeds is None:
+            return np.ones(self.n_nodes), np.zeros(self.n_nodes)
+        return self.speeds, self.offsets
 
     @property
     def hysteresis(self) -> float:
-        """The smallest predicted drop of max/avg that moves views: ``gain`` or the noise's."""
-        b = self.speed_smoothing
-        return max(self.gain, NOISE_Z * float(np.sqrt(self.noise2 * b / (2 - b))))
+        """The smallest predicted drop of max/avg that moves views: ``gain`` or the noise's,
+        ``z σ se`` (module docstring; ``se``: the largest :func:`prediction_se`)."""
+        if self.speeds is None or self.time == "work":
+            return self.gain
+        return max(self.gain, noise_z(self.n_nodes) * float(np.sqrt(self.noise2)) * self.se)
 
     def next(self) -> assign.Assignment:
         """This frame's assignment (re-planned from what :meth:`observe` saw so far)."""
         before = self.assignment
         if self.strategy == "dynamic" and self.costs is not None:
-            speeds = self._speeds()
-            proposal = assign.rebalance(before, self.costs, speeds, gain=self.hysteresis)
-            saving = (assign.node_loads(before, self.costs, speeds).max()
-                      - assign.node_loads(proposal, self.costs, speeds).max())
+            speeds, offsets = self.node_model()
+            proposal = assign.rebalance(before, self.costs, speeds, gain=self.hysteresis,
+                                        offsets=offsets)
+            saving = (assign.node_loads(before, self.costs, speeds, offsets).max()
+                      - assign.node_loads(proposal, self.costs, speeds, offsets).max())
             if self.payback is None or saving * self.payback >= self.price:
                 self.assignment = proposal
         self.changed = [set(b) != set(a) for b, a in zip(before, self.assignment)]
@@ -130,28 +240,50 @@ class Planner:
         return self.assignment
 
     def observe(self, stats) -> None:
-        """Fold one frame's NodeStats (node ``j`` rendered ``assignment[j]``) into the EMAs and,
-        after a move, measure its price: the frame's time beyond what the model predicted."""
-        a = self.smoothing
+        """Fold one frame's NodeStats (node ``j`` rendered ``assignment[j]``) into the per-view
+        cost EMA and each node's fit and, after a move, measure its price: the frame's time
+        beyond what the model predicted."""
         c = view_costs(stats, self.n_views, self.pixels)
-        v = node_speeds(stats, c, self.time)
-        w = np.array([c[list(s.views)].sum() for s in stats])
-        t = v * w                                   # the measured node times
+        w, t = node_times(stats, c, self.time)
         if any(self.changed) and self.speeds is not None:
-            self.price = max(float(t.max() - (self.speeds * w).max()), 0.0)
+            predicted = self.offsets + self.speeds * w
+            self.price = max(float(t.max() - predicted.max()), 0.0)
             self.price_measured = True
         elif not self.price_measured:
             self.price = float(t.max())             # the prior: a move costs about a frame
+        a = self.smoothing
         self.costs = c if self.costs is None else a * c + (1 - a) * self.costs
-        if self.seen == 1:
-            # frame 0 compiled kernels and built the cut; then start from "all nodes alike" (the
-            # pooled speed) and let each node's own measurements pull it away, frame by frame
-            self.speeds = np.full(self.n_nodes, float((v * w).sum() / max(w.sum(), 1.0)))
-        elif self.seen > 1:
-            b = self.speed_smoothing
-            kept = ~np.asarray(self.changed)
-            if kept.any() and self.time != "work":
-                r = t[kept] / np.maximum(self.speeds[kept] * w[kept], 1e-12) - 1.0
-                self.noise2 = b * float(np.mean(r * r)) + (1 - b) * self.noise2
-            self.speeds = np.where(self.changed, self.speeds, b * v + (1 - b) * self.speeds)
+        if self.seen >= 1 and self.time != "work":
+            # frame 0 compiled kernels and built the cut; a node whose views changed paid the
+            # move's price: neither is the node's steady time
+            for j in np.flatnonzero(~np.asarray(self.changed)):
+                self.history[j] = (self.history[j] + [(w[j], t[j])])[-self.window:]
+            self._fit()
         self.seen += 1
+
+    def _fit(self) -> None:
+        """Refit every node with frames (:func:`fit_affine`), pool the noise; a node with none
+        yet takes the pooled proportional speed of those that have some."""
+        b = self.speed_smoothing
+        fixed_max = FIXED_MAX if self.model == "affine" else 0.0
+        params = 2 if self.model == "affine" else 1
+        speeds, offsets = np.full(self.n_nodes, np.nan), np.zeros(self.n_nodes)
+        sum_r2, dof, se, sum_t, sum_c = 0.0, 0.0, [], 0.0, 0.0
+        for j, h in enumerate(self.history):
+            if not h:
+                continue
+            C, T = np.array(h).T
+            weights = (1 - b) ** np.arange(len(h))[::-1]
+            offsets[j], speeds[j] = fit_affine(C, T, weights, ridge=self.noise2,
+                                               fixed_max=fixed_max)
+            r = T / (offsets[j] + speeds[j] * C) - 1.0
+            sum_r2, dof = sum_r2 + float(r @ r), dof + max(len(h) - params, 0)
+            free = 0 < offsets[j] < fixed_max * T.min() * (1 - 1e-9)
+            se.append(prediction_se(C, weights, ridge=self.noise2, free_fixed=free))
+            sum_t, sum_c = sum_t + T.sum(), sum_c + C.sum()
+        if not se:
+            return
+        self.speeds = np.where(np.isnan(speeds), sum_t / max(sum_c, 1.0), speeds)
+        self.offsets = offsets
+        self.noise2 = ((NOISE_PRIOR_DOF * NOISE_PRIOR ** 2 + sum_r2) / (NOISE_PRIOR_DOF + dof))
+        self.se = float(max(se))
