@@ -9,7 +9,8 @@ is accepted, e.g. ``display.toml: screen.width=True must be a finite number > 0`
 Two layers:
 
 * value checks (:func:`number`, :func:`boolean`, :func:`choice`, :func:`vector`, :func:`string`),
-  for settings classes that validate their own fields in ``__post_init__``;
+  for settings classes that validate their own fields in ``__post_init__``; :func:`renamed_key`
+  reads a key under its new name or, with a :class:`DeprecatedKey` warning, its old one;
 * :func:`take` → :class:`Params`, for dicts read from TOML/JSON, whose getters run the value checks
   with the key's dotted path and track the keys used; :func:`reject_unknown` is the one-shot form.
 
@@ -20,6 +21,7 @@ subclass, so ``isinstance(True, int)``), and ``1`` is not ``true``.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -124,6 +126,27 @@ def reject_unknown(keys: Iterable[str], accepted: Iterable[str], source: str, *,
                                                 else noun + "s")
         raise LfsimError(f"{source}: unknown {nouns} {', '.join(prefix + k for k in unknown)}; "
                          f"accepted: {', '.join(prefix + k for k in accepted) or 'none'}")
+
+
+class DeprecatedKey(DeprecationWarning):
+    """An input file spells a key by its old name (still read, see :func:`renamed_key`); the CLI
+    prints it as one ``lfsim: warning:`` line after the run."""
+
+
+def renamed_key(table: Mapping[str, Any], old: str, new: str, source: str,
+                meaning: str) -> str | None:
+    """The key of ``table`` that holds the value renamed from ``old`` to ``new``: ``new``, or
+    ``old`` (still read, with a one-line :class:`DeprecatedKey` warning that it is ``meaning``),
+    or None when neither is there. Both at once is an :class:`LfsimError` (which one would win is
+    a guess). ``source`` names the table, e.g. ``seq.toml: [camera]``."""
+    if old in table and new in table:
+        raise LfsimError(f"{source}: gives both {old} and {new} (the same value, {meaning}); "
+                         f"keep one: {new} ({old} is deprecated)")
+    if old not in table:
+        return new if new in table else None
+    warnings.warn(f"{source} {old} is {meaning}; write {new} ({old} is deprecated)",
+                  DeprecatedKey, stacklevel=2)
+    return old
 
 
 # =============================================================================================

@@ -5,6 +5,8 @@ rejects them the same way."""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import warnings
 from pathlib import Path
 
 from ..errors import LfsimError
@@ -129,6 +131,29 @@ class Renamed(argparse.Action):
                            f"use {self.option_strings[0]}")
             namespace._deprecations = notices
         setattr(namespace, self.dest, values)
+
+
+@contextlib.contextmanager
+def key_notices(args):
+    """Inside: an input file's old key (:class:`lfsim._params.DeprecatedKey`, e.g. a sequence's
+    ``[camera] fov_deg``) becomes a one-line notice in ``args._deprecations``, printed after the
+    run as a renamed flag's is (Python hides a DeprecationWarning raised outside ``__main__``);
+    other warnings show as usual."""
+    from .._params import DeprecatedKey
+
+    caught: list = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DeprecatedKey)
+            yield
+    finally:                      # outside the recording: shown warnings go where they went
+        notices = list(getattr(args, "_deprecations", []))
+        for w in caught:
+            if issubclass(w.category, DeprecatedKey):
+                notices.append(f"lfsim: warning: {w.message}")
+            else:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno, w.file, w.line)
+        args._deprecations = notices
 
 
 def spelled(args, name: str) -> str:

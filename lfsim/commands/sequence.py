@@ -37,8 +37,10 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from ..sequence.runner import run_sequence
     from ..sequence.spec import load_sequence
+    from ._args import key_notices
 
-    spec = load_sequence(args.sequence, store=args.store, scene=args.scene)
+    with key_notices(args):                     # an old key: one warning line after the run
+        spec = load_sequence(args.sequence, store=args.store, scene=args.scene)
     summary = run_sequence(spec, Path(args.output), video=args.video, save_frames=args.frames,
                            progress=not args.no_progress)
     if args.json:

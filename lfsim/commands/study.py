@@ -66,6 +66,7 @@ def run(args) -> int:
     from ..study.checks import evaluate_checks, summary, write_junit
     from ..study.runner import run_study
     from ..study.spec import load_study
+    from ._args import key_notices
 
     if args.workers is not None and args.workers < 0:
         raise LfsimError(f"--workers {args.workers} must be >= 0 (0: one worker thread in this "
@@ -75,7 +76,8 @@ def run(args) -> int:
                          "workers (drop --workers)")
     if args.max_tasks is not None and args.max_tasks < 1:
         raise LfsimError(f"--max-tasks {args.max_tasks} must be >= 1")
-    spec = load_study(args.study)                     # every configuration built: bad input stops
+    with key_notices(args):                           # an old key: a warning line after the run
+        spec = load_study(args.study)                 # every configuration built: bad input stops
     if args.check and not (spec.checks or spec.golden):
         raise LfsimError(f"--check: {args.study} has no [[checks]] and no [golden]; add some "
                          "or drop --check")

@@ -69,7 +69,7 @@ def camera_poses(keys: tuple[Key, ...], t, method: str = "linear") -> list[Camer
     tgt = positions(times, [k.value.target for k in keys], t, method)
     up = positions(times, [k.value.up for k in keys], t, "linear")
     up /= np.linalg.norm(up, axis=1, keepdims=True)
-    fov = scalars(times, [k.value.fov_deg for k in keys], t)
+    fov = scalars(times, [k.value.fov_y_deg for k in keys], t)
     return [CameraPose(tuple(pos[i]), tuple(tgt[i]), tuple(up[i]), float(fov[i]))
             for i in range(len(pos))]
 

@@ -66,7 +66,7 @@ def frame_states(spec: SequenceSpec) -> list[FrameState]:
     tr = spec.tracks
     models = (model_poses(tr["model"], t, spec.interpolation) if "model" in tr
               else [ModelPose()] * len(t))
-    default_cam = CameraPose(fov_deg=spec.camera["fov_deg"])
+    default_cam = CameraPose(fov_y_deg=spec.camera["fov_y_deg"])
     cams = (camera_poses(tr["camera"], t, spec.interpolation) if "camera" in tr
             else [default_cam] * len(t)) if spec.mode == "desktop" else [None] * len(t)
     tools = [stepwise(tr["tools"], x, blend_tools) if "tools" in tr else () for x in t]
@@ -93,7 +93,7 @@ def _tracked(spec, t, models, cams, tools):
         if target == "model":
             models = [ModelPose(tuple(p[i]), tuple(q[i]), models[i].scale) for i in range(len(t))]
         elif target == "camera":
-            cams = [CameraPose(tuple(p[i]), tuple(p[i] + fwd[i]), tuple(up[i]), cams[i].fov_deg)
+            cams = [CameraPose(tuple(p[i]), tuple(p[i] + fwd[i]), tuple(up[i]), cams[i].fov_y_deg)
                     for i in range(len(t))]
         else:
             n = int(target[5:])
@@ -140,7 +140,7 @@ class _Desktop:
         from ..renderer.camera import PinholeCamera
         from ..renderer.octree.cut import View
         c = state.camera
-        cam = PinholeCamera(c.position, c.target, c.up, c.fov_deg, *self.size)
+        cam = PinholeCamera(c.position, c.target, c.up, c.fov_y_deg, *self.size)
         return cam.rays(self.m), [View.of_camera(cam)]
 
     def close(self):
@@ -296,7 +296,7 @@ class SequenceRun:
 
         e, display = self.spec.eye, self.spec.display
         cam = EyeCamera(self.states[i].eye, resolution=(e["width"], e["height"]),
-                        fov_x_deg=e["fov_deg"])
+                        fov_x_deg=e["fov_x_deg"])
         predicted = perceived_views(display, images.projector_images(), [cam])[0]
         ideal = ideal_views(self._synced_reference(), [cam], display.screen_size)[0]
         return predicted, ideal

@@ -13,7 +13,7 @@ A TOML file (paths relative to it)::
     tf = "moderately_opaque"      # initial transfer function: preset name or a table
     scene = "clip.toml"           # a scene file (lfsim.display_model.scene) or a [scene] table
 
-    [camera]                      # desktop image: width, height, fov_deg (vertical)
+    [camera]                      # desktop image: width, height, fov_y_deg (vertical, default 30)
     [display]                     # lightfield: preset, resolution = [W, H], views = [...]
     [render]                      # RenderSettings keys;  [working_set]: WorkingSetSettings keys
     [quincunx]                    # low, high: the ΔQ thresholds (colour units)
@@ -21,12 +21,12 @@ A TOML file (paths relative to it)::
     [[keyframe]]                  # any subset of the tracks, at a time in seconds
     time = 0.0
     model = { position = [0, 0, 0], rotation_deg = [0, 0, 0], scale = 1.0 }  # or quaternion
-    camera = { position = [0, 0, 2], target = [0, 0, 0], up = [0, 1, 0], fov_deg = 30 }
+    camera = { position = [0, 0, 2], target = [0, 0, 0], up = [0, 1, 0], fov_y_deg = 30 }
     tools = [ { type = "probe", centre = [0, 0, 0], radius = 0.1 } ]   # the enhancer chain
     tf = "transparent"            # preset name or control points
     eye = [0.1, 0.0, 1.5]         # lightfield, all projectors: an observer's eye (display m)
 
-    [eye]                         # the eye's image: width, height, fov_deg (horizontal; default
+    [eye]                         # the eye's image: width, height, fov_x_deg (horizontal; default
                                   # just wide enough for the screen)
 
     [tracker]                     # a 6-DOF log (lfsim.sequence.tracker) mapped onto the tracks
@@ -40,6 +40,11 @@ norm; ``rotation_deg`` the :class:`~lfsim.display_model.placement.Placement` Eul
 the fixed x, then y, then z axes (``R = Rz Ry Rx``). In desktop mode the model is placed in the
 camera's world (default: centred, longest edge 1 m); in light-field mode in display metres
 (default: the display's fitted placement). A track holds before its first and after its last key.
+A field of view is named by its axis: ``fov_y_deg`` vertical (the desktop camera, as
+:class:`~lfsim.renderer.camera.PinholeCamera`), ``fov_x_deg`` horizontal (the eye, as
+:class:`~lfsim.observer.eye.EyeCamera`). The old key ``fov_deg`` (vertical in ``[camera]`` and
+camera keys, horizontal in ``[eye]``) is still read, with a :class:`DeprecationWarning` naming its
+axis; giving it beside the new key is an error.
 
 Everything is read and validated before anything is rendered or written; a misspelt key, a
 non-increasing time, a bad quaternion or an unknown preset is one :class:`LfsimError` naming the
@@ -58,6 +63,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from .. import _params
+from ..camera import _UNSET, deprecated_fov
 from ..errors import LfsimError
 
 _TOP = {"store", "mode", "fps", "duration", "interpolation", "reconstruction", "psnr_every",
@@ -88,14 +95,30 @@ class ModelPose:
     scale: float | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class CameraPose:
-    """Desktop camera: position, target, up (m) and vertical field of view (degrees)."""
+    """Desktop camera: position, target, up (m) and ``fov_y_deg``, the **vertical** field of
+    view in degrees (:class:`~lfsim.renderer.camera.PinholeCamera`'s; default 30). ``fov_deg`` is
+    its deprecated name, as a keyword and as an attribute (both warn)."""
 
     position: tuple = (0.0, 0.0, 2.0)
     target: tuple = (0.0, 0.0, 0.0)
     up: tuple = (0.0, 1.0, 0.0)
-    fov_deg: float = 30.0
+    fov_y_deg: float = 30.0
+
+    def __init__(self, position=(0.0, 0.0, 2.0), target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0),
+                 fov_y_deg=None, *, fov_deg=_UNSET):
+        fov_y_deg = deprecated_fov(fov_deg, "y", "CameraPose", fov_y_deg=fov_y_deg)
+        for k, v in (("position", position), ("target", target), ("up", up),
+                     ("fov_y_deg", 30.0 if fov_y_deg is None else fov_y_deg)):
+            object.__setattr__(self, k, v)
+
+    @property
+    def fov_deg(self) -> float:
+        """Deprecated: the vertical field of view (:attr:`fov_y_deg`)."""
+        warnings.warn("CameraPose.fov_deg is the vertical field of view; read fov_y_deg "
+                      "(fov_deg is deprecated)", DeprecationWarning, stacklevel=2)
+        return self.fov_y_deg
 
 
 @dataclass(frozen=True)
@@ -127,9 +150,9 @@ class SequenceSpec:
     psnr_every: int
     save_frames: bool
     tf: Any                               # initial TransferFunction
-    camera: dict                          # width, height, fov_deg
+    camera: dict                          # width, height, fov_y_deg (vertical)
     display: Any                          # Display (lightfield) or None
-    eye: dict | None                      # the eye image (width, height, fov_deg) or None
+    eye: dict | None                      # the eye image (width, height, fov_x_deg) or None
     resolution: tuple | None
     views: tuple | None
     render: Any                           # RenderSettings
@@ -262,11 +285,10 @@ def parse_tf(value, where: str):
 
 def _view_setup(doc, mode, where):
     cam = _table(doc.get("camera", {}), f"{where}: [camera]")
-    _unknown(cam, {"width", "height", "fov_deg"}, f"{where}: [camera]")
+    _unknown(cam, {"width", "height", "fov_y_deg"}, f"{where}: [camera]", old={"fov_deg"})
     camera = {"width": _integer(cam.get("width", 160), f"{where}: camera.width", lo=2),
               "height": _integer(cam.get("height", 90), f"{where}: camera.height", lo=2),
-              "fov_deg": _number(cam.get("fov_deg", 30.0), f"{where}: camera.fov_deg",
-                                 lo=0.0, hi=180.0, lo_open=True, hi_open=True)}
+              "fov_y_deg": _fov(cam, "y", f"{where}: [camera]", f"{where}: camera.", 30.0)}
     disp = _table(doc.get("display", {}), f"{where}: [display]")
     if mode == "desktop":
         if disp:
@@ -346,13 +368,11 @@ def _model(d, w) -> ModelPose:
 
 def _camera(d, w) -> CameraPose:
     d = _table(d, w)
-    _unknown(d, {"position", "target", "up", "fov_deg"}, w)
+    _unknown(d, {"position", "target", "up", "fov_y_deg"}, w, old={"fov_deg"})
     c = CameraPose(**{k: _vector(d[k], 3, f"{w}.{k}") for k in ("position", "target", "up")
-                      if k in d},
-                   **({"fov_deg": _number(d["fov_deg"], f"{w}.fov_deg", lo=0.0, hi=180.0,
-                                          lo_open=True, hi_open=True)} if "fov_deg" in d else {}))
+                      if k in d}, fov_y_deg=_fov(d, "y", w, f"{w}.", None))
     from ..renderer.camera import PinholeCamera
-    PinholeCamera(c.position, c.target, c.up, c.fov_deg, 2, 2)     # degenerate views fail here
+    PinholeCamera(c.position, c.target, c.up, c.fov_y_deg, 2, 2)   # degenerate views fail here
     return c
 
 
@@ -382,11 +402,10 @@ def _eye_image(d, tracked: bool, views, where: str):
         raise LfsimError(f"{where}: the eye's predicted view needs every projector's image; "
                          "drop display.views")
     d = _table(d or {}, w)
-    _unknown(d, {"width", "height", "fov_deg"}, w)
+    _unknown(d, {"width", "height", "fov_x_deg"}, w, old={"fov_deg"})
     return {"width": _integer(d.get("width", 160), f"{w}.width", lo=2),
             "height": _integer(d.get("height", 90), f"{w}.height", lo=2),
-            "fov_deg": None if "fov_deg" not in d else _number(
-                d["fov_deg"], f"{w}.fov_deg", lo=0.0, hi=180.0, lo_open=True, hi_open=True)}
+            "fov_x_deg": _fov(d, "x", w, f"{w}.", None)}
 
 
 _PARSE = {"model": _model, "camera": _camera, "tools": _tools, "tf": parse_tf, "eye": _eye}
@@ -448,9 +467,24 @@ def quaternion(q, w: str) -> tuple:
     return tuple(float(c) for c in v / n)
 
 
-def _unknown(d: dict, known: set, w: str) -> None:
-    """:func:`lfsim._params.reject_unknown`: the keys of ``d`` not in ``known``, named in ``w``."""
-    _params.reject_unknown(d, known, w)
+_FOV_AXES = {"x": "the horizontal field of view", "y": "the vertical field of view"}
+
+
+def _fov(d: dict, axis: str, table: str, prefix: str, default):
+    """The field of view along ``axis`` (``"x"``, ``"y"``) in degrees, in (0, 180), from the key
+    ``fov_{axis}_deg`` of ``d`` or its deprecated name ``fov_deg`` (warns; both: an error);
+    ``default`` when neither is given. ``table`` names ``d`` in the warning, ``prefix`` its keys in
+    a bad value's message."""
+    key = _params.renamed_key(d, "fov_deg", f"fov_{axis}_deg", table, _FOV_AXES[axis])
+    if key is None:
+        return default
+    return _number(d[key], f"{prefix}{key}", lo=0.0, hi=180.0, lo_open=True, hi_open=True)
+
+
+def _unknown(d: dict, known: set, w: str, old: set = frozenset()) -> None:
+    """:func:`lfsim._params.reject_unknown`: the keys of ``d`` not in ``known``, named in ``w``
+    (``old``: deprecated names, still read but not listed as accepted)."""
+    _params.reject_unknown([k for k in d if k not in old], known, w)
 
 
 def _table(d, w: str) -> dict:

@@ -62,7 +62,7 @@ key and the accepted ones). Paths are relative to the TOML file::
     # population:  count = 25, seed = 1, and per quantity a number (constant), [lo, hi]
     #              (uniform) or {mean, std} (normal): x, y (height), z (distance), ipd, pupil
     resolution = [48, 27]                  # eye image (W, H) pixels
-    fov_deg = 40.0                         # optional; default: just fits the screen
+    fov_x_deg = 40.0                       # horizontal, optional; default: just fits the screen
     binocular = false                      # true: each observer is an EyePair (eye = left, right)
     ipd = 0.063                            # interocular distance (m), grid/list
     pupil = 0.0                            # pupil diameter (m); > 0 models a thin-lens Eye

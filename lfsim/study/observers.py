@@ -10,20 +10,27 @@ in a fixed order (x, y, z, ipd, pupil), so a seed gives the same people on every
 adding a quantity's spread does not move the others. Each quantity is a number (constant),
 ``[lo, hi]`` (uniform) or ``{mean, std}`` (normal; ipd and pupil are clipped to the ranges the
 eye model accepts: ``(0, 0.2)`` m and ``[0, 0.05)`` m).
+
+``fov_x_deg`` is the horizontal field of view of every eye (:class:`~lfsim.observer.eye.Eye`'s);
+the old key ``fov_deg`` (the same, horizontal) is still read with a :class:`DeprecationWarning`,
+and both at once is an error.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from .. import _params
 from ..errors import LfsimError
 from .axes import expand
 
 KINDS = ("grid", "list", "population")
-_COMMON = {"kind", "resolution", "fov_deg", "binocular", "ipd", "pupil", "pupil_samples"}
+_COMMON = {"kind", "resolution", "fov_x_deg", "binocular", "ipd", "pupil", "pupil_samples"}
+_OLD = {"fov_deg"}                             # deprecated names, still read (fov_x_deg's)
 _KEYS = {"grid": _COMMON | {"x", "y", "z"}, "list": _COMMON | {"positions"},
          "population": _COMMON | {"count", "seed", "x", "y", "z"}}
 #: population defaults: a seated audience around the virtual observer
@@ -36,20 +43,27 @@ class Observers:
     """The observers, as arrays along the ``observer`` dimension.
 
     positions : (n, 3) metres. ipd, pupil : (n,) metres. resolution : eye image ``(W, H)`` px.
-    fov_deg : horizontal FOV of every eye (None: the widest an eye needs to see the screen, one
-    for all eyes so they render as one batch). pupil_samples : pinholes per pupil.
+    fov_x_deg : horizontal FOV of every eye, degrees (None: the widest an eye needs to see the
+    screen, one for all eyes so they render as one batch). pupil_samples : pinholes per pupil.
     """
 
     positions: np.ndarray
     ipd: np.ndarray
     pupil: np.ndarray
     resolution: tuple[int, int]
-    fov_deg: float | None = None
+    fov_x_deg: float | None = None
     binocular: bool = False
     pupil_samples: int = 8
 
     def __len__(self) -> int:
         return len(self.positions)
+
+    @property
+    def fov_deg(self) -> float | None:
+        """Deprecated: the horizontal field of view (:attr:`fov_x_deg`)."""
+        warnings.warn("Observers.fov_deg is the horizontal field of view; read fov_x_deg "
+                      "(fov_deg is deprecated)", DeprecationWarning, stacklevel=2)
+        return self.fov_x_deg
 
     @property
     def eye_labels(self) -> tuple[str, ...]:
@@ -71,7 +85,7 @@ class Observers:
         from ..observer.eye import Eye, EyeCamera
 
         pos = self.eye_positions()
-        fov = self.fov_deg
+        fov = self.fov_x_deg
         if fov is None:
             fov = max(EyeCamera(tuple(p)).auto_fov_deg(screen_size) for p in pos.reshape(-1, 3))
         return [[Eye(tuple(p), resolution=self.resolution, fov_x_deg=fov,
@@ -86,7 +100,7 @@ def parse(table: dict, where: str = "observers") -> Observers:
     kind = table.get("kind", "grid")
     if kind not in KINDS:
         raise LfsimError(f"{where}.kind {kind!r} is not one of {', '.join(KINDS)}")
-    unknown = sorted(set(table) - _KEYS[kind])
+    unknown = sorted(set(table) - _KEYS[kind] - _OLD)
     if unknown:
         raise LfsimError(f"{where}: unknown key {unknown[0]!r} for kind {kind!r}; expected one of "
                          f"{', '.join(sorted(_KEYS[kind]))}")
@@ -100,9 +114,13 @@ def parse(table: dict, where: str = "observers") -> Observers:
         n = len(pos)
         ipd = np.full(n, _number(table.get("ipd", DEFAULT_IPD), f"{where}.ipd"))
         pupil = np.full(n, _number(table.get("pupil", 0.0), f"{where}.pupil"))
+    fov_key = _params.renamed_key(table, "fov_deg", "fov_x_deg", where,
+                                  "the horizontal field of view of every eye")
     obs = Observers(positions=pos, ipd=ipd, pupil=pupil,
                     resolution=_resolution(table.get("resolution", [48, 27]), where),
-                    fov_deg=table.get("fov_deg"), binocular=_bool(table, "binocular", where),
+                    fov_x_deg=None if fov_key is None else _fov(table[fov_key],
+                                                                f"{where}.{fov_key}"),
+                    binocular=_bool(table, "binocular", where),
                     pupil_samples=table.get("pupil_samples", 8))
     _validate(obs, where)
     return obs
@@ -167,8 +185,6 @@ def _validate(obs: Observers, where: str) -> None:
         check_eye_positions(obs.eye_positions().reshape(-1, 3))
     except LfsimError as e:
         raise LfsimError(f"{where}: {e}") from None
-    if obs.fov_deg is not None and not (_is_number(obs.fov_deg) and 0 < obs.fov_deg < 180):
-        raise LfsimError(f"{where}.fov_deg must be in (0, 180) degrees (got {obs.fov_deg!r})")
     if not (0 < obs.ipd.min() and obs.ipd.max() < 0.2):
         raise LfsimError(f"{where}.ipd must be in (0, 0.2) m")
     if not (0 <= obs.pupil.min() and obs.pupil.max() < 0.05):
@@ -176,6 +192,13 @@ def _validate(obs: Observers, where: str) -> None:
     s = obs.pupil_samples
     if not (isinstance(s, int) and not isinstance(s, bool) and s >= 1):
         raise LfsimError(f"{where}.pupil_samples must be an integer >= 1 (got {s!r})")
+
+
+def _fov(v, where: str) -> float:
+    """A field of view in (0, 180) degrees."""
+    if not (_is_number(v) and 0 < v < 180):
+        raise LfsimError(f"{where} must be in (0, 180) degrees (got {v!r})")
+    return float(v)
 
 
 def _resolution(v, where: str) -> tuple[int, int]:

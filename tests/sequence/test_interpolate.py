@@ -52,11 +52,11 @@ def test_model_and_camera_poses():
             Key(1.0, ModelPose((1, 0, 0), (0, 0, 0, 1), 3.0)))
     mid = model_poses(keys, [0.5])[0]
     assert mid.position == (0.5, 0.0, 0.0) and mid.scale == 2.0
-    cams = (Key(0.0, CameraPose(up=(0, 1, 0), fov_deg=20)),
-            Key(1.0, CameraPose(up=(1, 0, 0), fov_deg=40)))
+    cams = (Key(0.0, CameraPose(up=(0, 1, 0), fov_y_deg=20)),
+            Key(1.0, CameraPose(up=(1, 0, 0), fov_y_deg=40)))
     c = camera_poses(cams, [0.5])[0]
     np.testing.assert_allclose(c.up, np.array([1, 1, 0]) / np.sqrt(2))
-    assert c.fov_deg == 30
+    assert c.fov_y_deg == 30
 
 
 def test_tools_interpolate_when_alike_else_switch():

@@ -15,7 +15,7 @@ SMALL = """
 [camera]
 width = 32
 height = 24
-fov_deg = 35
+fov_y_deg = 35
 [working_set]
 voxels_per_pixel = 4.0
 cache_bytes = 16_000_000
@@ -72,7 +72,7 @@ reconstruction = "{reconstruction}"
 [camera]
 width = 48
 height = 36
-fov_deg = 35
+fov_y_deg = 35
 [working_set]
 voxels_per_pixel = 1.0
 cache_bytes = 80_000_000          # 16 MB of 1-byte voxels on the 5-byte CPU gradient atlas

@@ -59,7 +59,7 @@ def test_a_good_file(write_seq):
     ("[[keyframe]]\ntime = 0\ntools = [ { type = \"drill\" } ]\n", "unknown enhancer type"),
     ("[[keyframe]]\ntime = 0\ntools = [ { type = \"probe\", radius = -1 } ]\n", "radius"),
     ("[[keyframe]]\ntime = 0\ntf = \"no_such\"\n", "preset"),
-    ("mode = \"lightfield\"\n[[keyframe]]\ntime = 0\ncamera = { fov_deg = 20 }\n", "desktop"),
+    ("mode = \"lightfield\"\n[[keyframe]]\ntime = 0\ncamera = { fov_y_deg = 20 }\n", "desktop"),
     ("[display]\npreset = \"holovizio72\"\n", "lightfield"),
     ("[tracker]\nfile = \"nope.csv\"\nmap = { a = \"model\" }\n", "does not exist"),
     ("[tracker]\nfile = \"seq.toml\"\nmap = { a = \"wall\" }\n", "targets are"),
