@@ -62,7 +62,7 @@ def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr
                             "scale": float(fit_scale * (0.6 + 0.4 * z))}
         doc["keyframe"].append(key)
     if mode == "desktop":
-        doc["camera"] = {"width": size[0], "height": size[1], "fov_deg": 30.0}
+        doc["camera"] = {"width": size[0], "height": size[1], "fov_y_deg": 30.0}
     else:
         doc["display"] = {"preset": "holovizio72", "resolution": list(size),
                           **({"views": views} if views is not None else {})}
