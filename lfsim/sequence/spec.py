@@ -227,7 +227,7 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
     _unknown(ws, set(WorkingSetSettings.__dataclass_fields__), f"{where}: [working_set]")
     working_set = WorkingSetSettings(**ws)
     camera, display, resolution, views = _view_setup(doc, mode, where)
-    tracks = _keyframes(doc.get("keyframe", []), mode, where)
+    tracks = _keyframes(doc.get("keyframe", []), mode, where, camera["fov_y_deg"])
     if scene is not None and scene.enhancers:  # the scene's chain holds until keyframe tools
         keys = tracks.get("tools", ())
         if not keys or keys[0].time > 0:
@@ -322,7 +322,9 @@ def _view_setup(doc, mode, where):
 # =============================================================================================
 # Keyframes
 # =============================================================================================
-def _keyframes(frames, mode: str, where: str) -> dict:
+def _keyframes(frames, mode: str, where: str, fov_y_deg: float) -> dict:
+    """The tracks of ``[[keyframe]]``; a camera key without its own field of view takes
+    ``[camera]``'s ``fov_y_deg``."""
     if not isinstance(frames, list):
         raise LfsimError(f"{where}: keyframes are [[keyframe]] tables")
     tracks: dict = {name: [] for name in _TRACKS}
@@ -346,7 +348,9 @@ def _keyframes(frames, mode: str, where: str) -> dict:
                              "rays are the display's)")
         for name in _TRACKS:
             if name in kf:
-                tracks[name].append(Key(t, _PARSE[name](kf[name], f"{w}: {name}")))
+                value = (_camera(kf[name], f"{w}: {name}", fov_y_deg) if name == "camera"
+                         else _PARSE[name](kf[name], f"{w}: {name}"))
+                tracks[name].append(Key(t, value))
     return {k: tuple(v) for k, v in tracks.items() if v}
 
 
@@ -366,11 +370,11 @@ def _model(d, w) -> ModelPose:
     return ModelPose(_vector(d.get("position", (0, 0, 0)), 3, f"{w}.position"), q, scale)
 
 
-def _camera(d, w) -> CameraPose:
+def _camera(d, w, fov_y_deg: float | None = None) -> CameraPose:
     d = _table(d, w)
     _unknown(d, {"position", "target", "up", "fov_y_deg"}, w, old={"fov_deg"})
     c = CameraPose(**{k: _vector(d[k], 3, f"{w}.{k}") for k in ("position", "target", "up")
-                      if k in d}, fov_y_deg=_fov(d, "y", w, f"{w}.", None))
+                      if k in d}, fov_y_deg=_fov(d, "y", w, f"{w}.", fov_y_deg))
     from ..renderer.camera import PinholeCamera
     PinholeCamera(c.position, c.target, c.up, c.fov_y_deg, 2, 2)   # degenerate views fail here
     return c

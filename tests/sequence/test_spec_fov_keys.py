@@ -156,3 +156,13 @@ def test_cli_both_keys_exit_2_one_line_nothing_written(tmp_path, write_seq, caps
     assert status == 2 and err.startswith("lfsim: error: ") and "\n" not in err, err
     assert "gives both fov_deg and fov_y_deg" in err and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_keyframe_camera_without_a_fov_takes_the_camera_tables(write_seq):
+    body = ("fps = 4\nduration = 1.0\n[camera]\nwidth = 32\nheight = 24\nfov_y_deg = 45\n"
+            "[[keyframe]]\ntime = 0\ncamera = { position = [0, 0, 2] }\n"
+            "[[keyframe]]\ntime = 1\ncamera = { position = [0, 0, 3], fov_y_deg = 25 }\n")
+    spec = load_sequence(write_seq(body))
+    assert [k.value.fov_y_deg for k in spec.tracks["camera"]] == [45.0, 25.0]
+    no_table = load_sequence(write_seq(body.replace("fov_y_deg = 45\n", "")))
+    assert no_table.tracks["camera"][0].value.fov_y_deg == 30.0     # the [camera] default
