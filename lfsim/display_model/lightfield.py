@@ -219,21 +219,11 @@ def per_view_stats(frame: Frame, views: list[int], n_pixels: int) -> list[dict]:
     of samples + leaf visits, ``render_ms`` that share of the frame's render time."""
     out = frame.output
     m = backend.module_of(out.samples)
-    samples = dr.block_sum(m.UInt64(out.samples), n_pixels)
-    leaves = dr.block_sum(m.UInt64(out.leaves), n_pixels)
-    hitting = dr.block_sum(m.UInt32(out.leaves > 0), n_pixels)
-    dr.eval(samples, leaves, hitting)
-    samples, leaves, hitting = (np.asarray(a, np.int64) for a in (samples, leaves, hitting))
-    mean = samples / n_pixels
-    work = samples + leaves
-    total = max(int(work.sum()), 1)
-    render_ms = frame.timings_ms.get("render", 0.0)
-    return [{"view": int(v), "samples": int(samples[k]), "leaves": int(leaves[k]),
-             "rays_hitting_volume": int(hitting[k]),
-             "samples_per_ray": round(float(mean[k]), 3),
-             "time_share": round(work[k] / total, 5),
-             "render_ms": round(render_ms * work[k] / total, 3)}
-            for k, v in enumerate(views)]
+    sums = (dr.block_sum(m.UInt64(out.samples), n_pixels),
+            dr.block_sum(m.UInt64(out.leaves), n_pixels),
+            dr.block_sum(m.UInt32(out.leaves > 0), n_pixels))
+    dr.eval(*sums)
+    return _per_view_dicts(frame, views, n_pixels, *(np.asarray(a, np.int64) for a in sums))
 
 
 def per_view_stats_reference(frame: Frame, views: list[int], n_pixels: int) -> list[dict]:
@@ -241,12 +231,17 @@ def per_view_stats_reference(frame: Frame, views: list[int], n_pixels: int) -> l
     out = frame.output
     samples = np.asarray(out.samples, np.int64).reshape(len(views), n_pixels)
     leaves = np.asarray(out.leaves, np.int64).reshape(len(views), n_pixels)
-    work = samples.sum(1) + leaves.sum(1)
+    return _per_view_dicts(frame, views, n_pixels, samples.sum(1), leaves.sum(1),
+                           (leaves > 0).sum(1))
+
+
+def _per_view_dicts(frame, views, n_pixels, samples, leaves, hitting) -> list[dict]:
+    work = samples + leaves
     total = max(int(work.sum()), 1)
     render_ms = frame.timings_ms.get("render", 0.0)
-    return [{"view": int(v), "samples": int(samples[k].sum()), "leaves": int(leaves[k].sum()),
-             "rays_hitting_volume": int((leaves[k] > 0).sum()),
-             "samples_per_ray": round(float(samples[k].mean()), 3),
+    return [{"view": int(v), "samples": int(samples[k]), "leaves": int(leaves[k]),
+             "rays_hitting_volume": int(hitting[k]),
+             "samples_per_ray": round(float(samples[k] / n_pixels), 3),
              "time_share": round(work[k] / total, 5),
              "render_ms": round(render_ms * work[k] / total, 3)}
             for k, v in enumerate(views)]
