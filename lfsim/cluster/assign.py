@@ -112,13 +112,14 @@ def dynamic(costs, n_nodes: int, speeds=None, offsets=None) -> Assignment:
     best = np.full((k + 1, n + 1), np.inf)
     cut = np.zeros((k + 1, n + 1), dtype=np.int64)
     best[0, 0] = 0.0
+    # run[i, s]: cost of views [s, i), the last run (inf where empty); best[j - 1, s] is inf
+    # wherever j - 1 nodes cannot own views [0, s), so argmin over all s is the recursion's
+    run = np.where(np.tri(n + 1, k=-1, dtype=bool), prefix[:, None] - prefix[None, :], np.inf)
     for j in range(1, k + 1):
-        for i in range(j, n - (k - j) + 1):
-            s = np.arange(j - 1, i)                            # last run is views [s, i)
-            cand = np.maximum(best[j - 1, s],
-                              fixed[j - 1] + speed[j - 1] * (prefix[i] - prefix[s]))
-            m = int(np.argmin(cand))
-            best[j, i], cut[j, i] = cand[m], s[m]
+        cand = np.maximum(best[j - 1][None, :], fixed[j - 1] + speed[j - 1] * run)
+        rows = slice(j, n - (k - j) + 1)                        # views left for nodes j..k-1
+        cut[j, rows] = np.argmin(cand[rows], axis=1)
+        best[j, rows] = np.take_along_axis(cand[rows], cut[j, rows, None], axis=1)[:, 0]
     runs, i = [], n
     for j in range(k, 0, -1):
         s = int(cut[j, i])

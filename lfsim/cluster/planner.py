@@ -55,9 +55,12 @@ max/avg must beat ``z σ max_j se_j``, ``z`` the one-sided ``1 − NOISE_ALPHA /
 for ``k`` nodes (the largest of ``k`` errors is what a false move chases: Bonferroni). The
 defaults (``speed_smoothing`` 0.15 over a 24-frame window: ``n_eff`` ≈ 12) were chosen in a
 simulation of this shared CPU (``σ`` ≈ 0.15, 4 identical nodes, 40 frames: 1 run in 40 moved a
-view; a node twice as slow reached max/avg ≤ 1.10 in every run; ``test_planner_affine``):
-the hysteresis is then near 0.1. Before any node's time is measured (the nodes assumed alike,
-the costs alone) the hysteresis is ``gain``: the counts carry no timing noise.
+view; a node twice as slow reached max/avg ≤ 1.10 in each of 20 runs; ``test_planner_affine``):
+the hysteresis is then near 0.1. Both the fit and ``σ`` are robust to the odd frame that takes
+several times its usual time on a shared machine (a compile, another job): the fit weighs
+residuals beyond ``HUBER σ`` less (Huber's loss), ``σ`` clips residuals at 3 σ of their median.
+Before any node's time is measured (the nodes assumed alike, the costs alone) the hysteresis is
+``gain``: the counts carry no timing noise.
 """
 
 from __future__ import annotations
@@ -70,9 +73,10 @@ from . import assign
 
 TIME_SOURCES = ("busy", "cpu", "work")
 MODELS = ("affine", "proportional")
-NOISE_ALPHA = 0.05      # chance per look that pure noise passes the hysteresis (all nodes together)
+NOISE_ALPHA = 0.02      # chance per look that pure noise passes the hysteresis (all nodes together)
 NOISE_PRIOR = 0.15      # relative noise of one node frame assumed before any is measured
 NOISE_PRIOR_DOF = 2.0   # ... worth this many residuals
+HUBER = 1.345           # Huber's threshold, in units of σ (95 % efficient for normal noise)
 FIXED_MAX = 0.9         # the largest fixed part, as a fraction of a node's fastest frame
 
 
@@ -103,36 +107,56 @@ def node_speeds(stats, costs: np.ndarray, time: str) -> np.ndarray:
     return t / np.maximum(c, 1.0)
 
 
-def fit_affine(cost, time, weights=None, *, ridge: float = 0.0,
-               fixed_max: float = FIXED_MAX) -> tuple[float, float]:
+def fit_affine(cost, time, weights=None, *, ridge: float = 0.0, fixed_max: float = FIXED_MAX,
+               huber: float | None = None):
     """Weighted least squares of ``time = a + s × cost`` over one node's frames, returning
-    ``(a, s)`` (units of ``time``, and of ``time`` per unit of ``cost``).
+    ``(a, s)`` (units of ``time``, and of ``time`` per unit of ``cost``); batched over leading
+    axes (one fit per row; ``(a, s)`` then arrays of the leading shape).
 
-    cost, time : shape ``(n,)``, > 0. weights : shape ``(n,)``, ≥ 0 (default 1). ridge : ``ρ``
-    of the penalty ``ρ α²`` on the relative fixed part ``α = a / t̄`` (module docstring; 0: plain
-    least squares, where ``cost`` varies). fixed_max : ``α`` is kept in ``[0, fixed_max × min
-    t / t̄]`` (0: the proportional model, ``s = Σ w C t / Σ w C²``).
+    cost, time : shape ``(..., n)``, > 0. weights : same shape, ≥ 0 (default 1; a row's zero
+    weights are frames it does not have). ridge : ``ρ`` of the penalty ``ρ α²`` on the relative
+    fixed part ``α = a / t̄`` (module docstring; 0: plain least squares, where ``cost`` varies).
+    fixed_max : ``α`` is kept in ``[0, fixed_max × min t / t̄]`` (0: the proportional model,
+    ``s = Σ w C t / Σ w C²``). huber : if given, the relative residual ``|t / (a + s C) − 1|``
+    beyond which a frame counts less (Huber's loss by iterated reweighting, weight
+    ``huber / |r|``): on a shared machine one frame in twenty takes several times its usual time
+    (a compile, another job), and squares would let it set the node's speed.
 
     In ``x = C / C̄``, ``y = t / t̄`` (weighted means) the normal equations of
     ``Σ w (y − α − β x)² + ρ α²`` are ``[[Σw + ρ, Σwx], [Σwx, Σwx²]] (α, β) = (Σwy, Σwxy)``; if
     ``α`` falls outside its range it is clamped and ``β`` refitted, ``β = Σ w x (y − α) / Σ w x²``
     (the convex problem's optimum on that edge)."""
     C, T = np.asarray(cost, dtype=np.float64), np.asarray(time, dtype=np.float64)
-    w = np.ones_like(C) if weights is None else np.asarray(weights, dtype=np.float64)
-    cm, tm = np.average(C, weights=w), np.average(T, weights=w)
-    x, y = C / cm, T / tm
-    sw, sx, sxx = w.sum(), (w * x).sum(), (w * x * x).sum()
-    normal = np.array([[sw + max(ridge, 1e-12), sx], [sx, sxx]])
-    alpha = float(np.linalg.solve(normal, [(w * y).sum(), (w * x * y).sum()])[0])
-    alpha = min(max(alpha, 0.0), fixed_max * float(y.min()))
-    beta = float((w * x * (y - alpha)).sum() / sxx)
+    w0 = np.ones_like(C) if weights is None else np.asarray(weights, dtype=np.float64)
+    a, s = _fit_affine(C, T, w0, ridge, fixed_max)
+    for _ in range(0 if huber is None else 8):
+        r = np.abs(T / np.maximum(a[..., None] + s[..., None] * C, 1e-12) - 1.0)
+        a, s = _fit_affine(C, T, w0 * np.minimum(1.0, huber / np.maximum(r, 1e-12)), ridge,
+                           fixed_max)
+    return (float(a), float(s)) if a.ndim == 0 else (a, s)
+
+
+def _relative(C, T, w):
+    """``x = C / C̄``, ``y = t / t̄`` (weighted means over the last axis) and the means."""
+    sw = w.sum(-1)
+    cm, tm = (w * C).sum(-1) / sw, (w * T).sum(-1) / sw
+    return C / cm[..., None], T / tm[..., None], cm, tm
+
+
+def _fit_affine(C, T, w, ridge: float, fixed_max: float):
+    x, y, cm, tm = _relative(C, T, w)
+    sw, sx, sxx = w.sum(-1) + max(ridge, 1e-12), (w * x).sum(-1), (w * x * x).sum(-1)
+    sy, sxy = (w * y).sum(-1), (w * x * y).sum(-1)
+    alpha = (sy * sxx - sx * sxy) / (sw * sxx - sx * sx)             # Cramer's rule
+    alpha = np.clip(alpha, 0.0, fixed_max * np.where(w > 0, y, np.inf).min(-1))
+    beta = (w * x * (y - alpha[..., None])).sum(-1) / sxx
     return alpha * tm, beta * tm / cm
 
 
-def prediction_se(cost, weights, *, ridge: float = 0.0, free_fixed: bool = True,
-                  at: float | None = None) -> float:
-    """Standard error of :func:`fit_affine`'s prediction at cost ``at`` (default: the last
-    frame's), relative to the time and in units of the relative noise ``σ`` of one frame.
+def prediction_se(cost, weights, *, ridge: float = 0.0, free_fixed=True):
+    """Standard error of :func:`fit_affine`'s prediction at the last frame's cost (the last
+    entry of each row), relative to the time and in units of the relative noise ``σ`` of one
+    frame; batched like :func:`fit_affine` (``free_fixed`` then one flag per row).
 
     For weighted least squares with weights ``W`` that are not inverse variances (equal noise,
     older frames discounted) the parameters' covariance is the sandwich
@@ -141,23 +165,22 @@ def prediction_se(cost, weights, *, ridge: float = 0.0, free_fixed: bool = True,
     line); the prediction at ``x₀`` has variance ``x₀ᵀ cov x₀``. At ``x₀ = 1`` without the ridge
     it is ``σ² Σw² / (Σw)² = σ² / n_eff``; away from the window's mean cost (the model zoomed
     since) it grows, as an extrapolation should."""
-    C = np.asarray(cost, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    cm = np.average(C, weights=w)
-    x, x0 = C / cm, (C[-1] if at is None else float(at)) / cm
-    X, v = (np.stack([np.ones_like(x), x], 1), np.array([1.0, x0])) if free_fixed else \
-        (x[:, None], np.array([x0]))
-    A = X.T @ (w[:, None] * X)
-    if free_fixed:
-        A[0, 0] += max(ridge, 1e-12)
-    Ainv = np.linalg.inv(A)
-    cov = Ainv @ (X.T @ ((w * w)[:, None] * X)) @ Ainv
-    return float(np.sqrt(v @ cov @ v))
+    C, w = np.asarray(cost, dtype=np.float64), np.asarray(weights, dtype=np.float64)
+    x, _, _, _ = _relative(C, C, w)
+    x0, w2 = x[..., -1], w * w
+    sw, sx, sxx = w.sum(-1) + max(ridge, 1e-12), (w * x).sum(-1), (w * x * x).sum(-1)
+    det = sw * sxx - sx * sx
+    u0, u1 = (sxx - sx * x0) / det, (sw * x0 - sx) / det           # A⁻¹ (1, x₀)
+    free = (u0 * u0 * w2.sum(-1) + 2 * u0 * u1 * (w2 * x).sum(-1)
+            + u1 * u1 * (w2 * x * x).sum(-1))
+    proportional = x0 * x0 * (w2 * x * x).sum(-1) / sxx ** 2
+    var = np.where(free_fixed, free, proportional)
+    return float(np.sqrt(var)) if np.ndim(var) == 0 else np.sqrt(var)
 
 
 def noise_z(n_nodes: int) -> float:
     """How many standard errors a predicted gain must beat: the ``1 − NOISE_ALPHA / k`` normal
-    quantile (k = 2: 2.58, 4: 2.81, 18: 3.26)."""
+    quantile (k = 2: 2.33, 4: 2.58, 18: 3.06)."""
     return float(norm.ppf(1.0 - NOISE_ALPHA / max(int(n_nodes), 1)))
 
 
@@ -262,28 +285,34 @@ class Planner:
         self.seen += 1
 
     def _fit(self) -> None:
-        """Refit every node with frames (:func:`fit_affine`), pool the noise; a node with none
-        yet takes the pooled proportional speed of those that have some."""
-        b = self.speed_smoothing
-        fixed_max = FIXED_MAX if self.model == "affine" else 0.0
-        params = 2 if self.model == "affine" else 1
-        speeds, offsets = np.full(self.n_nodes, np.nan), np.zeros(self.n_nodes)
-        sum_r2, dof, se, sum_t, sum_c = 0.0, 0.0, [], 0.0, 0.0
-        for j, h in enumerate(self.history):
-            if not h:
-                continue
-            C, T = np.array(h).T
-            weights = (1 - b) ** np.arange(len(h))[::-1]
-            offsets[j], speeds[j] = fit_affine(C, T, weights, ridge=self.noise2,
-                                               fixed_max=fixed_max)
-            r = T / (offsets[j] + speeds[j] * C) - 1.0
-            sum_r2, dof = sum_r2 + float(r @ r), dof + max(len(h) - params, 0)
-            free = 0 < offsets[j] < fixed_max * T.min() * (1 - 1e-9)
-            se.append(prediction_se(C, weights, ridge=self.noise2, free_fixed=free))
-            sum_t, sum_c = sum_t + T.sum(), sum_c + C.sum()
-        if not se:
+        """Refit every node with frames (:func:`fit_affine`, all nodes at once: rows padded with
+        zero weights at the front), pool the noise; a node with none yet takes the pooled
+        proportional speed of those that have some."""
+        have = np.array([bool(h) for h in self.history])
+        if not have.any():
             return
-        self.speeds = np.where(np.isnan(speeds), sum_t / max(sum_c, 1.0), speeds)
-        self.offsets = offsets
-        self.noise2 = ((NOISE_PRIOR_DOF * NOISE_PRIOR ** 2 + sum_r2) / (NOISE_PRIOR_DOF + dof))
-        self.se = float(max(se))
+        fixed_max = FIXED_MAX if self.model == "affine" else 0.0
+        n = max(len(h) for h in self.history)
+        shape = (self.n_nodes, n)
+        C, T, w = np.ones(shape), np.ones(shape), np.zeros(shape)
+        for j, h in enumerate(self.history):
+            if h:
+                C[j, n - len(h):], T[j, n - len(h):] = np.array(h).T
+                w[j, n - len(h):] = (1 - self.speed_smoothing) ** np.arange(len(h))[::-1]
+        C, T, w = C[have], T[have], w[have]
+        a, s = fit_affine(C, T, w, ridge=self.noise2, fixed_max=fixed_max,
+                          huber=HUBER * float(np.sqrt(self.noise2)))
+        free = (a > 0) & (a < fixed_max * np.where(w > 0, T, np.inf).min(-1) * (1 - 1e-9))
+        self.se = float(prediction_se(C, w, ridge=self.noise2, free_fixed=free).max())
+        self.speeds = np.full(self.n_nodes, (T * (w > 0)).sum() / max((C * (w > 0)).sum(), 1.0))
+        self.offsets = np.zeros(self.n_nodes)
+        self.speeds[have], self.offsets[have] = s, a
+        # the residuals' mean square with each clipped at 3 σ of their median (MAD × 1.4826 is σ
+        # for normal noise): an outlier frame counts as a 3 σ one, not as its square; corrected
+        # for the parameters fitted, with the prior's pseudo-residuals
+        r = (T / (a[:, None] + s[:, None] * C) - 1.0)[w > 0]
+        dof = float(np.maximum((w > 0).sum(-1) - (2 if self.model == "affine" else 1), 0).sum())
+        bound = 3 * 1.4826 * float(np.median(np.abs(r)))
+        r = np.clip(r, -bound, bound)
+        r2 = float(r @ r) / max(dof, 1.0)
+        self.noise2 = (NOISE_PRIOR_DOF * NOISE_PRIOR ** 2 + dof * r2) / (NOISE_PRIOR_DOF + dof)

@@ -14,7 +14,7 @@ import pytest
 from scipy.optimize import brentq
 
 from lfsim.cluster import assign
-from lfsim.cluster.planner import Planner, fit_affine
+from lfsim.cluster.planner import Planner, fit_affine, prediction_se
 from lfsim.cluster.protocol import NodeStats
 from lfsim.errors import LfsimError
 
@@ -69,6 +69,24 @@ def test_fit_is_weighted_least_squares():
     s, a = np.polyfit(cost, time, 1, w=np.sqrt(w))          # NumPy weighs residuals, not squares
     assert fit_affine(cost, time, w) == pytest.approx((a, s), rel=1e-9)
     assert fit_affine(cost, 7.0 + 0.3 * cost) == pytest.approx((7.0, 0.3), rel=1e-9)
+    # batched: one fit per row, a shorter history padded with zero weights at the front
+    rows = fit_affine(np.stack([cost, cost]), np.stack([time, time]),
+                      np.stack([w, np.where(np.arange(9) < 3, 0.0, w)]))
+    assert rows[0] == pytest.approx([a, np.polyfit(cost[3:], time[3:], 1, w=np.sqrt(w[3:]))[1]])
+
+
+def test_prediction_se_is_one_over_root_n_eff_at_the_mean_cost():
+    w = 0.85 ** np.arange(12)[::-1]
+    d = np.linspace(-20, 20, 12)
+    d[-1] = 0.0
+    d[:-1] -= np.average(d[:-1], weights=w[:-1])
+    cost = 100 + d                                                  # the last frame's at the mean
+    n_eff = w.sum() ** 2 / (w * w).sum()
+    assert prediction_se(cost, w) == pytest.approx(1 / np.sqrt(n_eff), rel=1e-6)
+    assert prediction_se(cost, w, free_fixed=False) == pytest.approx(
+        np.sqrt((w * w * cost ** 2).sum()) * cost[-1] / (w * cost ** 2).sum(), rel=1e-9)
+    far = np.linspace(80, 160, 12)[::-1]                            # last frame far below the mean
+    assert prediction_se(far, w) > 1 / np.sqrt(n_eff)
 
 
 def test_fit_without_spread_is_the_proportional_line():
@@ -87,6 +105,15 @@ def test_fit_keeps_the_fixed_part_in_range():
     a, s = fit_affine(cost, np.full(3, 10.0), fixed_max=0.9)    # all fixed: capped at 0.9 min t
     assert a == pytest.approx(9.0) and s == pytest.approx(600 / 140_000)  # Σ C (t − a) / Σ C²
     assert fit_affine(cost, 1 + 0.5 * cost, fixed_max=0.0)[0] == 0.0      # the proportional model
+
+
+def test_a_robust_fit_ignores_an_outlier_frame():
+    cost = np.linspace(100, 300, 10)
+    time = 20.0 + 0.1 * cost
+    time[4] *= 10                                               # a compile, another job
+    a, s = fit_affine(cost, time, huber=0.02)
+    assert (a, s) == pytest.approx((20.0, 0.1), rel=0.02)
+    assert fit_affine(cost, time)[1] > 2 * 0.1                   # squares: twice the slope
 
 
 # ---------------------------------------------------------------- the partition
@@ -168,6 +195,21 @@ def test_noise_alone_moves_nothing(seed, still):
     assert p.hysteresis > p.gain                                        # the noise was measured
 
 
+def test_one_slow_frame_moves_nothing():
+    """A node taking 20× its time for one frame (on a shared CPU: a compile, another job)
+    neither moves views nor leaves the noise estimate, and so the hysteresis, raised."""
+    rng = np.random.default_rng(0)
+    p = Planner("dynamic", 72, 2, pixels=PIXELS, time="busy")
+    for k in range(16):
+        stats = _frame(p.next(), np.full(72, 500.0), np.ones(2), np.full(2, 4000.0), rng,
+                       noise=0.05)
+        if k == 5:
+            stats[0].busy_ms *= 20
+        p.observe(stats)
+        assert p.assignment == assign.block(72, 2)
+    assert np.sqrt(p.noise2) < 0.1
+
+
 def _inspection(model, seed, n_nodes=2, frames=24, noise=0.05):
     """The benchmark's sequence in miniature: the model turns once and zooms, scale
     ``1 + 0.5 sin 2πk/N`` (view cost ∝ scale², with a ±10 % bump turning with the model), node 1
@@ -197,14 +239,14 @@ def _inspection(model, seed, n_nodes=2, frames=24, noise=0.05):
     return np.array(ratios)
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_a_twice_slower_node_with_a_fixed_part_settles_within_1_10(seed):
-    """The issue's target on the simulated inspection sequence: settled (second half) time
-    max/avg ≤ 1.10 with the affine model; the proportional model, which reads the fixed part as
-    speed, stays above it."""
-    affine = _inspection("affine", seed)
-    proportional = _inspection("proportional", seed)
-    assert affine[0] == pytest.approx(4 / 3, rel=0.02)          # block: 2 × 36 against 1.5 × 36
-    assert affine[12:].mean() <= 1.10
-    assert proportional[12:].mean() > 1.10
+def test_a_twice_slower_node_with_a_fixed_part_settles_within_1_10():
+    """The issue's target on the simulated inspection sequence, 5 runs (noise seeds): settled
+    (second half) time max/avg ≤ 1.10 in each with the affine model; the proportional model,
+    which reads the fixed part as speed, stays above it in each, and is worse over the whole
+    sequence on average (the affine model's first move waits for a second frame's spread)."""
+    affine = np.array([_inspection("affine", seed) for seed in range(5)])
+    proportional = np.array([_inspection("proportional", seed) for seed in range(5)])
+    assert affine[:, 0] == pytest.approx(4 / 3, rel=0.02)       # block: 2 × 36 against 1.5 × 36
+    assert (affine[:, 12:].mean(1) <= 1.10).all()
+    assert (proportional[:, 12:].mean(1) > 1.10).all()
     assert affine.mean() < proportional.mean()
