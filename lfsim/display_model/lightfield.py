@@ -6,6 +6,7 @@ The frame as a list of stages::
     display, views ──► Eq. 1 rays of every pixel of every owned projector (one RayBatch)
     one VolumeRenderer: one brick cache, one cut, one spatial index for all views
         ──► one kernel over all views' rays ──► images (n, H, W, 4) + one visibility array
+        (the images stay on the device: read back on first use, or handed to the observer)
     meshes (optional) ──► their depth clips the volume rays (occluding) or they shine through
     overlay (optional) ──► composited over each view (or its depth clips the volume rays)
 
