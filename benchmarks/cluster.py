@@ -163,11 +163,14 @@ def _balance(a, base: dict, ranks: int, max_frames: int, tmp: Path, out: Path,
     kernels = tmp / f"kernels_{tag}"
     spec = {**base, "frames": a.frames, "time": time_source, "threads": threads,
             "trace": a.trace, "max_frames": max_frames, "slow": slow}
-    runs = {s: _job({**spec, "strategy": s}, ranks, tmp, f"{s}_{tag}", kernels)
-            for s in a.strategies.split(",")}
+    jobs = {s: {**spec, "strategy": s} for s in a.strategies.split(",")}
     if not slow:
-        runs["block_still"] = _job({**spec, "strategy": "block", "still": True}, ranks, tmp,
-                                   f"block_still_{tag}", kernels)
+        jobs["block_still"] = {**spec, "strategy": "block", "still": True}
+    runs, loads = {}, {}
+    for name, job in jobs.items():
+        before = os.getloadavg()[0]             # the machine is shared: say how busy it was
+        runs[name] = _job(job, ranks, tmp, f"{name}_{tag}", kernels)
+        loads[name] = [round(before, 2), round(os.getloadavg()[0], 2)]
     ds = balance.dataset(runs)
     stem = out.with_name(f"{out.stem}_{tag}")
     ds.to_netcdf(stem.with_suffix(".nc"), engine="scipy")
@@ -175,7 +178,7 @@ def _balance(a, base: dict, ranks: int, max_frames: int, tmp: Path, out: Path,
     return {"render_ranks": ranks, "renderer_frames_per_frame": max_frames or "converge",
             "threads_per_rank": threads, "oversubscribed": oversubscribed,
             "slow_ranks": slow or None, "dynamic_balances": f"{time_source} time",
-            **balance.summary(ds),
+            "loadavg_1min_before_after": loads, **balance.summary(ds),
             "assignments_last_frame": {s: runs[s][-1]["assignment"] for s in runs}}
 
 
@@ -231,6 +234,7 @@ def main(argv=None) -> int:
         return worker(json.loads(Path(a.worker).read_text()))
 
     out = Path(a.output)
+    load_start = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         base = {"store": str(_store(tmp, a.volume, a.brick)), "display": a.display,
@@ -250,6 +254,8 @@ def main(argv=None) -> int:
     t1 = scaling.get(1)
     result = {
         "machine": f"{len(os.sched_getaffinity(0))} CPU cores, LLVM backend",
+        "loadavg_start_end": [[round(v, 2) for v in load_start],
+                              [round(v, 2) for v in os.getloadavg()]],
         "setup": {"volume": a.volume, "brick": a.brick, "display": a.display, "size": a.size,
                   "tf": a.tf, "frames": a.frames,
                   "sequence": "rotation 0-360° about y, scale × (1 + 0.5 sin 2πk/N)",
