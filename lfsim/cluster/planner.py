@@ -9,8 +9,12 @@ The dynamic strategy models each node's frame as an affine function of the cost 
   node's last renderer frame; + one per pixel), counted by the kernel per lane. A node traces
   all its views in one launch, so no per-view *time* exists; the counts are its time proxy, and
   they belong to the view and the pose, not to the node, so they move with a view to its new
-  node. Counts are exact (no noise); their EMA (weight ``smoothing``) only damps a cut that
-  refines back and forth.
+  node. Counts are exact (no noise); the EMA (weight ``smoothing``) of each view's *share* of
+  the total damps a cut that refines back and forth, while the total is the last frame's: with
+  a fixed part the best split depends on the level (a zoom that halves every view's cost
+  halves what a slow node can take on top of its fixed part), and an EMA of the level lags a
+  zooming model (the benchmark's interactive sequence: next frame's total off by 38 % on
+  average with weight 0.5, by 20 % taking the last frame's).
 * per-node fixed part ``a_j`` (ms): what a frame costs the node whatever views it has — the
   working-set update, kernel launch and thread start-up, gathering its stats, its share of the
   exchange. Moving views cannot equalise it, so a model without it (``a = 0``, ``model =
@@ -51,12 +55,14 @@ node's own fit, so a speed not yet learnt is not read as noise), with ``NOISE_PR
 degrees of freedom at ``NOISE_PRIOR``. A node's prediction at its last cost has a relative
 standard error ``σ × se_j`` (:func:`prediction_se`: ``1 / √n_eff``, ``n_eff = (Σw)² / Σw²``, at
 the window's mean cost, more where the model has zoomed away from it); the predicted drop of
-max/avg must beat ``z σ max_j se_j``, ``z`` the one-sided ``1 − NOISE_ALPHA / k`` normal quantile
-for ``k`` nodes (the largest of ``k`` errors is what a false move chases: Bonferroni). The
+max/avg must beat ``z σ max_j se_j``, ``z`` from :func:`noise_z` (the largest of ``k`` errors
+above their mean is what a false move chases: Bonferroni, chance ``NOISE_ALPHA`` per frame). The
 defaults (``speed_smoothing`` 0.15 over a 24-frame window: ``n_eff`` ≈ 12) were chosen in a
-simulation of this shared CPU (``σ`` ≈ 0.15, 4 identical nodes, 40 frames: 1 run in 40 moved a
-view; a node twice as slow reached max/avg ≤ 1.10 in each of 20 runs; ``test_planner_affine``):
-the hysteresis is then near 0.1. Both the fit and ``σ`` are robust to the odd frame that takes
+simulation of this shared CPU (``σ`` ≈ 0.15, identical nodes, 40 frames, still or zooming: views
+moved in 2 runs of 100 on 4 nodes, 7 of 100 on 2; a node twice as slow of 4, still pose, reached
+max/avg ≤ 1.10 in 49 runs of 50; ``test_planner_affine``): the hysteresis is then near 0.1–0.15;
+with ``σ`` ≈ 0.3 (this CPU under other jobs) near 0.3, and a node twice as slow (a predicted
+drop of 0.33 at the blocks) waits ~10 frames for it. Both the fit and ``σ`` are robust to the odd frame that takes
 several times its usual time on a shared machine (a compile, another job): the fit weighs
 residuals beyond ``HUBER σ`` less (Huber's loss), ``σ`` clips residuals at 3 σ of their median.
 Before any node's time is measured (the nodes assumed alike, the costs alone) the hysteresis is
@@ -73,7 +79,7 @@ from . import assign
 
 TIME_SOURCES = ("busy", "cpu", "work")
 MODELS = ("affine", "proportional")
-NOISE_ALPHA = 0.02      # chance per look that pure noise passes the hysteresis (all nodes together)
+NOISE_ALPHA = 0.002     # chance per frame that pure noise passes the hysteresis (all nodes together)
 NOISE_PRIOR = 0.15      # relative noise of one node frame assumed before any is measured
 NOISE_PRIOR_DOF = 2.0   # ... worth this many residuals
 HUBER = 1.345           # Huber's threshold, in units of σ (95 % efficient for normal noise)
@@ -179,9 +185,15 @@ def prediction_se(cost, weights, *, ridge: float = 0.0, free_fixed=True):
 
 
 def noise_z(n_nodes: int) -> float:
-    """How many standard errors a predicted gain must beat: the ``1 − NOISE_ALPHA / k`` normal
-    quantile (k = 2: 2.33, 4: 2.58, 18: 3.06)."""
-    return float(norm.ppf(1.0 - NOISE_ALPHA / max(int(n_nodes), 1)))
+    """How many standard errors (of one node's prediction) a predicted gain must beat.
+
+    With ``k`` nodes truly balanced and predictions ``1 + ε_j``, ``ε_j ~ N(0, σ²)``
+    independent, the re-plan evens the predictions out, so its predicted drop of max/avg is
+    ``D = max_j ε_j − ε̄``. Each ``ε_j − ε̄ ~ N(0, σ² (1 − 1/k))``; Bonferroni over the ``k``
+    gives ``P(D > z σ) ≤ NOISE_ALPHA`` for ``z = √(1 − 1/k) Φ⁻¹(1 − NOISE_ALPHA / k)``
+    (exact for k = 2, where ``D = |ε₁ − ε₂| / 2``): k = 2: 2.19, 4: 2.85, 18: 3.59."""
+    k = max(int(n_nodes), 2)
+    return float(np.sqrt(1.0 - 1.0 / k) * norm.ppf(1.0 - NOISE_ALPHA / k))
 
 
 class Planner:
@@ -214,7 +226,8 @@ class Planner:
         self.pixels, self.time, self.gain, self.payback = int(pixels), time, gain, payback
         self.smoothing, self.speed_smoothing = smoothing, speed_smoothing
         self.window, self.model = int(window), model
-        self.costs = None                           # per-view cost EMA, (n_views,)
+        self.shares = None                          # EMA of each view's share of the cost
+        self.costs = None                           # shares × the last frame's total, (n_views,)
         self.speeds = self.offsets = None           # fitted s_j, a_j, (n_nodes,) each
         self.history = [[] for _ in range(self.n_nodes)]   # per node: (C, t) of clean frames
         self.noise2 = NOISE_PRIOR ** 2              # pooled relative residual variance
@@ -274,8 +287,9 @@ class Planner:
             self.price_measured = True
         elif not self.price_measured:
             self.price = float(t.max())             # the prior: a move costs about a frame
-        a = self.smoothing
-        self.costs = c if self.costs is None else a * c + (1 - a) * self.costs
+        a, total = self.smoothing, max(float(c.sum()), 1e-12)
+        self.shares = c / total if self.shares is None else a * c / total + (1 - a) * self.shares
+        self.costs = self.shares * total
         if self.seen >= 1 and self.time != "work":
             # frame 0 compiled kernels and built the cut; a node whose views changed paid the
             # move's price: neither is the node's steady time
