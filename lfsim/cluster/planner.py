@@ -62,9 +62,10 @@ simulation of this shared CPU (``σ`` ≈ 0.15, identical nodes, 40 frames, stil
 moved in 2 runs of 100 on 4 nodes, 7 of 100 on 2; a node twice as slow of 4, still pose, reached
 max/avg ≤ 1.10 in 49 runs of 50; ``test_planner_affine``): the hysteresis is then near 0.1–0.15;
 with ``σ`` ≈ 0.3 (this CPU under other jobs) near 0.3, and a node twice as slow (a predicted
-drop of 0.33 at the blocks) waits ~10 frames for it. Both the fit and ``σ`` are robust to the odd frame that takes
-several times its usual time on a shared machine (a compile, another job): the fit weighs
-residuals beyond ``HUBER σ`` less (Huber's loss), ``σ`` clips residuals at 3 σ of their median.
+drop of 0.33 at the blocks) waits ~10 frames for it. Both the fit and ``σ`` are robust to the
+odd frame that takes several times its usual time on a shared machine (a compile, another job):
+the fit weighs residuals beyond ``HUBER σ`` less (Huber's loss), ``σ`` clips residuals at 3 σ of
+their median.
 Before any node's time is measured (the nodes assumed alike, the costs alone) the hysteresis is
 ``gain``: the counts carry no timing noise.
 """
@@ -79,7 +80,7 @@ from . import assign
 
 TIME_SOURCES = ("busy", "cpu", "work")
 MODELS = ("affine", "proportional")
-NOISE_ALPHA = 0.002     # chance per frame that pure noise passes the hysteresis (all nodes together)
+NOISE_ALPHA = 0.002     # chance per frame that pure noise passes the hysteresis (all nodes)
 NOISE_PRIOR = 0.15      # relative noise of one node frame assumed before any is measured
 NOISE_PRIOR_DOF = 2.0   # ... worth this many residuals
 HUBER = 1.345           # Huber's threshold, in units of σ (95 % efficient for normal noise)
@@ -149,9 +150,16 @@ def _relative(C, T, w):
     return C / cm[..., None], T / tm[..., None], cm, tm
 
 
+def _ridged(w, ridge: float):
+    """``Σw + ρ``, with ``ρ`` at least 1e-9 Σw: without it a cost that never varied leaves
+    the normal equations singular, and rounding would pick the fixed part."""
+    sw = w.sum(-1)
+    return sw + np.maximum(ridge, 1e-9 * sw)
+
+
 def _fit_affine(C, T, w, ridge: float, fixed_max: float):
     x, y, cm, tm = _relative(C, T, w)
-    sw, sx, sxx = w.sum(-1) + max(ridge, 1e-12), (w * x).sum(-1), (w * x * x).sum(-1)
+    sw, sx, sxx = _ridged(w, ridge), (w * x).sum(-1), (w * x * x).sum(-1)
     sy, sxy = (w * y).sum(-1), (w * x * y).sum(-1)
     alpha = (sy * sxx - sx * sxy) / (sw * sxx - sx * sx)             # Cramer's rule
     alpha = np.clip(alpha, 0.0, fixed_max * np.where(w > 0, y, np.inf).min(-1))
@@ -174,7 +182,7 @@ def prediction_se(cost, weights, *, ridge: float = 0.0, free_fixed=True):
     C, w = np.asarray(cost, dtype=np.float64), np.asarray(weights, dtype=np.float64)
     x, _, _, _ = _relative(C, C, w)
     x0, w2 = x[..., -1], w * w
-    sw, sx, sxx = w.sum(-1) + max(ridge, 1e-12), (w * x).sum(-1), (w * x * x).sum(-1)
+    sw, sx, sxx = _ridged(w, ridge), (w * x).sum(-1), (w * x * x).sum(-1)
     det = sw * sxx - sx * sx
     u0, u1 = (sxx - sx * x0) / det, (sw * x0 - sx) / det           # A⁻¹ (1, x₀)
     free = (u0 * u0 * w2.sum(-1) + 2 * u0 * u1 * (w2 * x).sum(-1)

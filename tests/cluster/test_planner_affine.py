@@ -67,8 +67,8 @@ def test_fit_is_weighted_least_squares():
     time = 7.0 + 0.3 * cost + rng.normal(0, 1.0, 9)
     w = 0.7 ** np.arange(9)[::-1]
     s, a = np.polyfit(cost, time, 1, w=np.sqrt(w))          # NumPy weighs residuals, not squares
-    assert fit_affine(cost, time, w) == pytest.approx((a, s), rel=1e-9)
-    assert fit_affine(cost, 7.0 + 0.3 * cost) == pytest.approx((7.0, 0.3), rel=1e-9)
+    assert fit_affine(cost, time, w) == pytest.approx((a, s), rel=1e-6)    # (the 1e-9 ridge)
+    assert fit_affine(cost, 7.0 + 0.3 * cost) == pytest.approx((7.0, 0.3), rel=1e-6)
     # batched: one fit per row, a shorter history padded with zero weights at the front
     rows = fit_affine(np.stack([cost, cost]), np.stack([time, time]),
                       np.stack([w, np.where(np.arange(9) < 3, 0.0, w)]))
