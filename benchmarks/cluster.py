@@ -23,7 +23,9 @@ told otherwise).
   time (:func:`lfsim.cluster.node._slowdown`), dynamic balancing busy time.
 
 Writes JSON (``-o``, default ``benchmarks/results/cluster_cpu.json``) and, per case, the
-load-balance Dataset as netCDF and a plot (PNG) beside it. On a GPU machine run with
+load-balance Dataset as netCDF and a plot (PNG) beside it. The CPU may be shared: the JSON
+records the 1-minute load average at the start and end of the run and before and after each
+job (the run's own ranks add about 2 to it). On a GPU machine run with
 ``LFSIM_BACKEND=cuda``: each render rank is pinned to one GPU (``CUDA_VISIBLE_DEVICES`` from
 its local rank), ranks share a GPU when there are more ranks than GPUs.
 
