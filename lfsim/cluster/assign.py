@@ -155,11 +155,10 @@ def rebalance(current: Assignment, costs, speeds=None, *, gain: float = 0.05,
               offsets=None) -> Assignment:
     """The dynamic strategy's step: the min-max contiguous partition of the measured ``costs``
     on nodes of the measured ``speeds`` and fixed parts ``offsets`` (:func:`dynamic`; node time
-    ``offsets[j] + speeds[j] × Σ costs``), adopted only if its predicted
-    ``max/avg`` node time is below ``current``'s by more than ``gain`` (hysteresis). Moving views
-    costs the nodes new rays, a cut refined for other views and, on LLVM, a kernel compiled for a
-    ray count not seen before (:mod:`.planner`), so measurement noise must not move them every
-    frame."""
+    ``offsets[j] + speeds[j] × Σ costs``), adopted only if its predicted ``max/avg`` node time
+    is below ``current``'s by more than ``gain`` (hysteresis). Moving views costs the nodes new
+    rays, a cut refined for other views and a new recording of the frozen kernel for a ray count
+    not seen before (:mod:`.planner`), so measurement noise must not move them every frame."""
     proposal = dynamic(costs, len(current), speeds, offsets)
     now = imbalance(node_loads(current, costs, speeds, offsets))
     new = imbalance(node_loads(proposal, costs, speeds, offsets))
