@@ -207,10 +207,11 @@ def noise_z(n_nodes: int) -> float:
 class Planner:
     """Per frame: :meth:`next` gives the assignment, :meth:`observe` takes the frame's
     NodeStats (in node order). ``block`` and ``interleaved`` never change; ``dynamic`` starts as
-    ``block`` and re-plans from the smoothed costs and each node's fitted ``a_j + s_j C``.
+    ``block`` and re-plans from the per-view costs and each node's fitted ``a_j + s_j C``.
 
     pixels : pixels per view (the cost floor). time : one of :data:`TIME_SOURCES`.
-    smoothing : EMA weight of the newest frame's per-view costs, in (0, 1]. speed_smoothing :
+    smoothing : EMA weight of the newest frame in each view's share of the cost, in (0, 1] (the
+    total is the newest frame's). speed_smoothing :
     weight of the newest frame in a node's fit, in (0, 1] (older frames ``(1 − w)^age``).
     window : frames of each node's fit. model : ``affine`` (``a_j + s_j C``) or
     ``proportional`` (``a_j = 0``, the model before the fixed part was fitted). gain : the least
@@ -285,8 +286,8 @@ class Planner:
 
     def observe(self, stats) -> None:
         """Fold one frame's NodeStats (node ``j`` rendered ``assignment[j]``) into the per-view
-        cost EMA and each node's fit and, after a move, measure its price: the frame's time
-        beyond what the model predicted."""
+        costs and each node's fit and, after a move, measure its price: the frame's time beyond
+        what the model predicted."""
         c = view_costs(stats, self.n_views, self.pixels)
         w, t = node_times(stats, c, self.time)
         if any(self.changed) and self.speeds is not None:
