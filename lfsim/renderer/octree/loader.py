@@ -24,6 +24,7 @@ from __future__ import annotations
 import threading
 import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,7 @@ class BrickLoader:
         self._ready: dict[int, tuple[float, np.ndarray]] = {}
         self._cond = threading.Condition()
         self._closed = False
+        self._held = 0                              # frames in progress (see held)
         self._error: BaseException | None = None
         self.stats = LoaderStats()
         self._thread = threading.Thread(target=self._run, name="lfsim-brick-loader", daemon=True)
@@ -214,11 +216,29 @@ class BrickLoader:
         if self._error is not None:
             raise LfsimError(f"brick loader failed: {self._error}") from self._error
 
+    @contextmanager
+    def held(self):
+        """While in this block (the frame's working-set update) the thread starts no new batch
+        and no summary: its reads wait on the disk without the GIL, but decoding and summarising
+        bricks is NumPy work that holds it, and a frame thread sharing the GIL with it took about
+        twice its own CPU time in wall time while the view moved (issue 17). What was requested
+        is read between updates (while the kernel runs) instead; what is read does not change."""
+        with self._cond:
+            self._held += 1
+        try:
+            yield self
+        finally:
+            with self._cond:
+                self._held -= 1
+                if not self._held:
+                    self._cond.notify_all()
+
     # -- the thread -------------------------------------------------------------------------
     def _run(self) -> None:
         while True:
             with self._cond:
-                while not self._closed and (not self._pending or len(self._ready) >= self.max_ready):
+                while not self._closed and (not self._pending or len(self._ready) >= self.max_ready
+                                            or self._held):
                     self._cond.wait()
                 if self._closed:
                     return
@@ -229,6 +249,9 @@ class BrickLoader:
                     self._in_flight[k] = p
             try:
                 bricks = self._read([k for k, _ in batch])
+                with self._cond:                    # a frame began while the disk was read
+                    while self._held and not self._closed:
+                        self._cond.wait()
                 rows = self._summarise(bricks)
             except BaseException as e:          # surfaced in the frame thread by take()/request()
                 with self._cond:

@@ -178,7 +178,14 @@ class WorkingSet:
             the store's ``value_range``, as the ray caster binds it).
         visibility : the ray caster's per-node ``UInt8`` visibility of the frame rendered with the
             previous index (Dr.Jit or NumPy), or ``None`` (first frame / unknown: all visible).
+
+        The loader thread is held meanwhile (:meth:`.loader.BrickLoader.held`): it shares the
+        GIL with this thread.
         """
+        with self.loader.held():
+            return self._update(views, tf, visibility, tf_range)
+
+    def _update(self, views, tf, visibility, tf_range) -> tuple[SpatialIndex, FrameStats]:
         ms, t = {}, time.perf_counter()
 
         def lap(name):
