@@ -17,10 +17,13 @@ Usage::
 
     python benchmarks/sequence.py [--store S.lfs] [--size 256x144] [--lf-size 100x75]
         [--lf-views 0,9,18,...|all] [--frames 60] [--rss-frames 1000] [--out results.json]
+        [--voxels-per-pixel V] [--modes desktop,lightfield]
     LFSIM_BACKEND=cuda python benchmarks/sequence.py --store 4k.lfs --size 1024x576 \\
         --lf-size 800x600 --lf-views all --frames 240
 
 (The bundled embryo 256³ is preprocessed into a temporary store when ``--store`` is not given.)
+Each run also reports the median of every working-set stage (``working_set_stages_ms``:
+visibility, upload, cut, pin, request, index; the frames' ``timings_ms``).
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ sys.path.insert(0, str(REPO))
 
 
 def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr_every: int,
-               cache_mb: float, probe: bool = True, fit_scale: float = 0.3) -> dict:
+               cache_mb: float, probe: bool = True, fit_scale: float = 0.3,
+               voxels_per_pixel: float | None = None) -> dict:
     """The sequence document (see the module docstring) as the dict of a sequence TOML."""
     duration = frames / fps
     times = np.linspace(0.0, duration, max(int(duration * 10), 2) + 1)     # a key every 0.1 s
@@ -50,7 +54,9 @@ def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr
               "radius": 0.15, "axis": [0.0, 0.0, -1.0]} for t in times]
     doc = {"fps": fps, "duration": duration, "mode": mode, "interpolation": "catmull_rom",
            "reconstruction": recon, "psnr_every": psnr_every, "tf": "moderately_opaque",
-           "working_set": {"cache_bytes": int(cache_mb * 2**20)}, "keyframe": []}
+           "working_set": {"cache_bytes": int(cache_mb * 2**20),
+                           **({"voxels_per_pixel": voxels_per_pixel} if voxels_per_pixel else {})},
+           "keyframe": []}
     for t, a, z, tool in zip(times, angle, zoom, probe):
         key = {"time": float(t), **({"tools": [tool]} if probe else {})}
         if mode == "desktop":
@@ -136,8 +142,13 @@ def main() -> None:
     ap.add_argument("--no-probe", action="store_true",
                     help="leave the probe out (then only the camera moves on the desktop; a "
                     "moving probe or model replays the frozen kernel as well)")
+    ap.add_argument("--voxels-per-pixel", type=float, default=None,
+                    help="working-set level-of-detail target (default 1; 4 at 256x144 refines as "
+                    "far as 1 at 1024x576: the GPU run's cut on a small CPU run)")
+    ap.add_argument("--modes", default="desktop,lightfield", help="which runs: desktop, lightfield")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
+    modes = set(args.modes.split(","))
 
     from lfsim import backend
 
@@ -147,14 +158,19 @@ def main() -> None:
     store = Path(args.store) if args.store else _embryo_store()
     result = {"benchmark": "sequence", "backend": backend.current(), "store": str(store),
               "sequence": "orbit 90°/s, zoom 2.4→1.5→2.4 m, probe moving through the volume",
-              "frames": args.frames, "probe": not args.no_probe}
-    result["desktop"] = {"size": list(size), **compare(
-        lambda r: inspection(args.frames, 30.0, "desktop", size, None, r, args.psnr_every,
-                             args.cache_mb, not args.no_probe), store)}
-    fit = _fit_scale(store)            # zoom between 60 % and 100 % of the workspace-filling size
-    result["lightfield"] = {"size": list(lf_size), "views": views or "all", **compare(
-        lambda r: inspection(args.frames, 30.0, "lightfield", lf_size, views, r,
-                             args.psnr_every, args.cache_mb, not args.no_probe, fit), store)}
+              "frames": args.frames, "probe": not args.no_probe,
+              "voxels_per_pixel": args.voxels_per_pixel or 1.0}
+    vpp = args.voxels_per_pixel
+    if "desktop" in modes:
+        result["desktop"] = {"size": list(size), **compare(
+            lambda r: inspection(args.frames, 30.0, "desktop", size, None, r, args.psnr_every,
+                                 args.cache_mb, not args.no_probe, voxels_per_pixel=vpp), store)}
+    if "lightfield" in modes:
+        fit = _fit_scale(store)        # zoom between 60 % and 100 % of the workspace-filling size
+        result["lightfield"] = {"size": list(lf_size), "views": views or "all", **compare(
+            lambda r: inspection(args.frames, 30.0, "lightfield", lf_size, views, r,
+                                 args.psnr_every, args.cache_mb, not args.no_probe, fit,
+                                 voxels_per_pixel=vpp), store)}
     if args.rss_frames:
         result["rss"] = rss_run(args.rss_frames, store)
     text = json.dumps(result, indent=1)

@@ -14,7 +14,7 @@ def aligned(a: np.ndarray, dtype) -> np.ndarray:
     pointer's alignment (64 or 1) into the kernel, so data at arbitrary NumPy addresses would make
     each upload a different kernel (measured: a recompile).
     """
-    a = np.ravel(a).astype(dtype)
+    a = np.ravel(a).astype(dtype, copy=False)      # the one copy is the aligned one below
     buf = np.empty(a.size * a.itemsize + 64, np.uint8)
     start = -buf.ctypes.data % 64
     out = buf[start:start + a.size * a.itemsize].view(dtype)

@@ -170,7 +170,9 @@ class BrickCache:
         slots = np.concatenate([free, evicted])[:len(new)]
         new = new[:len(slots)]
         if len(new):
-            self.atlas.upload(slots, np.asarray(bricks)[new])
+            bricks = np.asarray(bricks)
+            whole = len(new) == len(bricks) and (new == np.arange(len(new))).all()
+            self.atlas.upload(slots, bricks if whole else bricks[new])   # no copy of all of them
         self.slot_key[slots] = keys[new]
         self.last_use[slots] = self._clock + np.arange(len(slots))
         self._clock += len(slots)

@@ -456,7 +456,8 @@ class Cut:
         if added is None:
             out = self.lossy(keys, mask)
         else:
-            at, found = find_keys(last[2], keys, order=last[3])
+            at, found = (np.arange(len(keys)), np.ones(len(keys), bool)) if last[2] is keys \
+                else find_keys(last[2], keys, order=last[3])          # same tree: no search
             out = found & last[4][at]
             stale = ~found
             if len(added):                  # the added nodes and their parents changed

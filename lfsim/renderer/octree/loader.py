@@ -21,6 +21,7 @@ never becomes resident, so the cut never splits its parent, whose coarser data i
 
 from __future__ import annotations
 
+import heapq
 import threading
 import time
 import warnings
@@ -162,7 +163,9 @@ class BrickLoader:
         with self._cond:
             self._check()
             full = len(self._ready) >= self.max_ready
-            order = sorted(self._ready.items(), key=lambda kv: -kv[1][0])[:max(0, int(max_count))]
+            # the most urgent, ties in arrival order: sorted(..., reverse=True)[:n] without the sort
+            order = heapq.nlargest(max(0, int(max_count)), self._ready.items(),
+                                   key=lambda kv: kv[1][0])
             for k, _ in order:
                 del self._ready[k]
             self.stats.taken += len(order)

@@ -11,11 +11,14 @@ under cache pressure and bricks are evicted.
 from __future__ import annotations
 
 import hashlib
+import time
 
 import numpy as np
 
 from lfsim.renderer.octree.cut import View
-from lfsim.renderer.octree.spatial_index import NONE, build_index
+from lfsim.renderer.octree.loader import BrickLoader
+from lfsim.renderer.octree.own_data import OwnHistograms
+from lfsim.renderer.octree.spatial_index import NONE, build_index, pack_keys, unpack_keys
 from lfsim.renderer.octree.visibility import CONTRIBUTED, REACHED, PullUp, pull_up_reference
 from lfsim.renderer.octree.working_set import WorkingSet, WorkingSetSettings
 from lfsim.renderer.rays import Footprint, VolumeGeometry
@@ -67,7 +70,7 @@ def run_moving(store, m, frames: int, *, move_model: bool, check=None) -> list[s
                 check(ws, f)
             prints.append(fingerprint(ws))
             codes = visibility(ws, f)
-            ws.loader.wait(30.0, ready=10 ** 9)          # everything asked for is ready: determinism
+            ws.loader.wait(30.0, ready=10 ** 9)     # all that was asked for is ready: determinism
     return prints
 
 
@@ -75,7 +78,8 @@ def fingerprint(ws: WorkingSet) -> str:
     """sha256 of the cut's inner nodes and of the index, with slots named by the key of the brick
     they hold (independent of which slot a brick landed in)."""
     a = ws.arrays
-    held = np.where(a.slot == NONE, NONE, ws.cache.slot_key[np.minimum(a.slot, len(ws.cache.slot_key) - 1)])
+    slot_key = ws.cache.slot_key
+    held = np.where(a.slot == NONE, NONE, slot_key[np.minimum(a.slot, len(slot_key) - 1)])
     h = hashlib.sha256()
     for part in (ws.cut.inner, a.key, a.child, a.parent, a.neighbour, held, a.offset, a.scale):
         h.update(np.ascontiguousarray(part).tobytes())
@@ -93,7 +97,8 @@ def check_against_rebuild(ws: WorkingSet, frame: int) -> None:
     unblended = (ref.child != 0) & (cut.hollow | cut.lossy(ref.key, cut.mask))
     ref.slot = np.where(unblended, NONE, ref.slot).astype(np.uint32)
     for name in ("key", "child", "parent", "neighbour", "slot", "offset", "scale"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(ref, name), err_msg=f"{name}, frame {frame}")
+        np.testing.assert_array_equal(getattr(a, name), getattr(ref, name),
+                                      err_msg=f"{name}, frame {frame}")
     needs, empty, hollow = cut.classify(cut.keys, cut.mask)
     np.testing.assert_array_equal(cut.needs, needs)
     np.testing.assert_array_equal(cut.empty, empty)
@@ -120,3 +125,48 @@ def test_moving_sequence_is_reproducible(m, neghip_store):
     sequence deterministic, so a change of the update's result shows as a changed print)."""
     assert run_moving(neghip_store, m, 20, move_model=True) == \
         run_moving(neghip_store, m, 20, move_model=True)
+
+
+def test_held_loader_reads_nothing_new_until_released(neghip_store):
+    """While a frame's update holds the loader, the thread starts no batch (it shares the GIL
+    with the frame); what was asked for arrives once it is released."""
+    level = neghip_store.layout.levels - 2
+    keys = np.array([int(pack_keys(level, z, y, x)) for z in (0, 1) for y in (0, 1)
+                     for x in (0, 1)], np.uint32)
+    with BrickLoader(neghip_store, batch=2) as loader:
+        with loader.held():
+            loader.request(keys)
+            time.sleep(0.2)
+            assert loader.stats.loaded == 0 and loader.counts["pending"] == len(keys)
+        assert loader.wait(10.0, ready=len(keys))
+        got, bricks = loader.take(len(keys))
+        assert sorted(got.tolist()) == sorted(keys.tolist())
+        want = neghip_store.read_bricks(level, np.stack(unpack_keys(got)[1:], axis=1))
+        np.testing.assert_array_equal(bricks, want)
+
+
+def test_histograms_added_since_names_what_changed():
+    """The incremental histogram store answers as a dict of everything added (the last row of a
+    key wins), its visible counts kept up to date between additions, and it names the keys added
+    after a version."""
+    rng = np.random.default_rng(3)
+    h, everything, added = OwnHistograms(), {}, []
+    mask = 0b1011 << 20
+    probe = np.arange(0, 220, dtype=np.uint32)
+    for _ in range(2 * OwnHistograms.LOG):
+        keys = rng.integers(0, 200, 30).astype(np.uint32)
+        rows = rng.integers(0, 9, (30, 64))
+        added.append((h.version, keys))
+        h.add(keys, rows)
+        everything.update(zip(keys.tolist(), rows))
+        want = [everything[k][[20, 21, 23]].sum() if k in everything else np.nan
+                for k in probe.tolist()]
+        np.testing.assert_array_equal(h.visible(probe, mask), want)     # kept per mask
+    order = sorted(everything)
+    np.testing.assert_array_equal(h.keys, order)
+    np.testing.assert_array_equal(h.rows, [everything[k] for k in order])
+    assert h.added_since(h.version).size == 0
+    assert h.added_since(added[0][0]) is None                        # too long ago to tell
+    since = added[-3][0]
+    np.testing.assert_array_equal(h.added_since(since),
+                                  np.unique(np.concatenate([k for _, k in added[-3:]])))
