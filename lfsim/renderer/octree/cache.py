@@ -123,6 +123,32 @@ class BrickCache:
             self._sorted = (self.slot_key[slots][order], slots[order])
         return self._sorted
 
+    def _reindex(self, gone: np.ndarray, keys: np.ndarray, slots: np.ndarray) -> None:
+        """Update the sorted ``(keys, slots)`` of :meth:`_index` in place of a re-sort: the keys
+        ``gone`` (evicted) leave, ``keys`` arrive in ``slots`` (a cache of 13 K slots re-sorted
+        for every frame's few new bricks cost milliseconds)."""
+        if self._sorted is None:
+            return                                   # built when next asked for
+        skeys, sslots = self._sorted
+        if len(gone):
+            at = np.searchsorted(skeys, gone)
+            skeys, sslots = np.delete(skeys, at), np.delete(sslots, at)
+        order = np.argsort(keys, kind="stable")
+        at = np.searchsorted(skeys, keys[order])
+        self._sorted = (np.insert(skeys, at, keys[order]),
+                        np.insert(sslots, at, np.asarray(slots, sslots.dtype)[order]))
+
+    def _least_recent(self, n: int) -> np.ndarray:
+        """The ``n`` unpinned resident slots used longest ago, oldest first (ties: lower slot
+        first), as a stable sort of all of them would give, from a partition and a sort of the
+        few at or below the ``n``-th oldest use."""
+        victims = np.flatnonzero((self.slot_key != NONE) & ~self.pinned)
+        use = self.last_use[victims]
+        if n < len(victims):
+            keep = use <= np.partition(use, n - 1)[n - 1]
+            victims, use = victims[keep], use[keep]
+        return victims[np.argsort(use, kind="stable")][:n]
+
     # -- use and pinning --------------------------------------------------------------------
     def touch(self, keys) -> None:
         """Mark the resident ``keys`` as used now, in the given order (later = more recent)."""
@@ -164,11 +190,10 @@ class BrickCache:
         free = np.flatnonzero(self.slot_key[1:] == NONE)[:len(new)] + 1
         evicted = np.zeros(0, np.int64)
         if len(new) > len(free):
-            victims = np.flatnonzero((self.slot_key != NONE) & ~self.pinned)
-            victims = victims[np.argsort(self.last_use[victims], kind="stable")]
-            evicted = victims[:len(new) - len(free)]
+            evicted = self._least_recent(len(new) - len(free))
         slots = np.concatenate([free, evicted])[:len(new)]
         new = new[:len(slots)]
+        self._reindex(self.slot_key[evicted], keys[new], slots)
         if len(new):
             bricks = np.asarray(bricks)
             whole = len(new) == len(bricks) and (new == np.arange(len(new))).all()
@@ -177,7 +202,7 @@ class BrickCache:
         self.last_use[slots] = self._clock + np.arange(len(slots))
         self._clock += len(slots)
         self.pinned[slots] = False
-        self._sorted, self._memo = None, {}
+        self._memo = {}
         self._resident += len(new) - len(evicted)
         s.uploaded, s.evicted, s.dropped = len(new), len(evicted), len(keys) - len(new)
         s.uploaded_total += len(new)

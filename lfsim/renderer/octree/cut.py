@@ -468,6 +468,20 @@ class Cut:
         self._lossy_last = (mask, self.histograms.version, keys, self._order(), out)
         return out
 
+    def _carry_lossy(self, memo, mask: int, old: np.ndarray, kept: np.ndarray,
+                     new: np.ndarray) -> None:
+        """After a step built a new tree: its :meth:`_lossy_tree` from the old tree's ``memo``
+        (if of this mask and histograms) by the step's own key map (``old``, ``kept``), the
+        ``new`` nodes computed: what :meth:`_lossy_carried` does, without a second key search."""
+        key = (mask, self.histograms.version)
+        if memo is None or memo[0] != key:
+            return
+        lossy = kept & memo[1][old]
+        if len(new):
+            lossy[new] = self.lossy(self.keys[new], mask)
+        self._memo_lossy = (key, lossy)
+        self._lossy_last = (mask, key[1], self.keys, self._order(), lossy)
+
     def _firm(self, hollow: np.ndarray, mask: int) -> tuple[np.ndarray, np.ndarray]:
         """``(firm, inherit)``, bool per node of the tree: *firm* nodes are at least one level
         too coarse whatever the distance (hollow, lossy, or the child of a lossy node); the
@@ -588,7 +602,7 @@ class Cut:
 
         # -- the new tree (unchanged: keep the layout and everything derived from it) ------------
         if len(missing) or len(drop) or split:
-            old_order = self._order()
+            old_order, old_lossy = self._order(), self._memo_lossy
             self.inner = np.sort(np.concatenate([keys[inner], keys[cand[ready]]]))
             self._build()
             old, kept = find_keys(keys, self.keys, order=old_order)        # node in the old tree
@@ -598,6 +612,7 @@ class Cut:
             new = np.flatnonzero(~kept)                                    # but for new nodes
             needs[new], empty[new], hollow[new] = self.classify(self.keys[new], mask)
             self._of_mask(mask, (needs, empty, hollow))
+            self._carry_lossy(old_lossy, mask, old, kept, new)
         else:
             self._seen = last_seen
         self.frame += 1

@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from lfsim.renderer.octree.atlas import make_atlas
+from lfsim.renderer.octree.cache import BrickCache
 from lfsim.renderer.octree.cut import View
 from lfsim.renderer.octree.loader import BrickLoader
 from lfsim.renderer.octree.own_data import OwnHistograms
@@ -170,3 +172,30 @@ def test_histograms_added_since_names_what_changed():
     since = added[-3][0]
     np.testing.assert_array_equal(h.added_since(since),
                                   np.unique(np.concatenate([k for _, k in added[-3:]])))
+
+
+def test_cache_bookkeeping_equals_a_rebuild(m):
+    """The cache's sorted key index, updated per insert, equals a sort of its slots; its LRU
+    victims equal a stable sort of every unpinned slot by last use (ties included)."""
+    rng = np.random.default_rng(5)
+    cache = BrickCache(make_atlas(60, 4, m, "array"), upload_budget=16)
+    bricks = np.zeros((16, 4, 4, 4), np.uint8)
+    for frame in range(60):
+        keys = rng.integers(0, 400, 16).astype(np.uint32)
+        cache.pin(rng.choice(cache.resident_keys(), min(20, cache.resident_count), replace=False)
+                  if cache.resident_count else keys[:0])
+        cache.touch(rng.integers(0, 400, 30).astype(np.uint32))
+        if frame % 7 == 3:                                  # ties in last use
+            cache.last_use[1::3] = cache.last_use[1]
+        for n in (1, 5, 40):
+            victims = np.flatnonzero((cache.slot_key != NONE) & ~cache.pinned)
+            want = victims[np.argsort(cache.last_use[victims], kind="stable")][:n]
+            np.testing.assert_array_equal(cache._least_recent(n), want)
+        cache.resident_keys()                               # the index exists: updated in place
+        cache.insert(keys, bricks)
+        slots = np.flatnonzero(cache.slot_key != NONE)
+        order = np.argsort(cache.slot_key[slots])
+        got_keys, got_slots = cache._index()
+        np.testing.assert_array_equal(got_keys, cache.slot_key[slots][order])
+        np.testing.assert_array_equal(got_slots, slots[order])
+        assert (cache.lookup(cache.slot_key[slots]) == slots).all()
