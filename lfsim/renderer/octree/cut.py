@@ -430,9 +430,9 @@ class Cut:
         out = np.zeros(len(keys), bool)
         coarse = np.flatnonzero(unpack_keys(keys)[0] > 0)
         if len(coarse):
-            own = self.visible_mass(keys[coarse], mask)
-            kids = children_of(keys[coarse])
-            below = self.visible_mass(kids.ravel(), mask).reshape(kids.shape).sum(axis=1)
+            kids = children_of(keys[coarse])                      # (n, 8), then the nodes:
+            mass = self.visible_mass(np.concatenate([kids.ravel(), keys[coarse]]), mask)
+            own, below = mass[kids.size:], mass[:kids.size].reshape(kids.shape).sum(axis=1)
             with np.errstate(invalid="ignore"):
                 out[coarse] = own < LOSSY * below
         return out
