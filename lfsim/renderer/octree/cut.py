@@ -500,27 +500,24 @@ class Cut:
         (``slot_of(keys)``) for stored bricks, 0 for constant ones, ``NONE`` for empty nodes."""
         def brick_of(level, z, y, x):
             keys = pack_keys(level, z, y, x)
-            flat, inside = self.table.flat(keys)
             needs, empty, hollow = self.classify(keys, mask)
-            skip = empty | hollow                    # drawn as nothing, blended as no parent
-            slot = np.where(needs, slot_of(keys), np.where(skip, NONE, 0)).astype(np.uint32)
-            if (slot[needs] == NONE).any():
-                raise RuntimeError("cut holds a node whose brick is not resident (a bug)")
-            const = ~skip & (self.table.flags[flat] == CONSTANT)
-            offset = np.where(skip, 0.0, self.table.offset[flat]).astype(np.float32)
-            scale = np.where(skip | const, 0.0, self.table.scale[flat]).astype(np.float32)
-            return slot, offset, scale
+            return self._brick_values(keys, self.table.flat(keys)[0], needs, empty | hollow,
+                                      slot_of)
         return brick_of
 
     def index_bricks(self, slot_of) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(slot, offset, scale)`` of every node of the tree after the last step: what
         :meth:`brick_of` gives for ``self.keys`` under the step's mask (its slow reference), from
         the classification the step carried over by key instead of classifying every node
-        again; ``slot_of`` is asked for the nodes that need a brick alone."""
-        needs, skip = self.needs, self.empty | self.hollow
-        flat = self._flat()
+        again."""
+        return self._brick_values(self.keys, self._flat(), self.needs, self.empty | self.hollow,
+                                  slot_of)
+
+    def _brick_values(self, keys, flat, needs, skip, slot_of):
+        """``(slot, offset, scale)`` of nodes that need a brick (``slot_of`` is asked for these
+        alone) or are skipped (drawn as nothing, blended as no parent: ``NONE``, 0, 0)."""
         slot = np.where(skip, NONE, 0).astype(np.uint32)
-        slot[needs] = slot_of(self.keys[needs])
+        slot[needs] = slot_of(keys[needs])
         if (slot[needs] == NONE).any():
             raise RuntimeError("cut holds a node whose brick is not resident (a bug)")
         const = ~skip & (self.table.flags[flat] == CONSTANT)

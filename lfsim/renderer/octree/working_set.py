@@ -14,6 +14,13 @@ One frame of :meth:`WorkingSet.update` is the list of stages::
 All views of the process share the cache, the cut and the index; the cut follows the finest
 resolution any of them needs. The frame never waits for the disk: a brick that is not there yet
 leaves its parent in the cut. The root brick is read once, synchronously, at start.
+
+While the view or the model moves the tree changes every frame, so no stage may cost what the
+whole tree costs when a few nodes change: the cut carries what depends on a node's key alone
+(classification, lossy nodes) from one tree to the next, the cache updates its key index in place,
+the brick histograms grow in place, and the loader thread, which shares the GIL, starts no new
+work while an update runs (issue 17). ``tests/renderer/octree/test_working_set_motion.py``
+checks every frame of moving sequences against a rebuild from scratch.
 """
 
 from __future__ import annotations
