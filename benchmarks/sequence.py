@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import tempfile
@@ -44,7 +45,7 @@ sys.path.insert(0, str(REPO))
 
 def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr_every: int,
                cache_mb: float, probe: bool = True, fit_scale: float = 0.3,
-               voxels_per_pixel: float | None = None) -> dict:
+               voxels_per_pixel: float | None = None, overlap: bool = False) -> dict:
     """The sequence document (see the module docstring) as the dict of a sequence TOML."""
     duration = frames / fps
     times = np.linspace(0.0, duration, max(int(duration * 10), 2) + 1)     # a key every 0.1 s
@@ -54,6 +55,7 @@ def inspection(frames: int, fps: float, mode: str, size, views, recon: str, psnr
               "radius": 0.15, "axis": [0.0, 0.0, -1.0]} for t in times]
     doc = {"fps": fps, "duration": duration, "mode": mode, "interpolation": "catmull_rom",
            "reconstruction": recon, "psnr_every": psnr_every, "tf": "moderately_opaque",
+           "overlap": overlap,
            "working_set": {"cache_bytes": int(cache_mb * 2**20),
                            **({"voxels_per_pixel": voxels_per_pixel} if voxels_per_pixel else {})},
            "keyframe": []}
@@ -89,14 +91,21 @@ def run(doc: dict, store: Path) -> dict:
     finite = [p for p in psnr if p is not None]
     return {"frames": len(lines), "median_frame_ms": round(frame_ms, 3),
             "fps_frame_to_frame": round(1e3 / frame_ms, 2),
-            "median_render_ms": round(statistics.median(s["render_ms"] for s in warm), 3),
-            "median_working_set_ms": round(statistics.median(s["working_set_ms"] for s in warm), 3),
+            "median_render_ms": _median(s["render_ms"] for s in warm),
+            "median_working_set_ms": _median(s["working_set_ms"] for s in warm),
+            "median_wait_ms": _median(s.get("wait_ms") for s in warm),
             "working_set_stages_ms": _stage_medians(warm),
             "psnr_vs_converged_db": {"median": round(statistics.median(finite), 2) if finite
                                      else None, "min": min(finite) if finite else None,
                                      "identical_frames": psnr.count(None), "sampled": len(psnr)},
             "bricks_loaded": summary["bricks_loaded"], "max_missing": summary["max_missing"],
             "peak_rss_mb": summary["peak_rss_mb"]}
+
+
+def _median(values) -> float | None:
+    """Median of the finite values (an overlapped frame has no separate kernel time), or None."""
+    v = [x for x in values if x is not None and math.isfinite(x)]
+    return round(statistics.median(v), 3) if v else None
 
 
 def _stage_medians(lines: list[dict]) -> dict:
@@ -106,12 +115,19 @@ def _stage_medians(lines: list[dict]) -> dict:
     return {k: round(statistics.median(st.get(k, 0.0) for st in stages), 3) for k in names}
 
 
-def compare(doc_of, store) -> dict:
-    full, quincunx = run(doc_of("none"), store), run(doc_of("quincunx"), store)
-    return {"full": full, "quincunx": quincunx,
-            "speedup_frame_to_frame": round(full["median_frame_ms"] / quincunx["median_frame_ms"], 2),
-            "speedup_kernel": round(full["median_render_ms"] / quincunx["median_render_ms"], 2),
-            "seed_speedup": [2.15, 3.3]}
+def compare(doc_of, store, overlap: bool = False) -> dict:
+    full, quincunx = run(doc_of("none", False), store), run(doc_of("quincunx", False), store)
+    out = {"full": full, "quincunx": quincunx,
+           "speedup_frame_to_frame": round(full["median_frame_ms"] / quincunx["median_frame_ms"], 2),
+           "speedup_kernel": round(full["median_render_ms"] / quincunx["median_render_ms"], 2),
+           "seed_speedup": [2.15, 3.3]}
+    if overlap:      # the working set updated while the kernel runs (one frame behind)
+        for name, recon in (("full_overlap", "none"), ("quincunx_overlap", "quincunx")):
+            out[name] = run(doc_of(recon, True), store)
+            plain = out[name.removesuffix("_overlap")]
+            out[name]["speedup_over_" + name.removesuffix("_overlap")] = round(
+                plain["median_frame_ms"] / out[name]["median_frame_ms"], 2)
+    return out
 
 
 def rss_run(frames: int, store: Path) -> dict:
@@ -146,6 +162,8 @@ def main() -> None:
                     help="working-set level-of-detail target (default 1; 4 at 256x144 refines as "
                     "far as 1 at 1024x576: the GPU run's cut on a small CPU run)")
     ap.add_argument("--modes", default="desktop,lightfield", help="which runs: desktop, lightfield")
+    ap.add_argument("--overlap", action="store_true",
+                    help="also run both with the working set updated during the kernel")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
     modes = set(args.modes.split(","))
@@ -163,14 +181,15 @@ def main() -> None:
     vpp = args.voxels_per_pixel
     if "desktop" in modes:
         result["desktop"] = {"size": list(size), **compare(
-            lambda r: inspection(args.frames, 30.0, "desktop", size, None, r, args.psnr_every,
-                                 args.cache_mb, not args.no_probe, voxels_per_pixel=vpp), store)}
+            lambda r, ov: inspection(args.frames, 30.0, "desktop", size, None, r, args.psnr_every,
+                                     args.cache_mb, not args.no_probe, voxels_per_pixel=vpp,
+                                     overlap=ov), store, args.overlap)}
     if "lightfield" in modes:
         fit = _fit_scale(store)        # zoom between 60 % and 100 % of the workspace-filling size
         result["lightfield"] = {"size": list(lf_size), "views": views or "all", **compare(
-            lambda r: inspection(args.frames, 30.0, "lightfield", lf_size, views, r,
-                                 args.psnr_every, args.cache_mb, not args.no_probe, fit,
-                                 voxels_per_pixel=vpp), store)}
+            lambda r, ov: inspection(args.frames, 30.0, "lightfield", lf_size, views, r,
+                                     args.psnr_every, args.cache_mb, not args.no_probe, fit,
+                                     voxels_per_pixel=vpp, overlap=ov), store, args.overlap)}
     if args.rss_frames:
         result["rss"] = rss_run(args.rss_frames, store)
     text = json.dumps(result, indent=1)

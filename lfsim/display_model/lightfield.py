@@ -272,6 +272,8 @@ class LightFieldRenderer:
     module : Dr.Jit array namespace (default :func:`lfsim.backend.array_module`).
     lod : level-of-detail footprint, ``'isotropic'`` (``s(z)``) or ``'anisotropic'`` (vertical
         from the projector rows), see :func:`display_footprint`.
+    overlap : update the working set for the next frame while this frame's kernel runs
+        (:class:`~lfsim.renderer.renderer.VolumeRenderer`; interactive sequences).
     """
 
     def __init__(self, store, display: Display, tf: TransferFunction, *,
@@ -279,7 +281,8 @@ class LightFieldRenderer:
                  settings: RenderSettings = RenderSettings(),
                  working_set: WorkingSetSettings = WorkingSetSettings(), culling: bool = True,
                  enhancers=(), compositor=None, overlay: Overlay | None = None,
-                 overlay_depth: bool = False, meshes=(), module=None, lod: str = "isotropic"):
+                 overlay_depth: bool = False, meshes=(), module=None, lod: str = "isotropic",
+                 overlap: bool = False):
         if not isinstance(display, Display):
             raise LfsimError(f"display must be a Display (got {type(display).__name__})")
         self.store = store if isinstance(store, BrickStore) else BrickStore(store)
@@ -299,7 +302,7 @@ class LightFieldRenderer:
         self.renderer = VolumeRenderer(self.store, tf, placement_geometry(self.store, self.placement),
                                        settings=settings, working_set=working_set, culling=culling,
                                        enhancers=enhancers, compositor=compositor,
-                                       module=self.module)
+                                       module=self.module, overlap=overlap)
         self.overlay, self.overlay_depth = overlay, bool(overlay_depth)
         self._overlay_hits, self.overlay_ms = None, 0.0
         self.meshes, self._mesh_hits = mesh_set(meshes, self.placement), None

@@ -13,7 +13,9 @@ Per displayed frame (the stages)::
 Timings per frame (ms): ``frame_ms`` the displayed frame's own work (poses, working set, kernel,
 reconstruction; the images stay on the device, :class:`FrameImages`); ``interval_ms`` wall time since the last frame ended
 including writing PNG/video and the reference render (the frame-to-frame time of this run);
-``render_ms`` the ray-casting kernel's (from the renderer's stage timings). RSS is the process's
+``render_ms`` the ray-casting kernel's (from the renderer's stage timings; with ``overlap`` the
+kernel runs during the working-set update, so it is null and ``wait_ms`` is the wait for the
+kernel after the update). RSS is the process's
 resident set (``/proc/self/statm``), peak RSS from ``getrusage``.
 """
 
@@ -129,7 +131,8 @@ class _Desktop:
         self.spec, self.store, self.m = spec, store, module
         self.size = (spec.camera["width"], spec.camera["height"])
         self.renderer = VolumeRenderer(store, spec.tf, settings=spec.render,
-                                       working_set=spec.working_set, module=module)
+                                       working_set=spec.working_set, module=module,
+                                       overlap=spec.overlap)
         self.n_images = 1
 
     def pose(self, state: FrameState) -> None:
@@ -155,7 +158,8 @@ class _LightField:
 
         self.lf = LightFieldRenderer(store, spec.display, spec.tf, views=spec.views,
                                      resolution=spec.resolution, settings=spec.render,
-                                     working_set=spec.working_set, module=module)
+                                     working_set=spec.working_set, module=module,
+                                     overlap=spec.overlap)
         self.renderer, self.store = self.lf.renderer, store
         self.default_scale = self.lf.placement.scale
         self.size = self.lf.batch.resolution
@@ -317,8 +321,10 @@ class SequenceRun:
             stats = {"frame": i, "time_s": round(self.states[i].time, 6),
                      "subframe": (i % 4) if self.recon is not None else None,
                      "frame_ms": round((t1 - t0) * 1e3, 3),
-                     "render_ms": round(frame.timings_ms.get("render", float("nan")), 3),
-                     "working_set_ms": round(frame.timings_ms.get("working_set", float("nan")), 3),
+                     # None where it has no time of its own: overlapped, the kernel runs
+                     # during the working-set update, and wait_ms is the wait for it after
+                     **{f"{k}_ms": _ms(frame.timings_ms.get(k))
+                        for k in ("render", "working_set", "wait")},
                      "working_set_stages_ms": {k: round(v, 3) for k, v in s.timings_ms.items()},
                      "bricks": {"requested": s.requested, "loaded": s.loaded, "missing": s.holes,
                                 "pending": s.pending, "resident": s.resident,
@@ -338,6 +344,10 @@ class SequenceRun:
             stats["interval_ms"] = round((time.perf_counter() - last_end) * 1e3, 3) \
                 if i else round((t2 - t0) * 1e3, 3)
             last_end = time.perf_counter()
+
+
+def _ms(value) -> float | None:
+    return None if value is None else round(value, 3)
 
 
 class FrameImages:
@@ -463,7 +473,7 @@ def summarise(spec: SequenceSpec, lines: list[dict], renderer: str = "") -> dict
             {"type": "quincunx", "low": spec.reconstruction.low,
              "high": spec.reconstruction.high},
             "median_frame_ms": med("frame_ms"), "median_interval_ms": med("interval_ms"),
-            "median_render_ms": med("render_ms"),
+            "median_render_ms": med("render_ms"), "overlap": spec.overlap,
             "fps_frame_to_frame": (round(1e3 / med("frame_ms"), 2) if med("frame_ms") else None),
             "psnr_db": {str(i): p for i, p in sampled},
             "bricks_loaded": int(sum(s["bricks"]["loaded"] for s in lines)),

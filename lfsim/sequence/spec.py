@@ -10,6 +10,7 @@ A TOML file (paths relative to it)::
     reconstruction = "none"       # or "quincunx" (SPEC §5; thresholds in [quincunx])
     psnr_every = 10               # PSNR against a converged render at every k-th frame (0: never)
     save_frames = false           # DIR/frames/NNNNN.png
+    overlap = false               # update the working set during the kernel (one frame behind)
     tf = "moderately_opaque"      # initial transfer function: preset name or a table
     scene = "clip.toml"           # a scene file (lfsim.display_model.scene) or a [scene] table
 
@@ -75,7 +76,7 @@ from ..camera import _UNSET, deprecated_fov
 from ..errors import LfsimError
 
 _TOP = {"store", "mode", "fps", "duration", "interpolation", "reconstruction", "psnr_every",
-        "save_frames", "tf", "camera", "display", "render", "working_set", "quincunx",
+        "save_frames", "overlap", "tf", "camera", "display", "render", "working_set", "quincunx",
         "keyframe", "tracker", "eye", "scene"}
 _TRACKS = ("model", "camera", "tools", "tf", "eye")
 MODES = ("desktop", "lightfield")
@@ -160,6 +161,9 @@ class SequenceSpec:
     tracks: dict = field(default_factory=dict)    # name -> tuple[Key, ...]
     tracker: TrackerMapping | None = None
     scene: Any = None                     # the Scene it was built with, or None
+    #: the working set for frame i + 1 is updated while frame i's kernel runs
+    #: (:class:`~lfsim.renderer.renderer.VolumeRenderer`'s ``overlap``)
+    overlap: bool = False
 
     @property
     def n_frames(self) -> int:
@@ -216,6 +220,7 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
     reconstruction = ReconstructionSettings(**q) if recon == "quincunx" else None
     psnr_every = _integer(doc.get("psnr_every", 10), f"{where}: psnr_every", lo=0)
     save_frames = _bool(doc.get("save_frames", False), f"{where}: save_frames")
+    overlap = _bool(doc.get("overlap", False), f"{where}: overlap")
     tf = (scene.transfer_function() if "tf" not in doc and scene is not None and scene.tf
           is not None else parse_tf(doc.get("tf", "moderately_opaque"), f"{where}: tf"))
     render = RenderSettings.from_dict(_table(doc.get("render", {}), f"{where}: [render]"))
@@ -249,7 +254,8 @@ def parse_sequence(doc: dict, path: Path | None = None, *, store=None) -> Sequen
                         psnr_every=psnr_every, save_frames=save_frames, tf=tf, camera=camera,
                         display=display, eye=eye, resolution=resolution, views=views,
                         render=render,
-                        working_set=working_set, tracks=tracks, tracker=tracker, scene=scene)
+                        working_set=working_set, tracks=tracks, tracker=tracker, scene=scene,
+                        overlap=overlap)
 
 
 def _scene(doc: dict, base: Path, where: str):
