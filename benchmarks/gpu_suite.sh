@@ -69,7 +69,7 @@ for s in $stages; do
       stage study_full ${STUDY_LIMIT:-400} $py benchmarks/study.py --size full --modes loop,study-1 --repeats 1 ;;
     sequence) # issue 15: inspection sequence on the 4K³ store, desktop 1024x576 and the full light field
       stage sequence ${SEQUENCE_LIMIT:-400} $py benchmarks/sequence.py --store $zoom --size 1024x576 \
-        --lf-size 800x600 --lf-views all --frames 120 --rss-frames 0 ;;
+        --lf-size 800x600 --lf-views all --frames 120 --rss-frames 0 --overlap ;;
     tests)    # the CUDA run of the kernel tests (pytest wheels in .whl, small volumes in .gpu)
       LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
         stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer \
