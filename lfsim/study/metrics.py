@@ -9,8 +9,6 @@ a :class:`MetricContext`.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -127,13 +125,6 @@ def evaluate(metrics, context: MetricContext) -> dict[str, np.ndarray]:
 
 
 # -- built-in metrics --------------------------------------------------------------------------
-def _metric_threads() -> int:
-    """Threads for per-eye metrics: the worker's share of the cores (``LFSIM_STUDY_THREADS``, set
-    by the runner's LocalCluster), else the cores this process may use."""
-    n = os.environ.get("LFSIM_STUDY_THREADS")
-    return max(1, int(n) if n else len(os.sched_getaffinity(0)))
-
-
 def _eye_metrics(context: MetricContext) -> dict:
     """:func:`lfsim.observer.quality.eye_metrics` of every eye, computed once per task
     (FLIP only when a FLIP output is asked for)."""
@@ -144,19 +135,13 @@ def _eye_metrics(context: MetricContext) -> dict:
         want_flip = "flip" in context.spec.metrics
         n_obs, n_eye = context.shape
         table = {k: np.full((n_obs, n_eye), np.nan) for k in ("psnr", "ssim", "flip", "flip_ppd")}
-        eyes = [(i, j) for i in range(n_obs) for j in range(n_eye)
-                if context.ideal[i, j].max() > 0]            # volume not in view: no metric
-
-        def one(ij):
-            i, j = ij
-            return eye_metrics(context.predicted[i, j], context.ideal[i, j],
-                               context.cameras[i][j], context.display.screen_size,
-                               with_flip=want_flip)
-
-        # FLIP (flip-evaluator) and SSIM (scipy filters) release the GIL: the eyes run on the
-        # task's cores in threads (~2x on 2 cores; results identical, each eye is independent)
-        with ThreadPoolExecutor(max_workers=_metric_threads()) as pool:
-            for (i, j), m in zip(eyes, pool.map(one, eyes)):
+        for i in range(n_obs):
+            for j in range(n_eye):
+                ideal = context.ideal[i, j]
+                if not ideal.max() > 0:             # volume not in view: no metric
+                    continue
+                m = eye_metrics(context.predicted[i, j], ideal, context.cameras[i][j],
+                                context.display.screen_size, with_flip=want_flip)
                 for k in table:
                     if k in m:
                         table[k][i, j] = m[k]
