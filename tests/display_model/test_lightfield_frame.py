@@ -78,3 +78,21 @@ def test_projector_images_need_every_projector(lf, backend_name):
     bigger = Display.preset("holovizio72")
     with pytest.raises(LfsimError, match="render all"):
         frame.projector_images(bigger)
+
+
+def test_a_kept_frame_keeps_its_images_after_later_frames(lf):
+    """The device colour a frame holds is its own: later frames (the model moved, the recorded
+    kernel replayed) do not write into it."""
+    import dataclasses
+    r, _ = lf
+    home = r.placement
+    first = r.frame()
+    want = first.images.copy()
+    lazy = r.frame()                                   # not read back yet
+    r.set_placement(dataclasses.replace(r.placement, rotation_deg=(0.0, 40.0, 0.0)))
+    moved = r.frame()
+    r.frame()
+    r.set_placement(home)                              # the module's renderer, as it was
+    assert not np.array_equal(moved.images, want)      # the model did move
+    assert np.array_equal(lazy.images, want)           # same pose as the first: same image
+    assert np.array_equal(first.images, want)
