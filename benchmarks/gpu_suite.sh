@@ -72,8 +72,8 @@ for s in $stages; do
         --lf-size 800x600 --lf-views all --frames 120 --rss-frames 0 --overlap ;;
     tests)    # the CUDA run of the kernel tests (pytest wheels in .whl, small volumes in .gpu)
       LFSIM_SHARED_VOLUMES=${LFSIM_SHARED_VOLUMES:-$PWD/.gpu/volumes} \
-        stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer \
-          tests/display_model tests/sequence ;;
+        # (display_model and sequence need trimesh, nibabel, PyAV and pyvista: not in the image)
+        stage pytest_cuda 400 $py -m pytest -q -p no:cacheprovider tests/observer tests/renderer ;;
     *) echo "unknown stage $s" >&2 ;;
   esac
 done
