@@ -40,6 +40,7 @@ import numpy as np
 from .. import backend
 from ..errors import LfsimError
 from ..renderer.octree.cut import View
+from ..renderer.images import DeviceImages
 from ..renderer.kernel.raycaster import RenderSettings
 from ..renderer.rays import Footprint, Rays, VolumeGeometry
 from ..renderer.renderer import Frame, VolumeRenderer
@@ -163,33 +164,27 @@ class LightFieldFrame:
     frames: list[Frame]
     per_view: list[dict]
     overlay_ms: float = 0.0
-    rgba: object = field(default=None, repr=False)      # the device image, lanes view by view
+    #: the images on the device; None where meshes or an overlay were composited on the host
+    device: DeviceImages | None = field(default=None, repr=False)
     _images: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def images(self) -> np.ndarray:
         if self._images is None:
-            nx, ny = self.resolution
-            n = len(self.views)
-            self._images = np.ascontiguousarray(
-                _rgba_numpy(self.rgba).reshape(n, ny, nx, 4), np.float32)
+            self._images = self.device.numpy()
         return self._images
 
     def projector_images(self, display: Display):
         """The images as the observer takes them (:class:`~lfsim.observer.ProjectorImages`),
         made on the device from the frame's colour (no read-back, no upload); every projector of
         ``display`` must be one of the frame's views, in order."""
-        from ..observer import ProjectorImages
+        from ..observer import ProjectorImages, prepare_images
         if self.views != list(range(display.projector_count)):
             raise LfsimError(f"projector_images: the frame holds views {_ranges(self.views)}, "
                              f"the display has {display.projector_count} projectors; render all")
-        nx, ny = self.resolution
-        if self._images is not None or self.rgba is None:     # composited on the host
-            from ..observer import prepare_images
+        if self.device is None:
             return prepare_images(self.images[..., :3], display)
-        m = backend.module_of(self.rgba.x)
-        texels = dr.ravel(m.Array3f(self.rgba.x, self.rgba.y, self.rgba.z), order="F")
-        return ProjectorImages(texels=texels, shape=(len(self.views), ny, nx, 3))
+        return ProjectorImages.of(self.device)
 
     @property
     def in_view(self) -> bool:
@@ -206,11 +201,6 @@ class LightFieldFrame:
                           "overlay_ms": round(self.overlay_ms, 3)},
                 "per_view": self.per_view,
                 "history": [f.summary() for f in self.frames]}
-
-
-def _rgba_numpy(rgba) -> np.ndarray:
-    """``(lanes, 4)`` float32 from a Dr.Jit ``Array4f`` (one read-back)."""
-    return np.asarray(dr.ravel(rgba, order="F"), np.float32).reshape(-1, 4)
 
 
 def per_view_stats(frame: Frame, views: list[int], n_pixels: int) -> list[dict]:
@@ -423,7 +413,8 @@ class LightFieldRenderer:
         last = frames[-1]
         record = LightFieldFrame(views=list(self.views), resolution=(nx, ny), frames=frames,
                                  per_view=per_view_stats(last, self.views, self.n_pixels),
-                                 overlay_ms=self.overlay_ms, rgba=last.output.rgba)
+                                 overlay_ms=self.overlay_ms,
+                                 device=last.output.images(len(self.views), nx, ny))
         if self.meshes or self.overlay is not None:      # composited on the host, read back now
             images = record.images
             if self.meshes:
@@ -432,7 +423,7 @@ class LightFieldRenderer:
             if self.overlay is not None:
                 over = self._hits().to_images(len(self.views), (nx, ny))
                 images = composite_overlay(images, over, depth_test=self.overlay_depth)
-            record._images, record.rgba = np.ascontiguousarray(images, np.float32), None
+            record._images, record.device = np.ascontiguousarray(images, np.float32), None
             record.overlay_ms = self.overlay_ms
         return record
 

@@ -51,6 +51,16 @@ class ProjectorImages:
         n, ny, nx, _ = self.shape
         return f"ProjectorImages({n} x {nx}x{ny} RGB)"
 
+    @classmethod
+    def of(cls, images) -> "ProjectorImages":
+        """From a :class:`~lfsim.renderer.DeviceImages` (one image per projector, in order):
+        its RGB interleaved on the device (alpha dropped; no read-back, no upload)."""
+        import drjit as dr
+        from ..backend import module_of
+        m = module_of(images.rgba[0])
+        texels = dr.ravel(m.Array3f(*images.rgba[:3]), order="F")
+        return cls(texels=texels, shape=(images.count, images.height, images.width, 3))
+
     def numpy(self) -> np.ndarray:
         """The images read back, ``(N, n_y, n_x, 3)`` float32."""
         return np.asarray(self.texels, np.float32).reshape(self.shape)

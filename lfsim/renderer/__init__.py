@@ -21,7 +21,8 @@ Public names for scripts and the CLI: the camera (:class:`Camera`, the one inter
 :func:`oriented`), the cut's :class:`View`, :func:`full_cut` (the whole finest level in core, for
 benchmarks and references), :func:`render_reference` over a :class:`DenseVolume`,
 :class:`PullUp` (the visibility pull-up plan), ``CONTRIBUTED`` and ``REACHED`` (visibility codes),
-:func:`unpack_keys` (octree keys), :func:`to_device` (NumPy → a flat Dr.Jit array) and :class:`BrickReadWarning`.
+:func:`unpack_keys` (octree keys), :func:`to_device` (NumPy → a flat Dr.Jit array),
+:class:`DeviceImages` (a frame's images left on the device) and :class:`BrickReadWarning`.
 """
 
 from ._device import to_device
@@ -40,6 +41,7 @@ from .tf.preintegration import (
                              preintegrate,
                              segment_reference,
 )
+from .images import DeviceImages
 from .kernel.raycaster import RayCaster, RenderOutput, RenderSettings
 from .rays import Footprint, Rays, VolumeGeometry
 from .reference import DenseVolume, render_reference
@@ -49,6 +51,7 @@ from .octree.visibility import CONTRIBUTED, REACHED, PullUp
 from .octree.working_set import WorkingSet, WorkingSetSettings
 
 __all__ = ["BrickReadWarning", "CONTRIBUTED", "Camera", "Compositor", "DEFAULT_RESOLUTION", "DenseVolume",
+           "DeviceImages",
            "EPSILON", "Footprint", "Frame", "FrontToBack", "MImDA", "PinholeCamera", "PreintegratedTF",
            "PreintegrationTables", "PullUp", "REACHED", "RayCaster", "Rays", "RenderOutput",
            "RenderSettings", "TransferFunction", "View", "VolumeGeometry", "VolumeRenderer",

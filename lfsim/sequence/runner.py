@@ -11,12 +11,12 @@ Per displayed frame (the stages)::
     its own working set, so the interactive one is not disturbed; not counted in the timings)
 
 Timings per frame (ms): ``frame_ms`` the displayed frame's own work (poses, working set, kernel,
-reconstruction; the images stay on the device, :class:`FrameImages`); ``interval_ms`` wall time since the last frame ended
-including writing PNG/video and the reference render (the frame-to-frame time of this run);
-``render_ms`` the ray-casting kernel's (from the renderer's stage timings; with ``overlap`` the
-kernel runs during the working-set update, so it is null and ``wait_ms`` is the wait for the
-kernel after the update). RSS is the process's
-resident set (``/proc/self/statm``), peak RSS from ``getrusage``.
+reconstruction; the images stay on the device, :class:`~lfsim.renderer.DeviceImages`);
+``interval_ms`` wall time since the last frame ended, including writing PNG/video and the
+reference render (the frame-to-frame time of this run); ``render_ms`` the ray-casting kernel's
+(from the renderer's stage timings; with ``overlap`` the kernel runs during the working-set
+update, so it is null and ``wait_ms`` is the wait for the kernel after the update). RSS is the
+process's resident set (``/proc/self/statm``), peak RSS from ``getrusage``.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import backend
 from ..errors import LfsimError
+from ..renderer.images import DeviceImages
 from .interpolate import (
     blend_tf,
     blend_tools,
@@ -247,12 +248,11 @@ class SequenceRun:
         n = self.view.n_images
         if self.recon is None:
             frame = r.frame(rays, views)
-            rgba = frame.output.rgba
-            return FrameImages((rgba.x, rgba.y, rgba.z, rgba.w), n, h, w), frame
+            return frame.output.images(n, w, h), frame
         k = i % 4
         frame = r.frame(self._sub_rays(rays, k), views)
         image = self.recon.step(k, frame.output.rgba)
-        return FrameImages(tuple(image), n, h, w), frame
+        return DeviceImages(image, n, h, w), frame
 
     def _sub_rays(self, rays, k: int):
         """Sub-frame ``k`` of ``rays``; the light field's rays are fixed, so its four sub-frames
@@ -294,6 +294,7 @@ class SequenceRun:
         """``(predicted, ideal)`` ``(H, W, 3)`` views of frame ``i``'s eye: the analytic
         prediction from the projector images (:func:`lfsim.observer.quality.perceived_views`)
         and the volume seen directly (:func:`lfsim.observer.ideal.ideal_views`, converged)."""
+        from ..observer import ProjectorImages
         from ..observer.eye import EyeCamera
         from ..observer.ideal import ideal_views
         from ..observer.quality import perceived_views
@@ -301,12 +302,13 @@ class SequenceRun:
         e, display = self.spec.eye, self.spec.display
         cam = EyeCamera(self.states[i].eye, resolution=(e["width"], e["height"]),
                         fov_x_deg=e["fov_x_deg"])
-        predicted = perceived_views(display, images.projector_images(), [cam])[0]
+        predicted = perceived_views(display, ProjectorImages.of(images), [cam])[0]
         ideal = ideal_views(self._synced_reference(), [cam], display.screen_size)[0]
         return predicted, ideal
 
     def frames(self):
-        """Yield ``(i, images, stats, shown)`` for every frame: images a :class:`FrameImages`,
+        """Yield ``(i, images, stats, shown)`` for every frame: images a
+        :class:`~lfsim.renderer.DeviceImages`,
         stats one JSON-able dict, shown
         the ``(H, W, 3)`` image to look at (desktop: the image; light field: the middle view, or
         with an eye the predicted view beside the ideal one)."""
@@ -348,46 +350,6 @@ class SequenceRun:
 
 def _ms(value) -> float | None:
     return None if value is None else round(value, 3)
-
-
-class FrameImages:
-    """A displayed frame's images, left on the device: ``count`` views of ``height`` x
-    ``width`` premultiplied RGBA (four Dr.Jit Floats, lanes view by view, rows top first).
-
-    What is shown reads back one view (:meth:`view`); the whole stack (:meth:`numpy`, 553 MB
-    for the full light field) only for a PSNR sample or a caller that keeps it; an eye's
-    prediction takes the colour on the device (:meth:`projector_images`).
-    """
-
-    def __init__(self, channels, count: int, height: int, width: int):
-        self.channels, self.count, self.height, self.width = channels, count, height, width
-        self._numpy = None
-
-    def numpy(self) -> np.ndarray:
-        """``(count, height, width, 4)`` float32."""
-        if self._numpy is None:
-            self._numpy = np.stack([np.asarray(c, np.float32) for c in self.channels],
-                                   -1).reshape(self.count, self.height, self.width, 4)
-        return self._numpy
-
-    def view(self, k: int) -> np.ndarray:
-        """View ``k``, ``(height, width, 4)`` float32 (only its lanes are read back)."""
-        if self._numpy is not None or self.count == 1:
-            return self.numpy()[k]
-        m = backend.module_of(self.channels[0])
-        n = self.height * self.width
-        at = dr.arange(m.UInt32, n) + dr.opaque(m.UInt32, k * n)
-        part = [dr.gather(m.Float, c, at) for c in self.channels]
-        dr.eval(part)
-        return np.stack([np.asarray(c, np.float32) for c in part], -1).reshape(
-            self.height, self.width, 4)
-
-    def projector_images(self):
-        """The colour as the observer takes it (:class:`~lfsim.observer.ProjectorImages`)."""
-        from ..observer import ProjectorImages
-        m = backend.module_of(self.channels[0])
-        texels = dr.ravel(m.Array3f(*self.channels[:3]), order="F")
-        return ProjectorImages(texels=texels, shape=(self.count, self.height, self.width, 3))
 
 
 def psnr(image: np.ndarray, reference: np.ndarray) -> float | None:

@@ -49,6 +49,7 @@ import numpy as np
 from ..._params import boolean, choice, number, reject_unknown, vector
 from ...backend import backend_of
 from ...errors import LfsimError
+from ..images import DeviceImages
 from ..octree.atlas import BrickAtlas
 from .compositing import FrontToBack
 from ..enhancers.base import EnhancerChain, SampleRecord, plain_state
@@ -152,8 +153,11 @@ class RenderOutput:
 
     def image(self, width: int, height: int) -> np.ndarray:
         """``(height, width, 4)`` float32 NumPy image (lanes row by row)."""
-        channels = (self.rgba.x, self.rgba.y, self.rgba.z, self.rgba.w)
-        return np.stack([np.asarray(c, np.float32) for c in channels], -1).reshape(height, width, 4)
+        return self.images(1, width, height).numpy()[0]
+
+    def images(self, count: int, width: int, height: int) -> DeviceImages:
+        """The colour as ``count`` images of ``width`` x ``height``, left on the device."""
+        return DeviceImages(self.rgba, count, height, width)
 
 
 # =============================================================================================
