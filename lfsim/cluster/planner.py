@@ -107,13 +107,6 @@ def node_times(stats, costs: np.ndarray, time: str) -> tuple[np.ndarray, np.ndar
     return c, np.array([max(getattr(s, f"{time}_ms"), 1e-3) for s in stats], dtype=np.float64)
 
 
-def node_speeds(stats, costs: np.ndarray, time: str) -> np.ndarray:
-    """Each node's measured time per unit of :func:`view_costs` (the proportional model's
-    one-frame speed), shape ``(n_nodes,)``: ms per unit; ``time='work'`` gives all 1."""
-    c, t = node_times(stats, costs, time)
-    return t / np.maximum(c, 1.0)
-
-
 def fit_affine(cost, time, weights=None, *, ridge: float = 0.0, fixed_max: float = FIXED_MAX,
                huber: float | None = None):
     """Weighted least squares of ``time = a + s × cost`` over one node's frames, returning

@@ -334,6 +334,7 @@ def _keyframes(frames, mode: str, where: str, fov_y_deg: float) -> dict:
     if not isinstance(frames, list):
         raise LfsimError(f"{where}: keyframes are [[keyframe]] tables")
     tracks: dict = {name: [] for name in _TRACKS}
+    parse = {**_PARSE, "camera": lambda d, w: _camera(d, w, fov_y_deg)}
     last = -math.inf
     for i, kf in enumerate(frames):
         w = f"{where}: keyframe {i + 1}"
@@ -354,9 +355,7 @@ def _keyframes(frames, mode: str, where: str, fov_y_deg: float) -> dict:
                              "rays are the display's)")
         for name in _TRACKS:
             if name in kf:
-                value = (_camera(kf[name], f"{w}: {name}", fov_y_deg) if name == "camera"
-                         else _PARSE[name](kf[name], f"{w}: {name}"))
-                tracks[name].append(Key(t, value))
+                tracks[name].append(Key(t, parse[name](kf[name], f"{w}: {name}")))
     return {k: tuple(v) for k, v in tracks.items() if v}
 
 
